@@ -1,0 +1,58 @@
+"""Import a D4RL- or Minari-style HDF5 file as a behaviour dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from django.conf import settings
+from django.core.management.base import BaseCommand, CommandError
+
+
+class Command(BaseCommand):
+    help = (
+        "Convert a D4RL-style or Minari-style HDF5 file into this project's "
+        "dataset layout and register it so studies can use it."
+    )
+
+    def add_arguments(self, parser):
+        parser.add_argument("src", type=Path)
+        parser.add_argument(
+            "--env", required=True, choices=["walker", "hopper", "humanoid"]
+        )
+        parser.add_argument("--name", required=True, help="dataset name (a slug)")
+
+    def handle(self, *args, src, env, name, **options):
+        from django.utils.text import slugify
+
+        from annotation.models import BehaviourDataset
+        from learning.datasets import DatasetError, dataset_hash, import_dataset
+
+        if slugify(name) != name:
+            raise CommandError(
+                f"--name must be a slug (letters, digits, -, _), got {name!r}"
+            )
+        if BehaviourDataset.objects.filter(name=name).exists():
+            raise CommandError(f"a dataset named {name!r} exists already")
+        dst = Path(settings.DATASETS_ROOT) / f"{name}.h5"
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            data = import_dataset(src, dst, env=env)
+        except DatasetError as exc:
+            raise CommandError(str(exc)) from exc
+        episodes = len(set(data.episode_ids.tolist()))
+        BehaviourDataset.objects.create(
+            name=name,
+            env=env,
+            path=dst.name,
+            status=BehaviourDataset.Status.READY,
+            steps_target=data.n_steps,
+            episodes_total=episodes,
+            episodes_merged=episodes,
+            steps_merged=data.n_steps,
+            metadata={**data.metadata, "content_hash": dataset_hash(dst)},
+        )
+        self.stdout.write(
+            self.style.SUCCESS(
+                f"imported {data.n_steps} steps in {episodes} episodes as {name}"
+            )
+        )

@@ -1,0 +1,464 @@
+"""Services: the functions that change state. Views and tasks call these."""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import logging
+from collections.abc import Iterable
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from django.conf import settings
+from django.contrib.auth.models import Group, User
+from django.db import IntegrityError, transaction
+from django.utils import timezone
+
+from .models import BehaviourDataset, Pair, Role, Study, Video
+
+logger = logging.getLogger(__name__)
+
+# Merge the generated shards into the dataset file whenever this many more
+# episodes are ready, so studies can use a growing dataset early.
+MERGE_EVERY_EPISODES = 10
+# Segments for pairs start on this grid inside an episode.
+SEGMENT_STRIDE = 50
+
+
+class ServiceError(ValueError):
+    """A request the service refuses; the message says what was wrong."""
+
+
+# --- roles -----------------------------------------------------------------
+
+
+def roles_ensure() -> None:
+    for role in Role:
+        Group.objects.get_or_create(name=role.value)
+
+
+def user_create_with_role(*, username: str, password: str, role: Role) -> User:
+    roles_ensure()
+    user, created = User.objects.get_or_create(username=username)
+    if created:
+        user.set_password(password)
+    if role == Role.ADMIN:
+        user.is_staff = True
+        user.is_superuser = True
+    user.save()
+    user.groups.add(Group.objects.get(name=role.value))
+    return user
+
+
+# --- datasets --------------------------------------------------------------
+
+
+def dataset_create_generated(
+    *, name: str, env: str, steps: int, seed: int = 0, episode_steps: int = 500
+) -> BehaviourDataset:
+    """A dataset row whose file the generator will write, shard by shard."""
+    from learning.generate import plan_episodes
+
+    if steps < episode_steps:
+        raise ServiceError(
+            f"steps must be at least one episode ({episode_steps}), got {steps}"
+        )
+    plan = plan_episodes(env, total_steps=steps, episode_steps=episode_steps, seed=seed)
+    return BehaviourDataset.objects.create(
+        name=name,
+        env=env,
+        path=f"{name}.h5",
+        steps_target=sum(spec.steps for spec in plan),
+        episodes_total=len(plan),
+        seed=seed,
+        metadata={"episode_steps": episode_steps, "generator": "mpc"},
+    )
+
+
+def _plan(dataset: BehaviourDataset):
+    from learning.generate import plan_episodes
+
+    return plan_episodes(
+        dataset.env,
+        total_steps=dataset.steps_target,
+        episode_steps=dataset.metadata.get("episode_steps", 500),
+        seed=dataset.seed,
+    )
+
+
+def _shard_path(dataset: BehaviourDataset, index: int) -> Path:
+    return dataset.shard_dir / f"episode_{index:05d}.h5"
+
+
+def dataset_shards_done(*, dataset: BehaviourDataset) -> list[int]:
+    """Indices of the episodes whose shard file is complete on disk."""
+    if not dataset.shard_dir.is_dir():
+        return []
+    done = []
+    for path in dataset.shard_dir.glob("episode_*.h5"):
+        try:
+            done.append(int(path.stem.split("_")[1]))
+        except (IndexError, ValueError):
+            continue
+    return sorted(done)
+
+
+def dataset_enqueue_missing_shards(*, dataset: BehaviourDataset) -> int:
+    """Queue one generation task per missing episode. Safe to call again."""
+    from . import tasks
+
+    done = set(dataset_shards_done(dataset=dataset))
+    missing = [i for i in range(dataset.episodes_total) if i not in done]
+    for index in missing:
+        transaction.on_commit(
+            lambda index=index: tasks.generate_dataset_shard.delay(dataset.pk, index)
+        )
+    if not missing:
+        transaction.on_commit(lambda: tasks.merge_dataset.delay(dataset.pk))
+    return len(missing)
+
+
+def dataset_generate_shard(*, dataset: BehaviourDataset, index: int) -> Path:
+    from learning.generate import generate_shard
+
+    plan = _plan(dataset)
+    if not 0 <= index < len(plan):
+        raise ServiceError(
+            f"episode {index} is outside dataset {dataset.name}'s plan "
+            f"of {len(plan)} episodes"
+        )
+    dataset.shard_dir.mkdir(parents=True, exist_ok=True)
+    return Path(generate_shard(dataset.env, plan[index], dataset.shard_dir))
+
+
+def dataset_generate_shards_locally(
+    *, dataset: BehaviourDataset, indices: Iterable[int], workers: int = 2
+) -> None:
+    """Generate some shards in this process tree (used by the demo start-up)."""
+    from learning.generate import generate_shards
+
+    plan = _plan(dataset)
+    dataset.shard_dir.mkdir(parents=True, exist_ok=True)
+    generate_shards(
+        dataset.env, [plan[i] for i in indices], dataset.shard_dir, workers=workers
+    )
+
+
+@contextmanager
+def _file_lock(path: Path):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def dataset_merge(*, dataset: BehaviourDataset, force: bool = False) -> bool:
+    """Merge the contiguous prefix of finished shards into the dataset file.
+
+    Returns whether the file grew. Only a prefix is merged so step indices
+    already in use by pairs never move. Two workers merging at once serialise
+    on a lock file beside the shards.
+    """
+    from learning.datasets import concatenate, dataset_hash, load_dataset, save_dataset
+
+    with _file_lock(dataset.shard_dir.with_name(dataset.shard_dir.name + ".lock")):
+        dataset.refresh_from_db()
+        done = set(dataset_shards_done(dataset=dataset))
+        prefix = 0
+        while prefix in done:
+            prefix += 1
+        complete = prefix == dataset.episodes_total
+        grew_enough = prefix - dataset.episodes_merged >= MERGE_EVERY_EPISODES
+        if prefix <= dataset.episodes_merged or not (complete or grew_enough or force):
+            return False
+        parts = [
+            load_dataset(_shard_path(dataset, i), env=dataset.env)
+            for i in range(prefix)
+        ]
+        merged = concatenate(parts)
+        merged.metadata.update(
+            {
+                "env": dataset.env,
+                "name": dataset.name,
+                "seed": dataset.seed,
+                "episodes": prefix,
+                "episodes_planned": dataset.episodes_total,
+            }
+        )
+        save_dataset(dataset.file_path, merged)
+        dataset.episodes_merged = prefix
+        dataset.steps_merged = int(merged.n_steps)
+        dataset.metadata = {
+            **dataset.metadata,
+            "content_hash": dataset_hash(dataset.file_path),
+        }
+        if complete:
+            dataset.status = BehaviourDataset.Status.READY
+        dataset.save(
+            update_fields=[
+                "episodes_merged",
+                "steps_merged",
+                "metadata",
+                "status",
+                "updated_at",
+            ]
+        )
+    logger.info(
+        "merged %s: %d episodes, %d steps", dataset.name, prefix, merged.n_steps
+    )
+    return True
+
+
+def dataset_after_growth(*, dataset: BehaviourDataset) -> None:
+    """Let the studies on a grown dataset take pairs from the new part."""
+    for study in dataset.studies.all():
+        share = dataset.episodes_merged / max(dataset.episodes_total, 1)
+        study_extend_pairs(study=study, upto=int(round(study.n_pairs * share)))
+
+
+# --- studies and pairs -----------------------------------------------------
+
+
+def default_attributes(env: str) -> list[dict]:
+    from learning.attributes import ATTRIBUTES
+
+    return [
+        {"name": a.name, "label": a.label, "definition": a.definition}
+        for a in ATTRIBUTES[env]
+    ]
+
+
+def study_create(
+    *,
+    name: str,
+    dataset: BehaviourDataset,
+    n_pairs: int,
+    attributes: list[dict] | None = None,
+    initial_pairs: int | None = None,
+    segment_length: int = 100,
+    labels_per_worker: int = 120,
+    overlap: float = 0.1,
+    gold_rate: float = 0.05,
+    assignment_expiry_minutes: int = 30,
+    seed: int = 0,
+    created_by: User | None = None,
+) -> Study:
+    """Create a study, sample its first pairs and queue their videos."""
+    if dataset.steps_merged == 0:
+        raise ServiceError(f"dataset {dataset.name} has no steps merged yet")
+    study = Study.objects.create(
+        name=name,
+        env=dataset.env,
+        dataset=dataset,
+        attributes=attributes or default_attributes(dataset.env),
+        segment_length=segment_length,
+        n_pairs=n_pairs,
+        labels_per_worker=labels_per_worker,
+        overlap=overlap,
+        gold_rate=gold_rate,
+        assignment_expiry_minutes=assignment_expiry_minutes,
+        seed=seed,
+        created_by=created_by,
+    )
+    study_extend_pairs(study=study, upto=initial_pairs or n_pairs)
+    return study
+
+
+@dataclass(frozen=True)
+class _Segments:
+    qpos: np.ndarray
+    qvel: np.ndarray
+    starts: np.ndarray
+    dt: float
+
+
+def _load_segments(dataset: BehaviourDataset, length: int) -> _Segments:
+    from learning.datasets import load_dataset, segment_starts
+
+    data = load_dataset(dataset.file_path, env=dataset.env)
+    return _Segments(
+        qpos=data.qpos,
+        qvel=data.qvel,
+        starts=segment_starts(data, length, stride=SEGMENT_STRIDE),
+        dt=_control_dt(data.metadata, dataset.env),
+    )
+
+
+def _control_dt(metadata: dict, env: str) -> float:
+    if "control_timestep" in metadata:
+        return float(metadata["control_timestep"])
+    from learning.envs import make_env
+
+    return float(make_env(env).control_timestep)
+
+
+def study_extend_pairs(*, study: Study, upto: int) -> int:
+    """Sample pairs until the study has ``upto`` (at most n_pairs). Returns added."""
+    from learning.attributes import pair_labels, segment_attributes
+
+    upto = min(upto, study.n_pairs)
+    have = study.pairs.count()
+    if have >= upto:
+        return 0
+    dataset = study.dataset
+    segs = _load_segments(dataset, study.segment_length)
+    if len(segs.starts) < 2:
+        raise ServiceError(
+            f"dataset {dataset.name} has fewer than two {study.segment_length}-step "
+            "segments"
+        )
+    rng = np.random.default_rng([study.seed, have])
+    taken = set(study.pairs.values_list("first_start", "second_start"))
+    values: dict[int, dict] = {}
+    L = study.segment_length
+
+    def attrs(start: int) -> dict:
+        if start not in values:
+            values[start] = segment_attributes(
+                study.env,
+                segs.qpos[start : start + L],
+                segs.qvel[start : start + L],
+                segs.dt,
+            )
+        return values[start]
+
+    created = []
+    attempts = 0
+    while have + len(created) < upto and attempts < 50 * upto:
+        attempts += 1
+        a, b = (int(s) for s in rng.choice(segs.starts, size=2, replace=False))
+        if (a, b) in taken or (b, a) in taken:
+            continue
+        taken.add((a, b))
+        labels = pair_labels(
+            study.env,
+            segs.qpos[a : a + L],
+            segs.qvel[a : a + L],
+            segs.qpos[b : b + L],
+            segs.qvel[b : b + L],
+            segs.dt,
+        )
+        created.append(
+            Pair(
+                study=study,
+                index=have + len(created),
+                first_start=a,
+                second_start=b,
+                synthetic={"first": attrs(a), "second": attrs(b), "labels": labels},
+            )
+        )
+    with transaction.atomic():
+        Pair.objects.bulk_create(created)
+        for pair in Pair.objects.filter(study=study, video__isnull=True).order_by(
+            "index"
+        ):
+            pair_video_ensure(pair=pair, segments=segs)
+    return len(created)
+
+
+def _segment_digest(segs: _Segments, starts: Iterable[int], length: int) -> str:
+    h = hashlib.sha256()
+    for s in starts:
+        h.update(np.ascontiguousarray(segs.qpos[s : s + length]).tobytes())
+        h.update(np.ascontiguousarray(segs.qvel[s : s + length]).tobytes())
+    return h.hexdigest()
+
+
+def pair_video_ensure(*, pair: Pair, segments: _Segments | None = None) -> Video:
+    """Find or create the pair's video row (cached by content) and queue it."""
+    from rendering.cache import video_key
+
+    study = pair.study
+    segs = segments or _load_segments(study.dataset, study.segment_length)
+    starts = (pair.first_start, pair.second_start)
+    L = study.segment_length
+    key = video_key(
+        dataset_hash=_segment_digest(segs, starts, L),
+        segments=tuple((s, L) for s in starts),
+        env=study.env,
+        camera="side",
+        width=study.video_width,
+        height=study.video_height,
+        kind="pair",
+    )
+    video = video_get_or_queue(
+        key=key,
+        kind=Video.Kind.PAIR,
+        dataset=study.dataset,
+        segments=[[s, L] for s in starts],
+        width=study.video_width,
+        height=study.video_height,
+    )
+    pair.video = video
+    pair.save(update_fields=["video"])
+    return video
+
+
+def video_get_or_queue(
+    *,
+    key: str,
+    kind: str,
+    dataset: BehaviourDataset,
+    segments: list[list[int]],
+    width: int,
+    height: int,
+) -> Video:
+    from . import tasks
+
+    try:
+        with transaction.atomic():
+            video, created = Video.objects.get_or_create(
+                key=key,
+                defaults={
+                    "kind": kind,
+                    "dataset": dataset,
+                    "segments": segments,
+                    "width": width,
+                    "height": height,
+                },
+            )
+    except IntegrityError:  # a concurrent request created it first
+        video, created = Video.objects.get(key=key), False
+    if created or video.status == Video.Status.FAILED:
+        transaction.on_commit(lambda: tasks.render_video.delay(video.pk))
+    return video
+
+
+def video_render(*, video: Video) -> Video:
+    """Render a queued video into MEDIA_ROOT (or find it in the cache)."""
+    from rendering.cache import render_pair_cached
+
+    from learning.datasets import load_dataset
+
+    if video.status == Video.Status.READY and video.file:
+        return video
+    Video.objects.filter(pk=video.pk).update(status=Video.Status.RENDERING)
+    try:
+        data = load_dataset(video.dataset.file_path, env=video.dataset.env)
+        (a, la), (b, lb) = video.segments
+        path = render_pair_cached(
+            Path(settings.MEDIA_ROOT) / "videos",
+            key=video.key,
+            env_name=video.dataset.env,
+            left=(data.qpos[a : a + la], data.qvel[a : a + la]),
+            right=(data.qpos[b : b + lb], data.qvel[b : b + lb]),
+            width=video.width,
+            height=video.height,
+        )
+    except Exception as exc:
+        Video.objects.filter(pk=video.pk).update(
+            status=Video.Status.FAILED, error=f"{type(exc).__name__}: {exc}"
+        )
+        raise
+    video.file = str(Path(path).relative_to(settings.MEDIA_ROOT))
+    video.status = Video.Status.READY
+    video.error = ""
+    video.duration_s = max(la, lb) / 30.0
+    video.rendered_at = timezone.now()
+    video.save(update_fields=["file", "status", "error", "duration_s", "rendered_at"])
+    return video

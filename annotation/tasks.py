@@ -1,0 +1,38 @@
+"""Celery tasks: thin wrappers that load rows and call a service.
+
+Each task is safe to run twice (acks_late re-delivers a task whose worker
+died): shards already on disk are skipped, a rendered video is found in the
+cache.
+"""
+
+from __future__ import annotations
+
+from celery import shared_task
+
+from . import services
+from .models import BehaviourDataset, Video
+
+
+@shared_task(bind=True, max_retries=3, default_retry_delay=5)
+def generate_dataset_shard(self, dataset_id: int, index: int) -> str:
+    dataset = BehaviourDataset.objects.get(pk=dataset_id)
+    path = services.dataset_generate_shard(dataset=dataset, index=index)
+    if services.dataset_merge(dataset=dataset):
+        services.dataset_after_growth(dataset=dataset)
+    return str(path)
+
+
+@shared_task
+def merge_dataset(dataset_id: int) -> bool:
+    dataset = BehaviourDataset.objects.get(pk=dataset_id)
+    grew = services.dataset_merge(dataset=dataset, force=True)
+    if grew:
+        services.dataset_after_growth(dataset=dataset)
+    return grew
+
+
+@shared_task(bind=True, max_retries=2, default_retry_delay=2)
+def render_video(self, video_id: int) -> str:
+    video = Video.objects.select_related("dataset").get(pk=video_id)
+    video = services.video_render(video=video)
+    return video.file

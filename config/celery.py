@@ -1,0 +1,13 @@
+"""The Celery app. Settings come from Django's, prefixed ``CELERY_``."""
+
+import os
+
+from celery import Celery
+
+os.environ.setdefault("DJANGO_SETTINGS_MODULE", "config.settings.base")
+# Rendering happens in worker processes without a display.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+app = Celery("aligndiff")
+app.config_from_object("django.conf:settings", namespace="CELERY")
+app.autodiscover_tasks()

@@ -1,0 +1,19 @@
+"""Settings for the test suite: a private var directory, fast hashing."""
+
+import os
+import tempfile
+from pathlib import Path
+
+os.environ.setdefault("ALIGNDIFF_VAR_DIR", tempfile.mkdtemp(prefix="aligndiff-test-"))
+
+from .base import *  # noqa: E402,F403
+from .base import DATABASES, VAR_DIR  # noqa: E402
+
+PASSWORD_HASHERS = ["django.contrib.auth.hashers.MD5PasswordHasher"]
+MEDIA_ROOT = Path(VAR_DIR) / "media"
+DATASETS_ROOT = Path(VAR_DIR) / "datasets"
+
+if DATABASES["default"]["ENGINE"].endswith("sqlite3"):
+    # A file, not memory, so a real Celery worker process started by a test
+    # sees the rows the test wrote (ALIGNDIFF_SQLITE_PATH points it here).
+    DATABASES["default"]["TEST"] = {"NAME": str(Path(VAR_DIR) / "test-db.sqlite3")}

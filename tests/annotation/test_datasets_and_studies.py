@@ -1,0 +1,110 @@
+import shutil
+
+import pytest
+from django.conf import settings
+from django.core.management import call_command
+from django.core.management.base import CommandError
+
+from annotation import services
+from annotation.models import BehaviourDataset, Pair, Video
+
+
+def test_merge_only_takes_the_contiguous_prefix(tiny_dataset, tmp_path):
+    from learning.datasets import load_dataset
+
+    data = load_dataset(tiny_dataset.file_path, env="walker")
+    assert tiny_dataset.episodes_merged == tiny_dataset.episodes_total == 2
+    assert data.n_steps == tiny_dataset.steps_merged == 600
+    assert sorted(set(data.episode_ids.tolist())) == [0, 1]
+
+    # With shard 0 missing nothing can be merged: step indices must not move.
+    row = services.dataset_create_generated(
+        name="gappy", env="walker", steps=600, episode_steps=300
+    )
+    row.shard_dir.mkdir(parents=True)
+    shutil.copy(tiny_dataset.shard_dir / "episode_00001.h5", row.shard_dir)
+    assert services.dataset_merge(dataset=row, force=True) is False
+    row.refresh_from_db()
+    assert row.episodes_merged == 0 and row.status == BehaviourDataset.Status.GENERATING
+
+
+def test_study_create_samples_distinct_pairs_and_queues_videos(
+    tiny_dataset, django_capture_on_commit_callbacks
+):
+    with django_capture_on_commit_callbacks() as callbacks:
+        study = services.study_create(
+            name="s", dataset=tiny_dataset, n_pairs=6, initial_pairs=4
+        )
+    pairs = list(study.pairs.all())
+    assert len(pairs) == 4
+    assert len({(p.first_start, p.second_start) for p in pairs}) == 4
+    for pair in pairs:
+        assert pair.first_start != pair.second_start
+        assert pair.video is not None and pair.video.status == Video.Status.QUEUED
+        assert set(pair.synthetic["labels"]) >= {"speed", "torso_height"}
+        assert set(pair.synthetic["labels"].values()) <= {"left", "equal", "right"}
+        # segments lie inside one episode each
+        for start in (pair.first_start, pair.second_start):
+            assert start % 300 + study.segment_length <= 300
+    # one render task queued per new video, after commit
+    assert len(callbacks) == 4
+
+    added = services.study_extend_pairs(study=study, upto=100)
+    assert added == 2 and study.pairs.count() == 6  # capped at n_pairs
+
+
+def test_same_content_gives_one_video_row(tiny_dataset):
+    study = services.study_create(name="a", dataset=tiny_dataset, n_pairs=3)
+    other = services.study_create(name="b", dataset=tiny_dataset, n_pairs=3)
+    # Same seed, same dataset: the same segments, so the same cached videos.
+    assert [p.video_id for p in study.pairs.all()] == [
+        p.video_id for p in other.pairs.all()
+    ]
+    assert Video.objects.count() == 3
+
+
+def test_video_render_writes_a_playable_file_once(tiny_dataset):
+    import imageio_ffmpeg
+
+    study = services.study_create(name="r", dataset=tiny_dataset, n_pairs=1)
+    video = study.pairs.get().video
+    video = services.video_render(video=video)
+    assert video.status == Video.Status.READY
+    file = settings.MEDIA_ROOT / video.file
+    frames, seconds = imageio_ffmpeg.count_frames_and_secs(str(file))
+    assert frames == study.segment_length
+    assert seconds == pytest.approx(study.segment_length / 30, abs=0.1)
+    mtime = file.stat().st_mtime_ns
+    services.video_render(video=Video.objects.get(pk=video.pk))
+    assert file.stat().st_mtime_ns == mtime
+
+
+def test_render_task_runs_directly(tiny_dataset):
+    from annotation.tasks import render_video
+
+    study = services.study_create(name="t", dataset=tiny_dataset, n_pairs=1)
+    pair = Pair.objects.get(study=study)
+    assert render_video.apply(args=[pair.video_id]).get()
+    pair.video.refresh_from_db()
+    assert pair.video.status == Video.Status.READY
+
+
+def test_study_create_refuses_an_empty_dataset(db):
+    row = services.dataset_create_generated(
+        name="empty", env="walker", steps=500, episode_steps=500
+    )
+    with pytest.raises(services.ServiceError, match="no steps merged"):
+        services.study_create(name="x", dataset=row, n_pairs=3)
+
+
+def test_dataset_coverage_command_fails_on_a_narrow_dataset(tiny_dataset, capsys):
+    with pytest.raises(CommandError, match="coverage target missed"):
+        call_command("dataset_coverage", str(tiny_dataset.file_path))
+    assert "speed" in capsys.readouterr().out.lower()
+
+
+def test_dataset_coverage_command_names_a_bad_file(tmp_path):
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(b"not an hdf5 file")
+    with pytest.raises(CommandError, match="bad.h5"):
+        call_command("dataset_coverage", str(bad))
