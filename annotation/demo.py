@@ -72,12 +72,16 @@ def demo_build(*, size: DemoSize = DemoSize(), render_first: bool = True) -> Stu
                 initial_pairs=size.first_pairs,
             )
     if render_first:
-        waiting = list(
-            Video.objects.filter(pairs__study=study)
-            .exclude(status=Video.Status.READY)
-            .distinct()
-            .order_by("pk")[: size.first_pairs]
-        )
+        first_pairs = study.pairs.filter(is_gold=False).order_by("index")[
+            : size.first_pairs
+        ]
+        gold = study.pairs.filter(is_gold=True).order_by("index")
+        waiting = [
+            video
+            for pair in [*first_pairs, *gold]
+            for video in (pair.video, pair.video_swapped)
+            if video is not None and video.status != Video.Status.READY
+        ]
         for video in tqdm(waiting, desc="first pair videos", unit="video"):
             services.video_render(video=video)
     return study

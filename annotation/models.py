@@ -74,6 +74,27 @@ class Study(models.Model):
     overlap = models.FloatField(default=0.1)
     gold_rate = models.FloatField(default=0.05)
     assignment_expiry_minutes = models.PositiveIntegerField(default=30)
+    instructions = models.TextField(
+        blank=True,
+        default=(
+            "You will watch short videos of a simulated robot, two at a time, side "
+            "by side. For each attribute below, say which side shows it more "
+            "strongly, or Equal when you cannot tell them apart. Watch the whole "
+            "clip (it loops) before answering. You can save and stop at any time "
+            "and come back later to continue where you left off."
+        ),
+    )
+    consent_text = models.TextField(
+        blank=True,
+        default=(
+            "This study collects your judgements of robot videos to train "
+            "machine-learning models. We store your answers, the time you take "
+            "per video pair, and the platform identifiers in your link; nothing "
+            "else about you. Taking part is voluntary and you may stop at any "
+            "time. There are no known risks."
+        ),
+    )
+    completion_redirect_url = models.URLField(blank=True)
     video_width = models.PositiveIntegerField(default=320)
     video_height = models.PositiveIntegerField(default=240)
     seed = models.IntegerField(default=0)
@@ -132,8 +153,11 @@ class Video(models.Model):
     dataset = models.ForeignKey(
         BehaviourDataset, on_delete=models.CASCADE, related_name="videos"
     )
-    # Dataset step indices of the segments, left first.
+    # Dataset step indices and lengths of the segments, left first, and the
+    # hash of their states: with the size and renderer version, what decides
+    # the pixels (the key is derived from these).
     segments = models.JSONField(default=list)
+    source_hash = models.CharField(max_length=64)
     width = models.PositiveIntegerField()
     height = models.PositiveIntegerField()
     status = models.CharField(
@@ -162,10 +186,21 @@ class Pair(models.Model):
     # Dataset step indices where the two segments start.
     first_start = models.PositiveIntegerField()
     second_start = models.PositiveIntegerField()
-    # The pair video with the first segment on the left.
+    # The pair video with the first segment on the left, and the one with the
+    # second segment on the left: each assignment shows one of them at random.
     video = models.ForeignKey(
         Video, null=True, blank=True, on_delete=models.SET_NULL, related_name="pairs"
     )
+    video_swapped = models.ForeignKey(
+        Video,
+        null=True,
+        blank=True,
+        on_delete=models.SET_NULL,
+        related_name="pairs_swapped",
+    )
+    # How many workers label this pair: 3 on overlap pairs (for agreement).
+    # Gold pairs are shown to every worker who draws one and have no quota.
+    quota = models.PositiveSmallIntegerField(default=1)
     # Script values per segment and the synthetic label ("left" = first):
     # {"first": {...}, "second": {...}, "labels": {...}}
     synthetic = models.JSONField(default=dict, blank=True)
@@ -190,3 +225,151 @@ class Pair(models.Model):
 
     def __str__(self) -> str:
         return f"{self.study} pair {self.index}"
+
+
+class Participation(models.Model):
+    """A worker (annotator) in one study: how they entered, where they are."""
+
+    user = models.ForeignKey(
+        settings.AUTH_USER_MODEL,
+        on_delete=models.CASCADE,
+        related_name="participations",
+    )
+    study = models.ForeignKey(
+        Study, on_delete=models.CASCADE, related_name="participations"
+    )
+    # Crowdsourcing-platform parameters from the entry URL.
+    prolific_pid = models.CharField(max_length=64, blank=True)
+    platform_study_id = models.CharField(max_length=64, blank=True)
+    platform_session_id = models.CharField(max_length=64, blank=True)
+    entered_via = models.CharField(max_length=16, default="code")
+    consented_at = models.DateTimeField(null=True, blank=True)
+    instructions_seen_at = models.DateTimeField(null=True, blank=True)
+    completed_at = models.DateTimeField(null=True, blank=True)
+    completion_code = models.CharField(max_length=16, blank=True)
+    # Excluded workers' labels stay stored but are left out of training data.
+    excluded = models.BooleanField(default=False)
+    excluded_reason = models.CharField(max_length=200, blank=True)
+    # A personal link to resume from another browser.
+    resume_token = models.CharField(max_length=43, unique=True, null=True, blank=True)
+    created_at = models.DateTimeField(auto_now_add=True)
+
+    class Meta:
+        constraints = [
+            models.UniqueConstraint(
+                fields=["user", "study"], name="participation_one_per_user_and_study"
+            )
+        ]
+
+    def __str__(self) -> str:
+        return f"{self.user} in {self.study}"
+
+    def save(self, *args, **kwargs):
+        if not self.resume_token:
+            self.resume_token = secrets.token_urlsafe(24)
+        super().save(*args, **kwargs)
+
+
+class Invitation(models.Model):
+    """A link that lets people join a study without an account."""
+
+    study = models.ForeignKey(
+        Study, on_delete=models.CASCADE, related_name="invitations"
+    )
+    token = models.CharField(max_length=43, unique=True)
+    max_uses = models.PositiveIntegerField(default=1000)
+    uses = models.PositiveIntegerField(default=0)
+    created_at = models.DateTimeField(auto_now_add=True)
+
+    def __str__(self) -> str:
+        return f"invitation to {self.study}"
+
+    def save(self, *args, **kwargs):
+        if not self.token:
+            self.token = secrets.token_urlsafe(24)
+        super().save(*args, **kwargs)
+
+
+class Assignment(models.Model):
+    """One pair given to one worker; its label set once submitted."""
+
+    class Status(models.TextChoices):
+        ACTIVE = "active", "Active"
+        SUBMITTED = "submitted", "Submitted"
+        EXPIRED = "expired", "Expired"
+
+    participation = models.ForeignKey(
+        Participation, on_delete=models.CASCADE, related_name="assignments"
+    )
+    pair = models.ForeignKey(Pair, on_delete=models.CASCADE, related_name="assignments")
+    status = models.CharField(
+        max_length=16, choices=Status.choices, default=Status.ACTIVE
+    )
+    # True when the pair's second segment is shown on the left.
+    swapped = models.BooleanField()
+    is_gold = models.BooleanField(default=False)
+    created_at = models.DateTimeField(auto_now_add=True)
+    expires_at = models.DateTimeField()
+    submitted_at = models.DateTimeField(null=True, blank=True)
+    # Milliseconds the page was visible with this pair, as the page measured,
+    # and the server's own count from first serving to submit.
+    time_on_task_ms = models.PositiveIntegerField(null=True, blank=True)
+    server_time_ms = models.PositiveIntegerField(null=True, blank=True)
+    flagged_fast = models.BooleanField(default=False)
+    # The submit's idempotency key: a resent submit carries the same one.
+    submit_token = models.CharField(max_length=64, blank=True)
+
+    class Meta:
+        ordering = ["created_at"]
+        constraints = [
+            models.UniqueConstraint(
+                fields=["participation", "pair"], name="assignment_pair_once_per_worker"
+            ),
+            models.UniqueConstraint(
+                fields=["participation"],
+                condition=models.Q(status="active"),
+                name="assignment_one_active_per_worker",
+            ),
+        ]
+        indexes = [models.Index(fields=["pair", "status"])]
+
+    def __str__(self) -> str:
+        return f"{self.participation} · pair {self.pair.index} ({self.status})"
+
+
+class Label(models.Model):
+    """One attribute's judgement in one assignment."""
+
+    class Choice(models.TextChoices):
+        LEFT = "left", "Left side"
+        EQUAL = "equal", "Equal"
+        RIGHT = "right", "Right side"
+
+    assignment = models.ForeignKey(
+        Assignment, on_delete=models.CASCADE, related_name="labels"
+    )
+    attribute = models.CharField(max_length=32)
+    # What the worker clicked, as the sides were shown to them.
+    choice = models.CharField(max_length=8, choices=Choice.choices)
+    # The same judgement relative to the pair's segments: +1 when the first
+    # segment shows the attribute more strongly, -1 the second, 0 equal.
+    preference = models.SmallIntegerField()
+    created_at = models.DateTimeField(auto_now_add=True)
+
+    class Meta:
+        constraints = [
+            models.UniqueConstraint(
+                fields=["assignment", "attribute"], name="label_one_per_attribute"
+            ),
+            models.CheckConstraint(
+                condition=models.Q(choice__in=["left", "equal", "right"]),
+                name="label_choice_valid",
+            ),
+            models.CheckConstraint(
+                condition=models.Q(preference__in=[-1, 0, 1]),
+                name="label_preference_valid",
+            ),
+        ]
+
+    def __str__(self) -> str:
+        return f"{self.attribute}={self.choice}"

@@ -6,7 +6,7 @@ from django.contrib.auth.models import User
 from django.db.models import Count, Q
 
 from . import services
-from .models import BehaviourDataset, Role, Study, Video
+from .models import Assignment, BehaviourDataset, Participation, Role, Study, Video
 
 
 def user_is_admin(user: User) -> bool:
@@ -15,10 +15,15 @@ def user_is_admin(user: User) -> bool:
     )
 
 
+_PAIR_READY = Q(pairs__video__status=Video.Status.READY) & Q(
+    pairs__video_swapped__status=Video.Status.READY
+)
+
+
 def studies_for_admin(*, user: User):
     return Study.objects.select_related("dataset").annotate(
-        pairs_total=Count("pairs"),
-        videos_ready=Count("pairs", filter=Q(pairs__video__status=Video.Status.READY)),
+        pairs_total=Count("pairs", distinct=True),
+        videos_ready=Count("pairs", filter=_PAIR_READY, distinct=True),
     )
 
 
@@ -40,17 +45,22 @@ def dataset_progress(*, dataset: BehaviourDataset) -> dict:
 
 
 def study_progress(*, study: Study) -> dict:
-    counts = dict(
-        study.pairs.values_list("video__status").annotate(n=Count("id")).order_by()
-    )
-    ready = counts.get(Video.Status.READY, 0)
-    total = sum(counts.values())
+    pairs = study.pairs.all()
+    total = pairs.count()
+    ready = pairs.filter(
+        video__status=Video.Status.READY, video_swapped__status=Video.Status.READY
+    ).count()
+    failed = pairs.filter(
+        Q(video__status=Video.Status.FAILED)
+        | Q(video_swapped__status=Video.Status.FAILED)
+    ).count()
     return {
         "study": study.pk,
         "dataset": dataset_progress(dataset=study.dataset),
+        # Pairs whose two videos (both side orders) are rendered.
         "videos": {
             "ready": ready,
-            "failed": counts.get(Video.Status.FAILED, 0),
+            "failed": failed,
             "total": total,
             "target": study.n_pairs,
             "fraction": ready / total if total else 0.0,
@@ -64,3 +74,8 @@ def study_pairs_with_videos(*, study: Study, limit: int = 12):
         .filter(video__status=Video.Status.READY)
         .order_by("index")[:limit]
     )
+
+
+def participation_done_count(*, participation: Participation) -> int:
+    """Label sets the worker has stored (the server's count, not the page's)."""
+    return participation.assignments.filter(status=Assignment.Status.SUBMITTED).count()

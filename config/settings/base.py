@@ -160,3 +160,5 @@ CELERY_TASK_ROUTES = {
     "annotation.tasks.render_video": {"queue": "render"},
     "annotation.tasks.train_*": {"queue": "train"},
 }
+
+CSRF_FAILURE_VIEW = "annotation.views.annotate.csrf_failure"

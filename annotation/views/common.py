@@ -9,10 +9,10 @@ from django.shortcuts import get_object_or_404, render
 from django.views.decorators.cache import never_cache
 from django.views.decorators.http import require_GET
 
-from . import selectors
-from .health import health
-from .media import media_response
-from .models import Study
+from .. import selectors
+from ..health import health
+from ..media import media_response
+from ..models import Study
 
 
 def _require_admin(request) -> None:

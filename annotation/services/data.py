@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 from django.conf import settings
 from django.contrib.auth.models import Group, User
-from django.db import IntegrityError, transaction
+from django.db import IntegrityError, models, transaction
 from django.utils import timezone
 
-from .models import BehaviourDataset, Pair, Role, Study, Video
+from ..models import BehaviourDataset, Pair, Role, Study, Video
 
 logger = logging.getLogger(__name__)
 
@@ -107,7 +107,7 @@ def dataset_shards_done(*, dataset: BehaviourDataset) -> list[int]:
 
 def dataset_enqueue_missing_shards(*, dataset: BehaviourDataset) -> int:
     """Queue one generation task per missing episode. Safe to call again."""
-    from . import tasks
+    from .. import tasks
 
     done = set(dataset_shards_done(dataset=dataset))
     missing = [i for i in range(dataset.episodes_total) if i not in done]
@@ -290,19 +290,41 @@ def _load_segments(dataset: BehaviourDataset, length: int) -> _Segments:
 
 
 def _control_dt(metadata: dict, env: str) -> float:
-    if "control_timestep" in metadata:
-        return float(metadata["control_timestep"])
-    from learning.envs import make_env
+    from learning.quantities import env_spec
 
-    return float(make_env(env).control_timestep)
+    return float(metadata.get("control_timestep", env_spec(env).control_dt))
+
+
+# A pair is gold when speed and torso height differ by this many thresholds:
+# a careful worker cannot get it wrong.
+GOLD_MARGIN = 4.0
+GOLD_ATTRIBUTES = ("speed", "torso_height", "jump_height", "head_height")
+
+
+def _is_gold_candidate(env: str, first: dict, second: dict) -> bool:
+    from learning.attributes import get_attribute
+
+    names = [n for n in GOLD_ATTRIBUTES if n in first and n in second]
+    if len(names) < 2:
+        return False
+    return all(
+        abs(first[n] - second[n]) >= GOLD_MARGIN * get_attribute(env, n).threshold
+        for n in names
+    )
 
 
 def study_extend_pairs(*, study: Study, upto: int) -> int:
-    """Sample pairs until the study has ``upto`` (at most n_pairs). Returns added."""
+    """Sample pairs until the study has ``upto`` (at most n_pairs). Returns added.
+
+    A share ``overlap`` of the pairs gets a quota of 3 workers (for
+    inter-annotator agreement). Besides these, pairs whose synthetic ground
+    truth is clear become gold pairs, up to ``gold_rate`` of the study's size
+    (at least 3 when gold is on), which the assignment mixes in at that rate.
+    """
     from learning.attributes import pair_labels, segment_attributes
 
     upto = min(upto, study.n_pairs)
-    have = study.pairs.count()
+    have = study.pairs.filter(is_gold=False).count()
     if have >= upto:
         return 0
     dataset = study.dataset
@@ -314,6 +336,11 @@ def study_extend_pairs(*, study: Study, upto: int) -> int:
         )
     rng = np.random.default_rng([study.seed, have])
     taken = set(study.pairs.values_list("first_start", "second_start"))
+    next_index = study.pairs.count()
+    gold_wanted = (
+        max(3, int(round(study.gold_rate * study.n_pairs))) if study.gold_rate else 0
+    )
+    gold_have = study.pairs.filter(is_gold=True).count()
     values: dict[int, dict] = {}
     L = study.segment_length
 
@@ -327,14 +354,17 @@ def study_extend_pairs(*, study: Study, upto: int) -> int:
             )
         return values[start]
 
-    created = []
+    created: list[Pair] = []
+    added = 0
     attempts = 0
-    while have + len(created) < upto and attempts < 50 * upto:
+    while have + added < upto and attempts < 50 * upto:
         attempts += 1
         a, b = (int(s) for s in rng.choice(segs.starts, size=2, replace=False))
         if (a, b) in taken or (b, a) in taken:
             continue
         taken.add((a, b))
+        first, second = attrs(a), attrs(b)
+        gold = gold_have < gold_wanted and _is_gold_candidate(study.env, first, second)
         labels = pair_labels(
             study.env,
             segs.qpos[a : a + L],
@@ -346,19 +376,26 @@ def study_extend_pairs(*, study: Study, upto: int) -> int:
         created.append(
             Pair(
                 study=study,
-                index=have + len(created),
+                index=next_index + len(created),
                 first_start=a,
                 second_start=b,
-                synthetic={"first": attrs(a), "second": attrs(b), "labels": labels},
+                quota=3 if (not gold and rng.random() < study.overlap) else 1,
+                is_gold=gold,
+                synthetic={"first": first, "second": second, "labels": labels},
             )
         )
+        if gold:
+            gold_have += 1
+        else:
+            added += 1
     with transaction.atomic():
         Pair.objects.bulk_create(created)
-        for pair in Pair.objects.filter(study=study, video__isnull=True).order_by(
-            "index"
-        ):
-            pair_video_ensure(pair=pair, segments=segs)
-    return len(created)
+        waiting = Pair.objects.filter(study=study).filter(
+            models.Q(video__isnull=True) | models.Q(video_swapped__isnull=True)
+        )
+        for pair in waiting.order_by("index"):
+            pair_videos_ensure(pair=pair, segments=segs)
+    return added
 
 
 def _segment_digest(segs: _Segments, starts: Iterable[int], length: int) -> str:
@@ -369,34 +406,39 @@ def _segment_digest(segs: _Segments, starts: Iterable[int], length: int) -> str:
     return h.hexdigest()
 
 
-def pair_video_ensure(*, pair: Pair, segments: _Segments | None = None) -> Video:
-    """Find or create the pair's video row (cached by content) and queue it."""
+def pair_videos_ensure(*, pair: Pair, segments: _Segments | None = None) -> None:
+    """Find or create the pair's two videos (both side orders) and queue them."""
     from rendering.cache import video_key
+    from rendering.scenes import TRACKING_CAMERA
 
     study = pair.study
     segs = segments or _load_segments(study.dataset, study.segment_length)
-    starts = (pair.first_start, pair.second_start)
     L = study.segment_length
-    key = video_key(
-        dataset_hash=_segment_digest(segs, starts, L),
-        segments=tuple((s, L) for s in starts),
-        env=study.env,
-        camera="side",
-        width=study.video_width,
-        height=study.video_height,
-        kind="pair",
-    )
-    video = video_get_or_queue(
-        key=key,
-        kind=Video.Kind.PAIR,
-        dataset=study.dataset,
-        segments=[[s, L] for s in starts],
-        width=study.video_width,
-        height=study.video_height,
-    )
-    pair.video = video
-    pair.save(update_fields=["video"])
-    return video
+    for field, starts in (
+        ("video", (pair.first_start, pair.second_start)),
+        ("video_swapped", (pair.second_start, pair.first_start)),
+    ):
+        source_hash = _segment_digest(segs, starts, L)
+        key = video_key(
+            dataset_hash=source_hash,
+            segments=tuple((s, L) for s in starts),
+            env=study.env,
+            camera=TRACKING_CAMERA,
+            width=study.video_width,
+            height=study.video_height,
+            kind="pair",
+        )
+        video = video_get_or_queue(
+            key=key,
+            kind=Video.Kind.PAIR,
+            dataset=study.dataset,
+            source_hash=source_hash,
+            segments=[[s, L] for s in starts],
+            width=study.video_width,
+            height=study.video_height,
+        )
+        setattr(pair, field, video)
+    pair.save(update_fields=["video", "video_swapped"])
 
 
 def video_get_or_queue(
@@ -404,11 +446,12 @@ def video_get_or_queue(
     key: str,
     kind: str,
     dataset: BehaviourDataset,
+    source_hash: str,
     segments: list[list[int]],
     width: int,
     height: int,
 ) -> Video:
-    from . import tasks
+    from .. import tasks
 
     try:
         with transaction.atomic():
@@ -417,6 +460,7 @@ def video_get_or_queue(
                 defaults={
                     "kind": kind,
                     "dataset": dataset,
+                    "source_hash": source_hash,
                     "segments": segments,
                     "width": width,
                     "height": height,
@@ -431,9 +475,8 @@ def video_get_or_queue(
 
 def video_render(*, video: Video) -> Video:
     """Render a queued video into MEDIA_ROOT (or find it in the cache)."""
-    from rendering.cache import render_pair_cached
-
     from learning.datasets import load_dataset
+    from rendering.cache import render_pair_cached
 
     if video.status == Video.Status.READY and video.file:
         return video
@@ -443,13 +486,20 @@ def video_render(*, video: Video) -> Video:
         (a, la), (b, lb) = video.segments
         path = render_pair_cached(
             Path(settings.MEDIA_ROOT) / "videos",
-            key=video.key,
+            dataset_hash=video.source_hash,
             env_name=video.dataset.env,
+            left_start=a,
+            right_start=b,
             left=(data.qpos[a : a + la], data.qvel[a : a + la]),
             right=(data.qpos[b : b + lb], data.qvel[b : b + lb]),
             width=video.width,
             height=video.height,
         )
+        if Path(path).stem != video.key:
+            raise RuntimeError(
+                f"the render cache named video {video.pk} {Path(path).stem}, "
+                f"not its key {video.key}"
+            )
     except Exception as exc:
         Video.objects.filter(pk=video.pk).update(
             status=Video.Status.FAILED, error=f"{type(exc).__name__}: {exc}"

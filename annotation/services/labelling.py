@@ -1,0 +1,401 @@
+"""Entry, assignment and labelling: what annotators do.
+
+The assignment is the one contended write path: many workers ask for their
+next pair at once. On PostgreSQL the candidate pair rows are locked with
+``SELECT ... FOR UPDATE SKIP LOCKED``, so two transactions never count and
+fill the same pair's quota at once. SQLite has no row locks; there every
+write transaction starts with ``BEGIN IMMEDIATE`` (settings), which takes the
+database's write lock before the count, so the count-then-insert is
+serialised just the same. Unique constraints back both: a worker never holds
+a pair twice and holds at most one active assignment.
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets
+from dataclasses import dataclass
+from datetime import timedelta
+
+import numpy as np
+from django.contrib.auth.models import Group, User
+from django.db import IntegrityError, connection, transaction
+from django.db.models import Count, F, Q
+from django.utils import timezone
+
+from ..models import (
+    Assignment,
+    Invitation,
+    Label,
+    Pair,
+    Participation,
+    Role,
+    Study,
+    Video,
+)
+from .data import ServiceError
+
+logger = logging.getLogger(__name__)
+
+CHOICES = ("left", "equal", "right")
+PLATFORM_PARAMS = {
+    "PROLIFIC_PID": "prolific_pid",
+    "STUDY_ID": "platform_study_id",
+    "SESSION_ID": "platform_session_id",
+}
+# The clip's length at 30 fps: a label set sent faster than this is flagged.
+FPS = 30
+
+
+class NotYours(ServiceError):
+    """The object belongs to someone else (or does not exist)."""
+
+
+class Conflict(ServiceError):
+    """The request clashes with what is stored (a different resend, expiry)."""
+
+
+# --- entry -----------------------------------------------------------------
+
+
+def _clean_platform_value(value: str) -> str:
+    value = (value or "").strip()
+    if len(value) > 64 or not all(c.isalnum() or c in "-_." for c in value):
+        raise ServiceError(
+            "platform parameters (PROLIFIC_PID, STUDY_ID, SESSION_ID) must be at "
+            "most 64 letters, digits, '-', '_' or '.'"
+        )
+    return value
+
+
+def participation_enter(
+    *,
+    study: Study,
+    user: User | None,
+    params: dict[str, str],
+    via: str,
+) -> Participation:
+    """Join a study (creating an annotator account when none is logged in)."""
+    platform = {
+        field: _clean_platform_value(params.get(name, ""))
+        for name, field in PLATFORM_PARAMS.items()
+    }
+    with transaction.atomic():
+        if user is None or not user.is_authenticated:
+            pid = platform["prolific_pid"]
+            username = f"w-{pid}" if pid else f"w-{secrets.token_hex(6)}"
+            user = User.objects.filter(username=username).first()
+            if user is None:
+                user = User.objects.create_user(username=username)
+                user.set_unusable_password()
+                user.save()
+            group, _ = Group.objects.get_or_create(name=Role.ANNOTATOR.value)
+            user.groups.add(group)
+        participation, created = Participation.objects.get_or_create(
+            user=user, study=study, defaults={**platform, "entered_via": via}
+        )
+        if not created:
+            changed = [
+                f for f, v in platform.items() if v and getattr(participation, f) != v
+            ]
+            for field in changed:
+                setattr(participation, field, platform[field])
+            if changed:
+                participation.save(update_fields=changed)
+    return participation
+
+
+def invitation_use(*, token: str) -> Study:
+    with transaction.atomic():
+        invitation = (
+            Invitation.objects.select_related("study").filter(token=token).first()
+        )
+        if invitation is None:
+            raise NotYours("this invitation link is not valid")
+        updated = Invitation.objects.filter(
+            pk=invitation.pk, uses__lt=F("max_uses")
+        ).update(uses=F("uses") + 1)
+        if not updated:
+            raise Conflict("this invitation link has been used up")
+    return invitation.study
+
+
+def invitation_create(*, study: Study, max_uses: int = 1000) -> Invitation:
+    if max_uses < 1:
+        raise ServiceError("max_uses must be at least 1")
+    return Invitation.objects.create(study=study, max_uses=max_uses)
+
+
+def participation_consent(*, participation: Participation) -> None:
+    if participation.consented_at is None:
+        participation.consented_at = timezone.now()
+        participation.save(update_fields=["consented_at"])
+
+
+def participation_instructions_seen(*, participation: Participation) -> None:
+    if participation.consented_at is None:
+        raise Conflict("consent comes before the instructions")
+    if participation.instructions_seen_at is None:
+        participation.instructions_seen_at = timezone.now()
+        participation.save(update_fields=["instructions_seen_at"])
+
+
+# --- assignment ------------------------------------------------------------
+
+
+def assignments_expire(*, study: Study) -> int:
+    """Return the pairs of lapsed assignments to the pool."""
+    return Assignment.objects.filter(
+        participation__study=study,
+        status=Assignment.Status.ACTIVE,
+        expires_at__lt=timezone.now(),
+    ).update(status=Assignment.Status.EXPIRED)
+
+
+def _submitted_count(participation: Participation) -> int:
+    from ..selectors import participation_done_count
+
+    return participation_done_count(participation=participation)
+
+
+def _ready_pairs(study: Study):
+    return Pair.objects.filter(
+        study=study,
+        video__status=Video.Status.READY,
+        video_swapped__status=Video.Status.READY,
+    )
+
+
+def _lock(queryset):
+    """Row locks where the database has them (see the module docstring)."""
+    if connection.features.has_select_for_update_skip_locked:
+        return queryset.select_for_update(skip_locked=True, of=("self",))
+    return queryset
+
+
+def _wants_gold(participation: Participation, served: int) -> bool:
+    rate = participation.study.gold_rate
+    if rate <= 0:
+        return False
+    # Deterministic per worker and position, so a reload does not reroll.
+    rng = np.random.default_rng([participation.pk, served, 7])
+    return bool(rng.random() < rate)
+
+
+def _pick_pair(participation: Participation, *, gold: bool) -> Pair | None:
+    study = participation.study
+    seen = Assignment.objects.filter(participation=participation).values("pair_id")
+    candidates = _ready_pairs(study).filter(is_gold=gold).exclude(pk__in=seen)
+    if gold:
+        pair_ids = list(
+            _lock(candidates.order_by("index")).values_list("pk", flat=True)[:50]
+        )
+        if not pair_ids:
+            return None
+        rng = np.random.default_rng([participation.pk, len(pair_ids)])
+        return Pair.objects.get(pk=int(rng.choice(pair_ids)))
+    # Lock a window of open pairs, then count their live assignments.
+    window = list(
+        _lock(
+            candidates.annotate(
+                taken=Count(
+                    "assignments",
+                    filter=Q(
+                        assignments__status__in=[
+                            Assignment.Status.ACTIVE,
+                            Assignment.Status.SUBMITTED,
+                        ]
+                    ),
+                )
+            )
+            .filter(taken__lt=F("quota"))
+            # Fill overlap pairs that have started before opening new ones.
+            .order_by("-taken", "index")
+        ).values_list("pk", flat=True)[:20]
+    )
+    if not window:
+        return None
+    # Re-count under the locks just taken (PostgreSQL) or the write lock
+    # (SQLite): the annotated count above may predate a concurrent commit.
+    for pair in Pair.objects.filter(pk__in=window).order_by("index"):
+        live = pair.assignments.filter(
+            status__in=[Assignment.Status.ACTIVE, Assignment.Status.SUBMITTED]
+        ).count()
+        if live < pair.quota:
+            return pair
+    return None
+
+
+@dataclass(frozen=True)
+class Next:
+    assignment: Assignment | None
+    done: int
+    quota: int
+
+    @property
+    def finished(self) -> bool:
+        return self.assignment is None and self.done >= self.quota
+
+
+def assignment_next(*, participation: Participation) -> Next:
+    """The worker's unfinished assignment, or a new one; None when finished
+    or when no pair is open right now."""
+    study = participation.study
+    quota = study.labels_per_worker
+    with transaction.atomic():
+        active = (
+            participation.assignments.select_related("pair")
+            .filter(status=Assignment.Status.ACTIVE)
+            .first()
+        )
+        now = timezone.now()
+        if active is not None and active.expires_at >= now:
+            return Next(active, _submitted_count(participation), quota)
+        if active is not None:
+            active.status = Assignment.Status.EXPIRED
+            active.save(update_fields=["status"])
+        done = _submitted_count(participation)
+        if done >= quota:
+            return Next(None, done, quota)
+        assignments_expire(study=study)
+        served = participation.assignments.count()
+        gold = _wants_gold(participation, served)
+        pair = _pick_pair(participation, gold=gold)
+        if pair is None and gold:
+            pair = _pick_pair(participation, gold=False)
+        if pair is None:
+            return Next(None, done, quota)
+        swap_rng = np.random.default_rng([participation.pk, pair.pk, 11])
+        try:
+            with transaction.atomic():
+                assignment = Assignment.objects.create(
+                    participation=participation,
+                    pair=pair,
+                    swapped=bool(swap_rng.integers(2)),
+                    is_gold=pair.is_gold,
+                    expires_at=now + timedelta(minutes=study.assignment_expiry_minutes),
+                )
+        except IntegrityError:
+            # The same worker asked twice at once; the other request won.
+            assignment = participation.assignments.get(status=Assignment.Status.ACTIVE)
+        return Next(assignment, done, quota)
+
+
+# --- submitting labels -----------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Submitted:
+    assignment: Assignment
+    created: bool
+    done: int
+    quota: int
+
+
+def _preference(choice: str, swapped: bool) -> int:
+    value = {"left": 1, "equal": 0, "right": -1}[choice]
+    return -value if swapped else value
+
+
+def _check_label_set(study: Study, labels, submit_token, time_on_task_ms) -> None:
+    names = [a["name"] for a in study.attributes]
+    if not isinstance(labels, dict):
+        raise ServiceError("labels must be an object mapping attribute to choice")
+    unknown = sorted(set(labels) - set(names))
+    if unknown:
+        raise ServiceError(
+            f"attributes not in this study: {', '.join(map(str, unknown))}"
+        )
+    missing = [n for n in names if n not in labels]
+    if missing:
+        raise ServiceError(f"missing labels for: {', '.join(missing)}")
+    bad = {k: v for k, v in labels.items() if v not in CHOICES}
+    if bad:
+        name = sorted(bad)[0]
+        raise ServiceError(
+            f"label for {name} must be one of left, equal, right; got {bad[name]!r}"
+        )
+    if not isinstance(submit_token, str) or not 8 <= len(submit_token) <= 64:
+        raise ServiceError("submit_token must be a string of 8 to 64 characters")
+    if time_on_task_ms is not None and (
+        not isinstance(time_on_task_ms, int)
+        or isinstance(time_on_task_ms, bool)
+        or not 0 <= time_on_task_ms <= 24 * 3600 * 1000
+    ):
+        raise ServiceError("time_on_task_ms must be an integer from 0 to 86400000")
+
+
+def label_set_submit(
+    *,
+    participation: Participation,
+    assignment_id: int,
+    labels: dict,
+    submit_token: str,
+    time_on_task_ms: int | None,
+) -> Submitted:
+    """Store one label set. A resend with the same token returns the stored one."""
+    study = participation.study
+    assignment = (
+        Assignment.objects.select_related("pair")
+        .filter(pk=assignment_id, participation=participation)
+        .first()
+    )
+    if assignment is None:
+        raise NotYours(f"assignment {assignment_id} is not one of yours")
+    _check_label_set(study, labels, submit_token, time_on_task_ms)
+
+    with transaction.atomic():
+        assignment = Assignment.objects.select_related("pair").get(pk=assignment.pk)
+        if assignment.status == Assignment.Status.SUBMITTED:
+            if assignment.submit_token == submit_token:
+                return Submitted(
+                    assignment,
+                    False,
+                    _submitted_count(participation),
+                    study.labels_per_worker,
+                )
+            raise Conflict(f"assignment {assignment_id} has been submitted already")
+        now = timezone.now()
+        if (
+            assignment.status == Assignment.Status.EXPIRED
+            or assignment.expires_at < now
+        ):
+            raise Conflict(
+                f"assignment {assignment_id} expired; the page will load your next pair"
+            )
+        Label.objects.bulk_create(
+            [
+                Label(
+                    assignment=assignment,
+                    attribute=name,
+                    choice=labels[name],
+                    preference=_preference(labels[name], assignment.swapped),
+                )
+                for name in (a["name"] for a in study.attributes)
+            ]
+        )
+        server_ms = int((now - assignment.created_at).total_seconds() * 1000)
+        clip_ms = int(study.segment_length / FPS * 1000)
+        measured = time_on_task_ms if time_on_task_ms is not None else server_ms
+        assignment.status = Assignment.Status.SUBMITTED
+        assignment.submitted_at = now
+        assignment.submit_token = submit_token
+        assignment.time_on_task_ms = time_on_task_ms
+        assignment.server_time_ms = server_ms
+        assignment.flagged_fast = min(measured, server_ms) < clip_ms
+        assignment.save(
+            update_fields=[
+                "status",
+                "submitted_at",
+                "submit_token",
+                "time_on_task_ms",
+                "server_time_ms",
+                "flagged_fast",
+            ]
+        )
+        done = _submitted_count(participation)
+        if done >= study.labels_per_worker and not participation.completed_at:
+            participation.completed_at = now
+            participation.completion_code = secrets.token_hex(4).upper()
+            participation.save(update_fields=["completed_at", "completion_code"])
+    return Submitted(assignment, True, done, study.labels_per_worker)

@@ -1,0 +1,13 @@
+from .annotate import (  # noqa: F401
+    annotate,
+    api_next,
+    api_submit,
+    consent,
+    done,
+    instructions,
+    join_code,
+    join_invitation,
+    paused,
+    resume,
+)
+from .common import healthz, home, media, study_detail, study_progress  # noqa: F401

@@ -1,0 +1,298 @@
+"""The annotator's pages: entry, consent, instructions, labelling, completion."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+from django.contrib.auth import login
+from django.contrib.auth.decorators import login_required
+from django.http import Http404, JsonResponse
+from django.shortcuts import redirect, render
+from django.urls import reverse
+from django.views.decorators.cache import never_cache
+from django.views.decorators.http import require_http_methods, require_POST
+
+from .. import selectors, services
+from ..models import Participation, Study
+
+logger = logging.getLogger("annotation.requests")
+
+MAX_SUBMIT_BYTES = 16 * 1024
+
+
+def _platform_params(request) -> dict[str, str]:
+    return {k: request.GET.get(k, "") for k in services.PLATFORM_PARAMS}
+
+
+def _enter(request, study: Study, via: str):
+    try:
+        participation = services.participation_enter(
+            study=study, user=request.user, params=_platform_params(request), via=via
+        )
+    except services.ServiceError as exc:
+        return render(request, "annotate/error.html", {"message": str(exc)}, status=400)
+    if not request.user.is_authenticated or request.user != participation.user:
+        login(
+            request,
+            participation.user,
+            backend="django.contrib.auth.backends.ModelBackend",
+        )
+    return redirect("annotate", code=study.code)
+
+
+@never_cache
+def join_invitation(request, token: str):
+    try:
+        study = services.invitation_use(token=token)
+    except services.ServiceError as exc:
+        return render(request, "annotate/error.html", {"message": str(exc)}, status=404)
+    return _enter(request, study, via="invitation")
+
+
+@never_cache
+@require_http_methods(["GET", "POST"])
+def join_code(request):
+    code = (request.POST.get("code") or request.GET.get("code") or "").strip().upper()
+    if not code:
+        return render(request, "annotate/join.html", {})
+    study = Study.objects.filter(code=code).first()
+    if study is None:
+        logger.info("join with unknown study code %r", code[:32])
+        return render(
+            request,
+            "annotate/join.html",
+            {"error": "No study has that code. Check it and try again.", "code": code},
+            status=404,
+        )
+    return _enter(request, study, via="code")
+
+
+def resume(request, token: str):
+    participation = Participation.objects.filter(resume_token=token).first()
+    if participation is None:
+        return render(
+            request,
+            "annotate/error.html",
+            {"message": "This resume link is not valid."},
+            status=404,
+        )
+    login(
+        request, participation.user, backend="django.contrib.auth.backends.ModelBackend"
+    )
+    return redirect("annotate", code=participation.study.code)
+
+
+def _participation(request, code: str) -> Participation:
+    study = Study.objects.filter(code=code).first()
+    if study is None:
+        raise Http404("no study has this code")
+    participation = (
+        Participation.objects.select_related("study", "study__dataset")
+        .filter(study=study, user=request.user)
+        .first()
+    )
+    if participation is None:
+        raise Http404("you have not joined this study; use its link or code")
+    return participation
+
+
+@login_required
+@never_cache
+@require_http_methods(["GET", "POST"])
+def consent(request, code: str):
+    participation = _participation(request, code)
+    if request.method == "POST":
+        if request.POST.get("agree") != "yes":
+            return render(
+                request,
+                "annotate/consent.html",
+                {
+                    "study": participation.study,
+                    "error": "Tick the box to agree, or close this page to leave.",
+                },
+                status=400,
+            )
+        services.participation_consent(participation=participation)
+        return redirect("instructions", code=code)
+    return render(request, "annotate/consent.html", {"study": participation.study})
+
+
+@login_required
+@never_cache
+@require_http_methods(["GET", "POST"])
+def instructions(request, code: str):
+    participation = _participation(request, code)
+    if participation.consented_at is None:
+        return redirect("consent", code=code)
+    if request.method == "POST":
+        services.participation_instructions_seen(participation=participation)
+        return redirect("annotate", code=code)
+    return render(request, "annotate/instructions.html", {"study": participation.study})
+
+
+def _assignment_payload(participation: Participation, nxt: services.Next) -> dict:
+    study = participation.study
+    payload = {"done": nxt.done, "quota": nxt.quota, "finished": nxt.finished}
+    a = nxt.assignment
+    if a is None:
+        payload["assignment"] = None
+        return payload
+    video = a.pair.video_swapped if a.swapped else a.pair.video
+    payload["assignment"] = {
+        "id": a.pk,
+        "video_url": video.url,
+        "clip_seconds": study.segment_length / services.FPS,
+        "expires_at": a.expires_at.isoformat(),
+        "attributes": [
+            {"name": x["name"], "label": x["label"], "definition": x["definition"]}
+            for x in study.attributes
+        ],
+    }
+    return payload
+
+
+@login_required
+@never_cache
+def annotate(request, code: str):
+    participation = _participation(request, code)
+    if participation.consented_at is None:
+        return redirect("consent", code=code)
+    if participation.instructions_seen_at is None:
+        return redirect("instructions", code=code)
+    nxt = services.assignment_next(participation=participation)
+    if nxt.finished:
+        return redirect("done", code=code)
+    context = {
+        "study": participation.study,
+        "participation": participation,
+        "next": nxt,
+        "payload": _assignment_payload(participation, nxt),
+    }
+    if nxt.assignment is None:
+        return render(request, "annotate/waiting.html", context)
+    return render(request, "annotate/annotate.html", context)
+
+
+@login_required
+@never_cache
+def paused(request, code: str):
+    participation = _participation(request, code)
+    resume_url = request.build_absolute_uri(
+        reverse("resume", args=[participation.resume_token])
+    )
+    return render(
+        request,
+        "annotate/paused.html",
+        {
+            "study": participation.study,
+            "participation": participation,
+            "resume_url": resume_url,
+            "done": selectors.participation_done_count(participation=participation),
+        },
+    )
+
+
+@login_required
+@never_cache
+def done(request, code: str):
+    participation = _participation(request, code)
+    stored = selectors.participation_done_count(participation=participation)
+    quota = participation.study.labels_per_worker
+    if stored < quota or not participation.completion_code:
+        return redirect("annotate", code=code)
+    return render(
+        request,
+        "annotate/done.html",
+        {
+            "study": participation.study,
+            "participation": participation,
+            "stored": stored,
+        },
+    )
+
+
+def _json_error(status: int, message: str, **extra) -> JsonResponse:
+    return JsonResponse({"error": message, **extra}, status=status)
+
+
+def _api_participation(request, code: str) -> Participation | JsonResponse:
+    if not request.user.is_authenticated:
+        return _json_error(401, "log in or join the study first")
+    try:
+        return _participation(request, code)
+    except Http404 as exc:
+        return _json_error(404, str(exc))
+
+
+@never_cache
+def api_next(request, code: str):
+    if request.method != "GET":
+        return _json_error(405, "use GET")
+    participation = _api_participation(request, code)
+    if isinstance(participation, JsonResponse):
+        return participation
+    if participation.consented_at is None:
+        return _json_error(409, "consent to the study first")
+    nxt = services.assignment_next(participation=participation)
+    return JsonResponse(_assignment_payload(participation, nxt))
+
+
+@never_cache
+@require_POST
+def api_submit(request, code: str):
+    participation = _api_participation(request, code)
+    if isinstance(participation, JsonResponse):
+        return participation
+
+    def refuse(status: int, message: str, **extra) -> JsonResponse:
+        logger.warning("rejected submit from %s: %s", request.user.username, message)
+        return _json_error(status, message, **extra)
+
+    if len(request.body) > MAX_SUBMIT_BYTES:
+        return refuse(413, f"the request body is larger than {MAX_SUBMIT_BYTES} bytes")
+    try:
+        body = json.loads(request.body)
+    except (ValueError, UnicodeDecodeError):
+        return refuse(400, "the request body is not valid JSON")
+    if not isinstance(body, dict):
+        return refuse(400, "the request body must be a JSON object")
+    assignment_id = body.get("assignment")
+    if not isinstance(assignment_id, int) or isinstance(assignment_id, bool):
+        return refuse(400, "assignment must be an integer id")
+    try:
+        result = services.label_set_submit(
+            participation=participation,
+            assignment_id=assignment_id,
+            labels=body.get("labels"),
+            submit_token=body.get("submit_token"),
+            time_on_task_ms=body.get("time_on_task_ms"),
+        )
+    except services.NotYours as exc:
+        return refuse(403, str(exc))
+    except services.Conflict as exc:
+        return refuse(409, str(exc), next_url=reverse("annotate", args=[code]))
+    except services.ServiceError as exc:
+        return refuse(400, str(exc))
+    finished = result.done >= result.quota
+    return JsonResponse(
+        {
+            "stored": True,
+            "created": result.created,
+            "assignment": result.assignment.pk,
+            "done": result.done,
+            "quota": result.quota,
+            "finished": finished,
+            "next_url": reverse("done" if finished else "annotate", args=[code]),
+        },
+        status=201 if result.created else 200,
+    )
+
+
+def csrf_failure(request, reason=""):
+    """CSRF refusals: JSON for the API, a readable page otherwise."""
+    message = "The request lacked a valid CSRF token; reload the page and try again."
+    logger.warning("CSRF refusal on %s: %s", request.path, reason)
+    if request.path.startswith("/s/") and "/api/" in request.path:
+        return _json_error(403, message)
+    return render(request, "annotate/error.html", {"message": message}, status=403)
