@@ -5,6 +5,28 @@ from . import views
 urlpatterns = [
     path("", views.home, name="home"),
     path("studies/<int:study_id>/", views.study_detail, name="study_detail"),
+    path("studies/new/", views.study_new, name="study_new"),
+    path("studies/<int:study_id>/quality/", views.study_quality, name="study_quality"),
+    path(
+        "studies/<int:study_id>/quality/exclude-below/",
+        views.study_exclude_below,
+        name="study_exclude_below",
+    ),
+    path(
+        "studies/<int:study_id>/workers/<int:participation_id>/exclusion/",
+        views.worker_exclusion,
+        name="worker_exclusion",
+    ),
+    path(
+        "studies/<int:study_id>/export.<str:fmt>",
+        views.study_export,
+        name="study_export",
+    ),
+    path(
+        "studies/<int:study_id>/invitations/",
+        views.study_invitation_create,
+        name="study_invitation_create",
+    ),
     path(
         "studies/<int:study_id>/progress.json",
         views.study_progress,

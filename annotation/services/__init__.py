@@ -9,3 +9,4 @@ from .data import (  # noqa: F401
 )
 from .labelling import *  # noqa: F401,F403
 from .labelling import Conflict, Next, NotYours, Submitted  # noqa: F401
+from .quality import *  # noqa: F401,F403

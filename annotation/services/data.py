@@ -23,6 +23,8 @@ logger = logging.getLogger(__name__)
 # Merge the generated shards into the dataset file whenever this many more
 # episodes are ready, so studies can use a growing dataset early.
 MERGE_EVERY_EPISODES = 10
+# Burned into pair videos; part of each video's cache key.
+PAIR_CAPTIONS = ("Left", "Right")
 # Segments for pairs start on this grid inside an episode.
 SEGMENT_STRIDE = 50
 
@@ -360,8 +362,8 @@ def study_extend_pairs(*, study: Study, upto: int) -> int:
     while have + added < upto and attempts < 50 * upto:
         attempts += 1
         a, b = (int(s) for s in rng.choice(segs.starts, size=2, replace=False))
-        if (a, b) in taken or (b, a) in taken:
-            continue
+        if (a, b) in taken or (b, a) in taken or abs(a - b) < L:
+            continue  # the same pair again, or two overlapping segments
         taken.add((a, b))
         first, second = attrs(a), attrs(b)
         gold = gold_have < gold_wanted and _is_gold_candidate(study.env, first, second)
@@ -427,6 +429,7 @@ def pair_videos_ensure(*, pair: Pair, segments: _Segments | None = None) -> None
             width=study.video_width,
             height=study.video_height,
             kind="pair",
+            captions=PAIR_CAPTIONS,
         )
         video = video_get_or_queue(
             key=key,
@@ -494,6 +497,7 @@ def video_render(*, video: Video) -> Video:
             right=(data.qpos[b : b + lb], data.qvel[b : b + lb]),
             width=video.width,
             height=video.height,
+            captions=PAIR_CAPTIONS,
         )
         if Path(path).stem != video.key:
             raise RuntimeError(

@@ -1,3 +1,11 @@
+from .admin_pages import (  # noqa: F401
+    study_exclude_below,
+    study_export,
+    study_invitation_create,
+    study_new,
+    study_quality,
+    worker_exclusion,
+)
 from .annotate import (  # noqa: F401
     annotate,
     api_next,

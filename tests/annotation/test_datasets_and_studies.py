@@ -33,7 +33,7 @@ def test_study_create_samples_distinct_pairs_and_queues_videos(
 ):
     with django_capture_on_commit_callbacks() as callbacks:
         study = services.study_create(
-            name="s", dataset=tiny_dataset, n_pairs=6, initial_pairs=4
+            name="s", dataset=tiny_dataset, n_pairs=6, initial_pairs=4, gold_rate=0
         )
     pairs = list(study.pairs.all())
     assert len(pairs) == 4
@@ -41,32 +41,39 @@ def test_study_create_samples_distinct_pairs_and_queues_videos(
     for pair in pairs:
         assert pair.first_start != pair.second_start
         assert pair.video is not None and pair.video.status == Video.Status.QUEUED
+        assert pair.video_swapped.segments == pair.video.segments[::-1]
         assert set(pair.synthetic["labels"]) >= {"speed", "torso_height"}
         assert set(pair.synthetic["labels"].values()) <= {"left", "equal", "right"}
         # segments lie inside one episode each
         for start in (pair.first_start, pair.second_start):
             assert start % 300 + study.segment_length <= 300
-    # one render task queued per new video, after commit
-    assert len(callbacks) == 4
+    # one render task per new video (both side orders), queued after commit
+    assert len(callbacks) == 8
 
     added = services.study_extend_pairs(study=study, upto=100)
     assert added == 2 and study.pairs.count() == 6  # capped at n_pairs
 
 
 def test_same_content_gives_one_video_row(tiny_dataset):
-    study = services.study_create(name="a", dataset=tiny_dataset, n_pairs=3)
-    other = services.study_create(name="b", dataset=tiny_dataset, n_pairs=3)
+    study = services.study_create(
+        name="a", dataset=tiny_dataset, n_pairs=3, gold_rate=0
+    )
+    other = services.study_create(
+        name="b", dataset=tiny_dataset, n_pairs=3, gold_rate=0
+    )
     # Same seed, same dataset: the same segments, so the same cached videos.
     assert [p.video_id for p in study.pairs.all()] == [
         p.video_id for p in other.pairs.all()
     ]
-    assert Video.objects.count() == 3
+    assert Video.objects.count() == 6
 
 
 def test_video_render_writes_a_playable_file_once(tiny_dataset):
     import imageio_ffmpeg
 
-    study = services.study_create(name="r", dataset=tiny_dataset, n_pairs=1)
+    study = services.study_create(
+        name="r", dataset=tiny_dataset, n_pairs=1, gold_rate=0
+    )
     video = study.pairs.get().video
     video = services.video_render(video=video)
     assert video.status == Video.Status.READY
@@ -82,7 +89,9 @@ def test_video_render_writes_a_playable_file_once(tiny_dataset):
 def test_render_task_runs_directly(tiny_dataset):
     from annotation.tasks import render_video
 
-    study = services.study_create(name="t", dataset=tiny_dataset, n_pairs=1)
+    study = services.study_create(
+        name="t", dataset=tiny_dataset, n_pairs=1, gold_rate=0
+    )
     pair = Pair.objects.get(study=study)
     assert render_video.apply(args=[pair.video_id]).get()
     pair.video.refresh_from_db()

@@ -120,7 +120,9 @@ def celery_on_redis(redis_url, tmp_path):
 
 @pytest.mark.django_db(transaction=True)
 def test_a_worker_on_redis_renders_a_pair_video(tiny_dataset, celery_on_redis):
-    study = services.study_create(name="redis", dataset=tiny_dataset, n_pairs=1)
+    study = services.study_create(
+        name="redis", dataset=tiny_dataset, n_pairs=1, gold_rate=0
+    )
     video = study.pairs.get().video
     result = celery_on_redis.send_task(
         "annotation.tasks.render_video", args=[video.pk], queue="render"

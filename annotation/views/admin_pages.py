@@ -1,0 +1,376 @@
+"""Admin pages: create a study, watch label quality, export the feedback.
+
+Every page here is for study admins (``_require_admin``). For now every admin
+sees and manages every study; per-study ownership (``Study.created_by``) is
+not enforced yet.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+
+from django import forms
+from django.contrib import messages
+from django.contrib.auth.decorators import login_required
+from django.db import transaction
+from django.http import FileResponse, Http404, HttpResponse
+from django.shortcuts import get_object_or_404, redirect, render
+from django.urls import reverse
+from django.views.decorators.cache import never_cache
+from django.views.decorators.http import require_GET, require_http_methods, require_POST
+
+from learning.datasets import DatasetError
+
+from .. import export, quality, services
+from ..models import BehaviourDataset, Participation, Study
+from .common import _require_admin
+
+# --- forms -----------------------------------------------------------------
+
+
+def _usable_datasets():
+    """Datasets a study can sample pairs from: merged steps, not failed."""
+    return BehaviourDataset.objects.filter(
+        status__in=[BehaviourDataset.Status.READY, BehaviourDataset.Status.GENERATING],
+        steps_merged__gt=0,
+    ).order_by("env", "name")
+
+
+class StudyForm(forms.Form):
+    """A new study. The attribute fields are those of one environment."""
+
+    name = forms.CharField(max_length=120)
+    dataset = forms.ModelChoiceField(queryset=BehaviourDataset.objects.none())
+    segment_length = forms.IntegerField(
+        min_value=10,
+        max_value=1000,
+        initial=100,
+        help_text="steps per clip; 100 steps is about 3 s at 30 fps",
+    )
+    n_pairs = forms.IntegerField(
+        min_value=1, max_value=100_000, initial=200, label="Number of pairs"
+    )
+    labels_per_worker = forms.IntegerField(
+        min_value=1, max_value=10_000, initial=120, label="Label sets per worker"
+    )
+    overlap_percent = forms.FloatField(
+        min_value=0,
+        max_value=100,
+        initial=10,
+        label="Overlap pairs (%)",
+        help_text="pairs labelled by three workers, for inter-annotator agreement",
+    )
+    gold_percent = forms.FloatField(
+        min_value=0,
+        max_value=50,
+        initial=5,
+        label="Gold rate (%)",
+        help_text="share of each worker's pairs that are obvious control pairs",
+    )
+    assignment_expiry_minutes = forms.IntegerField(
+        min_value=1,
+        max_value=24 * 60,
+        initial=30,
+        label="Assignment expiry (minutes)",
+        help_text="an unanswered pair goes back to the pool after this long",
+    )
+    completion_redirect_url = forms.URLField(
+        required=False,
+        label="Completion redirect URL",
+        assume_scheme="https",
+        help_text="where finished workers go, e.g. the platform's completion URL",
+    )
+    seed = forms.IntegerField(min_value=0, max_value=2**31 - 1, initial=0)
+
+    def __init__(self, *args, env: str, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.env = env
+        self.fields["dataset"].queryset = _usable_datasets().filter(env=env)
+        self.attribute_names = []
+        self.attribute_labels = {}
+        for attribute in services.default_attributes(env):
+            name = attribute["name"]
+            self.attribute_names.append(name)
+            self.attribute_labels[name] = attribute["label"]
+            self.fields[f"use_{name}"] = forms.BooleanField(
+                required=False, initial=True, label=attribute["label"]
+            )
+            self.fields[f"definition_{name}"] = forms.CharField(
+                required=False,
+                max_length=1000,
+                initial=attribute["definition"],
+                widget=forms.Textarea(attrs={"rows": 2}),
+                label=f"{attribute['label']} definition",
+            )
+
+    def study_fields(self):
+        """The bound fields that are not per-attribute, for the template."""
+        return [
+            self[name]
+            for name in self.fields
+            if not name.startswith(("use_", "definition_"))
+        ]
+
+    def attribute_rows(self):
+        """(checkbox, definition) bound fields per attribute, for the template."""
+        return [
+            (self[f"use_{name}"], self[f"definition_{name}"])
+            for name in self.attribute_names
+        ]
+
+    def clean(self):
+        data = super().clean()
+        chosen = []
+        for name in self.attribute_names:
+            if not data.get(f"use_{name}"):
+                continue
+            definition = (data.get(f"definition_{name}") or "").strip()
+            if not definition:
+                self.add_error(
+                    f"definition_{name}",
+                    f"{self.attribute_labels[name]} is chosen: give its definition",
+                )
+            chosen.append(
+                {
+                    "name": name,
+                    "label": self.attribute_labels[name],
+                    "definition": definition,
+                }
+            )
+        if not chosen:
+            raise forms.ValidationError("Choose at least one attribute.")
+        data["attributes"] = chosen
+        dataset, length = data.get("dataset"), data.get("segment_length")
+        if (
+            dataset is not None
+            and length is not None
+            and dataset.steps_merged < 2 * length
+        ):
+            self.add_error(
+                "segment_length",
+                f"dataset {dataset.name} has {dataset.steps_merged} steps so far; "
+                f"two {length}-step segments need at least {2 * length}",
+            )
+        return data
+
+
+class ExcludeBelowForm(forms.Form):
+    min_gold_accuracy_percent = forms.FloatField(
+        min_value=0, max_value=100, initial=60, label="Gold accuracy below (%)"
+    )
+    min_gold_labels = forms.IntegerField(
+        min_value=1,
+        max_value=10_000,
+        initial=services.MIN_GOLD_LABELS,
+        label="among workers with at least this many gold labels",
+    )
+
+
+class WorkerExclusionForm(forms.Form):
+    excluded = forms.TypedChoiceField(
+        choices=[("1", "exclude"), ("0", "include")], coerce=lambda v: v == "1"
+    )
+    reason = forms.CharField(required=False, max_length=200)
+
+
+class InvitationForm(forms.Form):
+    max_uses = forms.IntegerField(min_value=1, max_value=1_000_000, initial=1000)
+    back = forms.ChoiceField(
+        choices=[("detail", "detail"), ("quality", "quality")], required=False
+    )
+
+
+# --- pages -----------------------------------------------------------------
+
+
+def _study(study_id: int) -> Study:
+    return get_object_or_404(Study.objects.select_related("dataset"), pk=study_id)
+
+
+@login_required
+@require_http_methods(["GET", "POST"])
+def study_new(request):
+    _require_admin(request)
+    datasets = list(_usable_datasets())
+    picked = request.POST.get("dataset") or request.GET.get("dataset")
+    chosen = next((d for d in datasets if str(d.pk) == str(picked)), None)
+    if chosen is None and datasets:
+        chosen = datasets[0]
+    env = chosen.env if chosen else None
+    context = {"datasets": datasets, "chosen": chosen}
+    if env is None:
+        return render(request, "studies/new.html", {**context, "form": None})
+
+    if request.method == "GET":
+        form = StudyForm(env=env, initial={"dataset": chosen})
+        return render(request, "studies/new.html", {**context, "form": form})
+
+    form = StudyForm(request.POST, env=env)
+    if form.is_valid():
+        data = form.cleaned_data
+        try:
+            # One transaction: a refused study leaves no row behind.
+            with transaction.atomic():
+                study = services.study_create(
+                    name=data["name"],
+                    dataset=data["dataset"],
+                    n_pairs=data["n_pairs"],
+                    attributes=data["attributes"],
+                    segment_length=data["segment_length"],
+                    labels_per_worker=data["labels_per_worker"],
+                    overlap=data["overlap_percent"] / 100,
+                    gold_rate=data["gold_percent"] / 100,
+                    assignment_expiry_minutes=data["assignment_expiry_minutes"],
+                    seed=data["seed"],
+                    created_by=request.user,
+                )
+                if data["completion_redirect_url"]:
+                    services.study_set_completion_redirect(
+                        study=study, url=data["completion_redirect_url"]
+                    )
+        except (services.ServiceError, DatasetError) as exc:
+            form.add_error(None, str(exc))
+        else:
+            messages.success(
+                request,
+                f"Study {study.name} created: {study.pairs.count()} pairs sampled, "
+                "their videos are rendering.",
+            )
+            return redirect(study.get_absolute_url())
+    return render(request, "studies/new.html", {**context, "form": form}, status=400)
+
+
+def _quality_page(request, study: Study, *, exclude_form=None, status=200):
+    include_excluded = request.GET.get("include_excluded") == "1"
+    return render(
+        request,
+        "studies/quality.html",
+        {
+            "study": study,
+            "quality": quality.study_quality(
+                study=study, include_excluded=include_excluded
+            ),
+            "include_excluded": include_excluded,
+            "exclude_form": exclude_form or ExcludeBelowForm(),
+            "invitation_form": InvitationForm(initial={"back": "quality"}),
+            "formats": export.FORMATS,
+        },
+        status=status,
+    )
+
+
+@login_required
+@require_GET
+@never_cache
+def study_quality(request, study_id: int):
+    _require_admin(request)
+    return _quality_page(request, _study(study_id))
+
+
+@login_required
+@require_POST
+def study_exclude_below(request, study_id: int):
+    _require_admin(request)
+    study = _study(study_id)
+    form = ExcludeBelowForm(request.POST)
+    if not form.is_valid():
+        return _quality_page(request, study, exclude_form=form, status=400)
+    threshold = form.cleaned_data["min_gold_accuracy_percent"]
+    excluded = services.workers_exclude_below(
+        study=study,
+        min_gold_accuracy=threshold / 100,
+        min_gold_labels=form.cleaned_data["min_gold_labels"],
+    )
+    messages.success(
+        request,
+        f"Excluded {len(excluded)} worker(s) below {threshold:g}% gold accuracy.",
+    )
+    return redirect("study_quality", study_id=study.pk)
+
+
+@login_required
+@require_POST
+def worker_exclusion(request, study_id: int, participation_id: int):
+    _require_admin(request)
+    study = _study(study_id)
+    participation = get_object_or_404(
+        Participation.objects.select_related("user"), pk=participation_id, study=study
+    )
+    form = WorkerExclusionForm(request.POST)
+    if not form.is_valid():
+        return HttpResponse(
+            "excluded must be 1 (exclude) or 0 (include)",
+            status=400,
+            content_type="text/plain",
+        )
+    services.worker_set_excluded(
+        participation=participation,
+        excluded=form.cleaned_data["excluded"],
+        reason=form.cleaned_data["reason"],
+    )
+    verb = "Excluded" if form.cleaned_data["excluded"] else "Included"
+    messages.success(request, f"{verb} {participation.user.username}.")
+    return redirect("study_quality", study_id=study.pk)
+
+
+@login_required
+@require_GET
+@never_cache
+def study_export(request, study_id: int, fmt: str):
+    _require_admin(request)
+    study = _study(study_id)
+    if fmt not in export.FORMATS:
+        raise Http404(f"no export format {fmt!r}; use one of {export.FORMATS}")
+    include_excluded = request.GET.get("include_excluded") == "1"
+    folder = Path(tempfile.mkdtemp(prefix="feedback-export-"))
+    try:
+        path = folder / "export"
+        try:
+            export.feedback_export(
+                study=study, path=path, fmt=fmt, include_excluded=include_excluded
+            )
+        except (export.ExportError, DatasetError) as exc:
+            return HttpResponse(
+                f"cannot export: {exc}", status=409, content_type="text/plain"
+            )
+        # The open handle keeps the file readable after its folder is removed.
+        handle = open(path, "rb")  # noqa: SIM115 - FileResponse closes it
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return FileResponse(
+        handle,
+        as_attachment=True,
+        filename=export.export_filename(
+            study=study, fmt=fmt, include_excluded=include_excluded
+        ),
+        content_type=export.CONTENT_TYPES[fmt],
+    )
+
+
+@login_required
+@require_POST
+def study_invitation_create(request, study_id: int):
+    _require_admin(request)
+    study = _study(study_id)
+    form = InvitationForm(request.POST)
+    if not form.is_valid():
+        return HttpResponse(
+            "max_uses must be a whole number from 1 to 1000000",
+            status=400,
+            content_type="text/plain",
+        )
+    invitation = services.invitation_create(
+        study=study, max_uses=form.cleaned_data["max_uses"]
+    )
+    link = request.build_absolute_uri(
+        reverse("join_invitation", args=[invitation.token])
+    )
+    messages.success(
+        request,
+        f"Invitation link (up to {invitation.max_uses} uses): {link}",
+    )
+    if form.cleaned_data.get("back") == "quality":
+        return redirect("study_quality", study_id=study.pk)
+    return redirect(study.get_absolute_url())
