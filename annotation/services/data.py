@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 from django.conf import settings
 from django.contrib.auth.models import Group, User
+from django.core.exceptions import ValidationError
+from django.core.validators import URLValidator
 from django.db import IntegrityError, models, transaction
 from django.utils import timezone
 
@@ -248,26 +250,37 @@ def study_create(
     gold_rate: float = 0.05,
     assignment_expiry_minutes: int = 30,
     seed: int = 0,
+    completion_redirect_url: str = "",
     created_by: User | None = None,
 ) -> Study:
     """Create a study, sample its first pairs and queue their videos."""
+    completion_redirect_url = (completion_redirect_url or "").strip()
+    if completion_redirect_url:
+        try:
+            URLValidator(schemes=["http", "https"])(completion_redirect_url)
+        except ValidationError as exc:
+            raise ServiceError(
+                f"completion redirect URL is not valid: {completion_redirect_url!r}"
+            ) from exc
     if dataset.steps_merged == 0:
         raise ServiceError(f"dataset {dataset.name} has no steps merged yet")
-    study = Study.objects.create(
-        name=name,
-        env=dataset.env,
-        dataset=dataset,
-        attributes=attributes or default_attributes(dataset.env),
-        segment_length=segment_length,
-        n_pairs=n_pairs,
-        labels_per_worker=labels_per_worker,
-        overlap=overlap,
-        gold_rate=gold_rate,
-        assignment_expiry_minutes=assignment_expiry_minutes,
-        seed=seed,
-        created_by=created_by,
-    )
-    study_extend_pairs(study=study, upto=initial_pairs or n_pairs)
+    with transaction.atomic():  # a refused study leaves no row behind
+        study = Study.objects.create(
+            name=name,
+            env=dataset.env,
+            dataset=dataset,
+            attributes=attributes or default_attributes(dataset.env),
+            segment_length=segment_length,
+            n_pairs=n_pairs,
+            labels_per_worker=labels_per_worker,
+            overlap=overlap,
+            gold_rate=gold_rate,
+            assignment_expiry_minutes=assignment_expiry_minutes,
+            seed=seed,
+            completion_redirect_url=completion_redirect_url,
+            created_by=created_by,
+        )
+        study_extend_pairs(study=study, upto=initial_pairs or n_pairs)
     return study
 
 
@@ -315,6 +328,14 @@ def _is_gold_candidate(env: str, first: dict, second: dict) -> bool:
     )
 
 
+def _distinct_pair_count(starts: np.ndarray, length: int) -> int:
+    """Unordered pairs of segment starts at least ``length`` apart."""
+    ordered = np.sort(starts)
+    # For each start, how many later starts begin at least `length` after it.
+    later = len(ordered) - np.searchsorted(ordered, ordered + length, side="left")
+    return int(later.sum())
+
+
 def study_extend_pairs(*, study: Study, upto: int) -> int:
     """Sample pairs until the study has ``upto`` (at most n_pairs). Returns added.
 
@@ -331,10 +352,12 @@ def study_extend_pairs(*, study: Study, upto: int) -> int:
         return 0
     dataset = study.dataset
     segs = _load_segments(dataset, study.segment_length)
-    if len(segs.starts) < 2:
+    possible = _distinct_pair_count(segs.starts, study.segment_length)
+    if upto > possible:
         raise ServiceError(
-            f"dataset {dataset.name} has fewer than two {study.segment_length}-step "
-            "segments"
+            f"dataset {dataset.name} has room for {possible} distinct pairs of "
+            f"non-overlapping {study.segment_length}-step segments so far; "
+            f"{upto} were asked for"
         )
     rng = np.random.default_rng([study.seed, have])
     taken = set(study.pairs.values_list("first_start", "second_start"))

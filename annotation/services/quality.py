@@ -7,8 +7,6 @@ unless those are asked to include them.
 
 from __future__ import annotations
 
-from django.core.exceptions import ValidationError
-from django.core.validators import URLValidator
 from django.db import transaction
 
 from ..models import Participation, Study
@@ -16,7 +14,6 @@ from .data import ServiceError
 
 __all__ = [
     "MIN_GOLD_LABELS",
-    "study_set_completion_redirect",
     "worker_set_excluded",
     "workers_exclude_below",
 ]
@@ -84,22 +81,3 @@ def workers_exclude_below(
                 )
             )
     return excluded
-
-
-def study_set_completion_redirect(*, study: Study, url: str) -> Study:
-    """Where finished workers are sent (e.g. Prolific's completion URL).
-
-    ``study_create`` in data.py takes no such argument yet; the new-study page
-    calls this right after it, in the same transaction.
-    """
-    url = (url or "").strip()
-    if url:
-        try:
-            URLValidator(schemes=["http", "https"])(url)
-        except ValidationError as exc:
-            raise ServiceError(
-                f"completion redirect URL is not valid: {url!r}"
-            ) from exc
-    study.completion_redirect_url = url
-    study.save(update_fields=["completion_redirect_url"])
-    return study

@@ -224,12 +224,9 @@ def study_new(request):
                     gold_rate=data["gold_percent"] / 100,
                     assignment_expiry_minutes=data["assignment_expiry_minutes"],
                     seed=data["seed"],
+                    completion_redirect_url=data["completion_redirect_url"],
                     created_by=request.user,
                 )
-                if data["completion_redirect_url"]:
-                    services.study_set_completion_redirect(
-                        study=study, url=data["completion_redirect_url"]
-                    )
         except (services.ServiceError, DatasetError) as exc:
             form.add_error(None, str(exc))
         else:

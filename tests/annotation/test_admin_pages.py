@@ -299,5 +299,7 @@ def test_no_attribute_or_a_refused_dataset_creates_nothing(walker_dataset, tmp_p
     response = client.post(
         reverse("study_new"), _form(walker_dataset, segment_length="500")
     )
-    assert response.status_code == 400 and b"fewer than two" in response.content
+    assert (
+        response.status_code == 400 and b"room for 0 distinct pairs" in response.content
+    )
     assert not Study.objects.exists()

@@ -6,7 +6,7 @@ from django.core.management import call_command
 from django.core.management.base import CommandError
 
 from annotation import services
-from annotation.models import BehaviourDataset, Pair, Video
+from annotation.models import BehaviourDataset, Pair, Study, Video
 
 
 def test_merge_only_takes_the_contiguous_prefix(tiny_dataset, tmp_path):
@@ -117,3 +117,11 @@ def test_dataset_coverage_command_names_a_bad_file(tmp_path):
     bad.write_bytes(b"not an hdf5 file")
     with pytest.raises(CommandError, match="bad.h5"):
         call_command("dataset_coverage", str(bad))
+
+
+def test_study_create_refuses_more_pairs_than_the_dataset_holds(tiny_dataset):
+    # 2 episodes x 5 segment starts (stride 50, length 100 in 300 steps):
+    # 10 starts, 45 unordered pairs, 8 of them overlapping (50 steps apart).
+    with pytest.raises(services.ServiceError, match="room for 37 distinct pairs"):
+        services.study_create(name="big", dataset=tiny_dataset, n_pairs=38, gold_rate=0)
+    assert not Study.objects.filter(name="big").exists()
