@@ -373,3 +373,117 @@ class Label(models.Model):
 
     def __str__(self) -> str:
         return f"{self.attribute}={self.choice}"
+
+
+class ModelArtifact(models.Model):
+    """A trained model version: config, weights, metrics and data hash on disk.
+
+    Later jobs pick a model by (kind, env, version); files live under
+    MEDIA_ROOT/models/<kind>/<env>/v<version>/.
+    """
+
+    class Kind(models.TextChoices):
+        ASM = "asm", "Attribute strength model"
+        PLANNER = "planner", "Diffusion planner"
+
+    kind = models.CharField(max_length=16, choices=Kind.choices)
+    env = models.CharField(max_length=32)
+    version = models.PositiveIntegerField()
+    study = models.ForeignKey(
+        Study, null=True, blank=True, on_delete=models.SET_NULL, related_name="models"
+    )
+    # Relative to MEDIA_ROOT: the directory with checkpoint.pt, curves.png, ...
+    path = models.CharField(max_length=255)
+    config = models.JSONField(default=dict)
+    metrics = models.JSONField(default=dict)
+    data_hash = models.CharField(max_length=64)
+    created_at = models.DateTimeField(auto_now_add=True)
+
+    class Meta:
+        ordering = ["kind", "env", "-version"]
+        constraints = [
+            models.UniqueConstraint(
+                fields=["kind", "env", "version"], name="model_version_unique"
+            )
+        ]
+
+    def __str__(self) -> str:
+        return f"{self.kind} {self.env} v{self.version}"
+
+
+class Job(models.Model):
+    """A long piece of work an admin started: training, relabelling, evaluation."""
+
+    class Kind(models.TextChoices):
+        TRAIN_ASM = "train_asm", "Train attribute model"
+        RELABEL = "relabel", "Relabel dataset"
+
+    class Status(models.TextChoices):
+        QUEUED = "queued", "Queued"
+        RUNNING = "running", "Running"
+        DONE = "done", "Done"
+        FAILED = "failed", "Failed"
+        CANCELLED = "cancelled", "Cancelled"
+
+    kind = models.CharField(max_length=16, choices=Kind.choices)
+    study = models.ForeignKey(
+        Study, null=True, blank=True, on_delete=models.CASCADE, related_name="jobs"
+    )
+    status = models.CharField(
+        max_length=16, choices=Status.choices, default=Status.QUEUED
+    )
+    config = models.JSONField(default=dict)
+    metrics = models.JSONField(default=dict, blank=True)
+    progress = models.FloatField(default=0.0)
+    progress_text = models.CharField(max_length=200, blank=True)
+    log = models.TextField(blank=True)
+    error = models.TextField(blank=True)
+    cancel_requested = models.BooleanField(default=False)
+    attempts = models.PositiveSmallIntegerField(default=0)
+    # The model version this job made, or the one it used (relabel).
+    artifact = models.ForeignKey(
+        ModelArtifact,
+        null=True,
+        blank=True,
+        on_delete=models.SET_NULL,
+        related_name="jobs",
+    )
+    created_by = models.ForeignKey(
+        settings.AUTH_USER_MODEL, null=True, blank=True, on_delete=models.SET_NULL
+    )
+    created_at = models.DateTimeField(auto_now_add=True)
+    started_at = models.DateTimeField(null=True, blank=True)
+    # Updated with every progress report: a running job whose heartbeat is old
+    # lost its worker and can be resumed from its last checkpoint.
+    heartbeat_at = models.DateTimeField(null=True, blank=True)
+    finished_at = models.DateTimeField(null=True, blank=True)
+
+    class Meta:
+        ordering = ["-created_at"]
+        constraints = [
+            models.CheckConstraint(
+                condition=models.Q(progress__gte=0) & models.Q(progress__lte=1),
+                name="job_progress_is_a_share",
+            )
+        ]
+
+    def __str__(self) -> str:
+        return f"{self.get_kind_display()} #{self.pk} ({self.status})"
+
+    def get_absolute_url(self) -> str:
+        from django.urls import reverse
+
+        return reverse("job_detail", args=[self.pk])
+
+    @property
+    def work_dir(self) -> Path:
+        """Checkpoints and plots while the job runs."""
+        return Path(settings.MEDIA_ROOT) / "jobs" / str(self.pk)
+
+    @property
+    def finished(self) -> bool:
+        return self.status in (
+            self.Status.DONE,
+            self.Status.FAILED,
+            self.Status.CANCELLED,
+        )

@@ -79,3 +79,36 @@ def study_pairs_with_videos(*, study: Study, limit: int = 12):
 def participation_done_count(*, participation: Participation) -> int:
     """Label sets the worker has stored (the server's count, not the page's)."""
     return participation.assignments.filter(status=Assignment.Status.SUBMITTED).count()
+
+
+def job_status(*, job) -> dict:
+    from django.conf import settings
+
+    from .services.jobs import job_is_stale
+
+    curves = next(iter(sorted(job.work_dir.glob("*.curves.png"))), job.work_dir / "-")
+    return {
+        "id": job.pk,
+        "kind": job.kind,
+        "status": job.status,
+        "progress": job.progress,
+        "progress_text": job.progress_text,
+        "metrics": job.metrics,
+        "error": job.error,
+        "log": job.log[-5000:],
+        "finished": job.finished,
+        "stale": job_is_stale(job=job),
+        "cancel_requested": job.cancel_requested,
+        "curves_url": (
+            settings.MEDIA_URL
+            + str(curves.relative_to(settings.MEDIA_ROOT))
+            + f"?v={int(curves.stat().st_mtime)}"
+            if curves.is_file()
+            else ""
+        ),
+        "artifact": str(job.artifact) if job.artifact_id else "",
+    }
+
+
+def study_jobs(*, study):
+    return study.jobs.select_related("artifact").order_by("-created_at")[:20]

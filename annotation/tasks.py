@@ -36,3 +36,11 @@ def render_video(self, video_id: int) -> str:
     video = Video.objects.select_related("dataset").get(pk=video_id)
     video = services.video_render(video=video)
     return video.file
+
+
+@shared_task(bind=True, acks_late=True, reject_on_worker_lost=True)
+def run_job(self, job_id: int) -> str:
+    from .models import Job
+
+    job = services.job_run(job=Job.objects.get(pk=job_id))
+    return job.status

@@ -32,6 +32,17 @@ urlpatterns = [
         views.study_progress,
         name="study_progress",
     ),
+    # Jobs.
+    path(
+        "studies/<int:study_id>/jobs/train-asm/",
+        views.job_train_asm,
+        name="job_train_asm",
+    ),
+    path("studies/<int:study_id>/jobs/relabel/", views.job_relabel, name="job_relabel"),
+    path("jobs/<int:job_id>/", views.job_detail, name="job_detail"),
+    path("jobs/<int:job_id>/status.json", views.job_status, name="job_status"),
+    path("jobs/<int:job_id>/cancel/", views.job_cancel, name="job_cancel"),
+    path("jobs/<int:job_id>/resume/", views.job_resume, name="job_resume"),
     # Annotators.
     path("join/", views.join_code, name="join"),
     path("join/<str:token>/", views.join_invitation, name="join_invitation"),

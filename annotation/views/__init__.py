@@ -19,3 +19,11 @@ from .annotate import (  # noqa: F401
     resume,
 )
 from .common import healthz, home, media, study_detail, study_progress  # noqa: F401
+from .jobs import (  # noqa: F401
+    job_cancel,
+    job_detail,
+    job_relabel,
+    job_resume,
+    job_status,
+    job_train_asm,
+)

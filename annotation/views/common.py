@@ -16,6 +16,8 @@ from ..models import Study
 
 
 def _require_admin(request) -> None:
+    """Admin pages: 403 for annotators and evaluators (anonymous users are sent
+    to the login page by ``login_required`` first)."""
     if not selectors.user_is_admin(request.user):
         raise PermissionDenied("this page is for study admins")
 
@@ -35,6 +37,8 @@ def home(request):
 
 @login_required
 def study_detail(request, study_id: int):
+    from .jobs import RelabelForm, TrainASMForm
+
     _require_admin(request)
     study = get_object_or_404(Study.objects.select_related("dataset"), pk=study_id)
     return render(
@@ -44,6 +48,9 @@ def study_detail(request, study_id: int):
             "study": study,
             "progress": selectors.study_progress(study=study),
             "pairs": selectors.study_pairs_with_videos(study=study),
+            "jobs": selectors.study_jobs(study=study),
+            "train_form": TrainASMForm(),
+            "relabel_form": RelabelForm(study=study),
         },
     )
 

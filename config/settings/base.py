@@ -160,7 +160,7 @@ LOGGING = {
 CELERY_TASK_DEFAULT_QUEUE = "default"
 CELERY_TASK_ROUTES = {
     "annotation.tasks.render_video": {"queue": "render"},
-    "annotation.tasks.train_*": {"queue": "train"},
+    "annotation.tasks.run_job": {"queue": "train"},
 }
 
 CSRF_FAILURE_VIEW = "annotation.views.annotate.csrf_failure"

@@ -92,7 +92,7 @@ def celery_on_redis(redis_url, tmp_path):
             "config",
             "worker",
             "-Q",
-            "render,default",
+            "render,default,train",
             "-c",
             "1",
             "-l",

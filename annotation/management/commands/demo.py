@@ -84,7 +84,7 @@ class Command(BaseCommand):
                 "config",
                 "worker",
                 "-Q",
-                "render,default",
+                "render,default,train",
                 "-c",
                 "2",
                 "-l",

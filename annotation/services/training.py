@@ -1,0 +1,240 @@
+"""Job runners: attribute strength model training and dataset relabelling."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from django.conf import settings
+from django.db import IntegrityError, transaction
+from django.db.models import Max
+
+from ..models import Job, ModelArtifact, Study
+from .data import ServiceError
+from .jobs import ProgressReporter, job_log, runner
+
+# Fewer labels than this cannot train and hold some out for accuracy.
+MIN_TRAINING_LABELS = 20
+HELD_OUT_SHARE = 0.2
+CHECKPOINT_NAME = "asm.pt"
+
+
+def _study_feedback(study: Study, *, include_excluded: bool):
+    """The study's label sets as training pairs (labels +1 = first stronger)."""
+    from learning.asm import FeedbackPairs
+
+    from .. import export
+
+    rows = export.feedback_rows(study=study, include_excluded=include_excluded)
+    if len(rows) < MIN_TRAINING_LABELS:
+        raise ServiceError(
+            f"study {study.name} has {len(rows)} label sets; training needs at "
+            f"least {MIN_TRAINING_LABELS}"
+        )
+    data = export.feedback_arrays(
+        study=study, rows=rows, include_excluded=include_excluded
+    )
+    # learning.feedback's pref follows the authors' code (-1: obs1 stronger).
+    labels = -data.pref.astype(np.int8)
+    return FeedbackPairs(
+        obs1=data.obs1,
+        obs2=data.obs2,
+        labels=labels,
+        mask=np.ones_like(labels, dtype=bool),
+        attributes=tuple(data.attributes),
+    )
+
+
+def _check_attributes_known(study: Study, attributes) -> None:
+    from learning.attributes import attribute_names
+
+    unknown = [a for a in attributes if a not in attribute_names(study.env)]
+    if unknown:
+        raise ServiceError(
+            f"labels for attributes the {study.env} dataset lacks: {', '.join(unknown)}"
+        )
+
+
+def _publish_artifact(
+    *,
+    job: Job,
+    work: Path,
+    kind: str,
+    env: str,
+    metrics: dict,
+    config: dict,
+    data_hash: str,
+) -> ModelArtifact:
+    """Copy the finished run into a new model version, whole or not at all."""
+    root = Path(settings.MEDIA_ROOT) / "models" / kind / env
+    root.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".staging-", dir=root))
+    for item in work.iterdir():
+        if item.is_file() and not item.name.startswith("."):
+            shutil.copy2(item, staging / item.name)
+    for _ in range(5):
+        version = (
+            ModelArtifact.objects.filter(kind=kind, env=env).aggregate(
+                v=Max("version")
+            )["v"]
+            or 0
+        ) + 1
+        target = root / f"v{version}"
+        if target.exists():
+            continue
+        try:
+            with transaction.atomic():
+                artifact = ModelArtifact.objects.create(
+                    kind=kind,
+                    env=env,
+                    version=version,
+                    study=job.study,
+                    path=str(target.relative_to(settings.MEDIA_ROOT)),
+                    config=config,
+                    metrics=metrics,
+                    data_hash=data_hash,
+                )
+                staging.rename(target)
+        except IntegrityError:
+            continue
+        Job.objects.filter(pk=job.pk).update(artifact=artifact)
+        return artifact
+    shutil.rmtree(staging, ignore_errors=True)
+    raise ServiceError("could not allocate a model version; try again")
+
+
+@runner(Job.Kind.TRAIN_ASM)
+def run_train_asm(job: Job, report: ProgressReporter) -> dict:
+    from learning.asm import ASM_PRESETS, observation_stats, train_asm
+    from learning.datasets import load_dataset
+    from learning.synthetic_labels import split_feedback, synthetic_feedback
+
+    study = job.study
+    options = job.config
+    preset = options.get("preset", "cpu-demo")
+    if preset not in ASM_PRESETS:
+        raise ServiceError(
+            f"unknown preset {preset!r}; choose one of {sorted(ASM_PRESETS)}"
+        )
+    config = ASM_PRESETS[preset]
+    if options.get("steps"):
+        config = dataclasses.replace(config, steps=int(options["steps"]))
+    seed = int(options.get("seed", 0))
+    data = load_dataset(study.dataset.file_path, env=study.env)
+    if options.get("source") == "synthetic":
+        n = int(options.get("synthetic_labels") or 3200)
+        n_held = max(1, int(n * HELD_OUT_SHARE / (1 - HELD_OUT_SHARE)))
+        job_log(
+            job=job, line=f"labelling {n + n_held} synthetic pairs with the scripts"
+        )
+        pairs = synthetic_feedback(
+            data, n + n_held, length=study.segment_length, seed=seed, progress=False
+        )
+    else:
+        pairs = _study_feedback(
+            study, include_excluded=not options.get("exclude_flagged", True)
+        )
+        _check_attributes_known(study, pairs.attributes)
+        n_held = max(1, int(len(pairs) * HELD_OUT_SHARE))
+    if pairs.obs_dim != data.observations.shape[1]:
+        raise ServiceError(
+            f"labels have {pairs.obs_dim}-wide observations, the dataset "
+            f"{data.observations.shape[1]}"
+        )
+    train, held_out = split_feedback(pairs, n_held, seed=seed)
+    job_log(
+        job=job,
+        line=f"training {preset} on {len(train)} pairs, {len(held_out)} held out",
+    )
+    mean, std = observation_stats(data.observations)
+    job.work_dir.mkdir(parents=True, exist_ok=True)
+    checkpoint = job.work_dir / CHECKPOINT_NAME
+
+    latest: dict = {}
+
+    def on_step(step: int, metrics: dict) -> bool:
+        if "held_out" in metrics:
+            latest.update(metrics["held_out"]["accuracy"])
+        text = f"step {step} of {config.steps}, loss {metrics['loss']:.3f}"
+        shown = {k: v for k, v in latest.items() if v is not None}
+        if shown:
+            text += " · held-out " + ", ".join(f"{k} {v:.0%}" for k, v in shown.items())
+        report(
+            step,
+            config.steps,
+            text,
+            metrics={"step": step, "held_out_accuracy": dict(latest)},
+        )
+        return True
+
+    asm = train_asm(
+        config,
+        obs_mean=mean,
+        obs_std=std,
+        pairs=train,
+        held_out=held_out,
+        seed=seed,
+        progress=False,
+        on_step=on_step,
+        checkpoint_path=checkpoint,
+        checkpoint_every=max(config.steps // 10, 10),
+        resume=True,
+    )
+    report(config.steps, config.steps, "publishing the model", force=True)
+    metrics = {
+        "held_out_accuracy": asm.metrics.get("held_out_accuracy"),
+        "best_held_out_accuracy": asm.metrics.get("best_held_out_accuracy"),
+        "train_labels": len(train),
+        "held_out_labels": len(held_out),
+        "train_seconds": asm.metrics.get("train_seconds"),
+        "steps": asm.step,
+        "source": options.get("source", "study"),
+        "model_version": asm.version,
+    }
+    (job.work_dir / "job-metrics.json").write_text(json.dumps(metrics, indent=2))
+    artifact = _publish_artifact(
+        job=job,
+        work=job.work_dir,
+        kind=ModelArtifact.Kind.ASM,
+        env=study.env,
+        metrics=metrics,
+        config={
+            "preset": preset,
+            **config.to_dict(),
+            "seed": seed,
+            "attributes": list(asm.attributes),
+        },
+        data_hash=pairs.fingerprint(),
+    )
+    job_log(job=job, line=f"model {artifact} published")
+    metrics["artifact"] = str(artifact)
+    return metrics
+
+
+@runner(Job.Kind.RELABEL)
+def run_relabel(job: Job, report: ProgressReporter) -> dict:
+    from learning.asm import load_asm
+    from learning.relabel import relabel_file
+
+    study = job.study
+    artifact = ModelArtifact.objects.filter(
+        pk=job.config.get("model"), kind=ModelArtifact.Kind.ASM
+    ).first()
+    if artifact is None:
+        raise ServiceError(
+            f"attribute model {job.config.get('model')!r} does not exist"
+        )
+    if artifact.env != study.env:
+        raise ServiceError(
+            f"model {artifact} is for {artifact.env}, the study's dataset is {study.env}"
+        )
+    asm = load_asm(Path(settings.MEDIA_ROOT) / artifact.path / CHECKPOINT_NAME)
+    report(0, 1, "relabelling windows", force=True)
+    out = relabel_file(asm, study.dataset.file_path, progress=False)
+    Job.objects.filter(pk=job.pk).update(artifact=artifact)
+    job_log(job=job, line=f"strengths written to {out.name}")
+    return {"strengths_file": str(out), "model": str(artifact)}

@@ -1,0 +1,139 @@
+"""Admin pages for jobs: start, watch (progress bar, log, curves), cancel."""
+
+from __future__ import annotations
+
+from django import forms
+from django.contrib import messages
+from django.contrib.auth.decorators import login_required
+from django.http import JsonResponse
+from django.shortcuts import get_object_or_404, redirect, render
+from django.views.decorators.cache import never_cache
+from django.views.decorators.http import require_POST
+
+from .. import selectors, services
+from ..models import Job, ModelArtifact, Study
+from .common import _require_admin
+
+ASM_PRESETS = ("cpu-demo", "paper")
+
+
+class TrainASMForm(forms.Form):
+    source = forms.ChoiceField(
+        choices=[
+            ("study", "This study's labels"),
+            ("synthetic", "Synthetic labels (scripts)"),
+        ],
+        initial="study",
+    )
+    exclude_flagged = forms.BooleanField(
+        required=False, initial=True, label="Leave out excluded workers"
+    )
+    preset = forms.ChoiceField(
+        choices=[(p, p) for p in ASM_PRESETS], initial="cpu-demo"
+    )
+    synthetic_labels = forms.IntegerField(
+        min_value=100,
+        max_value=100_000,
+        initial=3200,
+        required=False,
+        help_text="number of synthetic training labels (synthetic source only)",
+    )
+    steps = forms.IntegerField(
+        min_value=10,
+        max_value=100_000,
+        required=False,
+        help_text="gradient steps; empty for the preset's",
+    )
+    seed = forms.IntegerField(min_value=0, max_value=2**31 - 1, initial=0)
+
+
+class RelabelForm(forms.Form):
+    model = forms.ModelChoiceField(queryset=ModelArtifact.objects.none())
+
+    def __init__(self, *args, study: Study, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.fields["model"].queryset = ModelArtifact.objects.filter(
+            kind=ModelArtifact.Kind.ASM, env=study.env
+        )
+
+
+@login_required
+@require_POST
+def job_train_asm(request, study_id: int):
+    _require_admin(request)
+    study = get_object_or_404(Study, pk=study_id)
+    form = TrainASMForm(request.POST)
+    if not form.is_valid():
+        errors = "; ".join(f"{k}: {' '.join(v)}" for k, v in form.errors.items())
+        messages.error(request, f"Training not started: {errors}")
+        return redirect(study.get_absolute_url())
+    job = services.job_create(
+        kind=Job.Kind.TRAIN_ASM,
+        study=study,
+        config=form.cleaned_data,
+        created_by=request.user,
+    )
+    return redirect(job.get_absolute_url())
+
+
+@login_required
+@require_POST
+def job_relabel(request, study_id: int):
+    _require_admin(request)
+    study = get_object_or_404(Study, pk=study_id)
+    form = RelabelForm(request.POST, study=study)
+    if not form.is_valid():
+        messages.error(
+            request, "Relabelling not started: choose a trained attribute model."
+        )
+        return redirect(study.get_absolute_url())
+    job = services.job_create(
+        kind=Job.Kind.RELABEL,
+        study=study,
+        config={"model": form.cleaned_data["model"].pk},
+        created_by=request.user,
+    )
+    return redirect(job.get_absolute_url())
+
+
+@login_required
+def job_detail(request, job_id: int):
+    _require_admin(request)
+    job = get_object_or_404(Job.objects.select_related("study", "artifact"), pk=job_id)
+    return render(
+        request,
+        "jobs/detail.html",
+        {"job": job, "status": selectors.job_status(job=job)},
+    )
+
+
+@login_required
+@never_cache
+def job_status(request, job_id: int):
+    _require_admin(request)
+    job = get_object_or_404(Job, pk=job_id)
+    return JsonResponse(selectors.job_status(job=job))
+
+
+@login_required
+@require_POST
+def job_cancel(request, job_id: int):
+    _require_admin(request)
+    job = get_object_or_404(Job, pk=job_id)
+    try:
+        services.job_cancel(job=job)
+    except services.ServiceError as exc:
+        messages.error(request, str(exc))
+    return redirect(job.get_absolute_url())
+
+
+@login_required
+@require_POST
+def job_resume(request, job_id: int):
+    _require_admin(request)
+    job = get_object_or_404(Job, pk=job_id)
+    try:
+        services.job_resume(job=job)
+    except services.ServiceError as exc:
+        messages.error(request, str(exc))
+    return redirect(job.get_absolute_url())

@@ -1,0 +1,129 @@
+import pytest
+from django.urls import reverse
+
+from annotation import services
+from annotation.models import Job, ModelArtifact, Role
+
+
+@pytest.fixture
+def admin_client(client, db):
+    user = services.user_create_with_role(
+        username="boss", password="pw-boss-123", role=Role.ADMIN
+    )
+    client.force_login(user)
+    return client
+
+
+def _study(tiny_dataset):
+    return services.study_create(
+        name="jobs", dataset=tiny_dataset, n_pairs=4, gold_rate=0
+    )
+
+
+def test_a_synthetic_training_job_publishes_a_model_version(
+    tiny_dataset, django_capture_on_commit_callbacks
+):
+    study = _study(tiny_dataset)
+    with django_capture_on_commit_callbacks() as queued:
+        job = services.job_create(
+            kind=Job.Kind.TRAIN_ASM,
+            study=study,
+            created_by=None,
+            config={
+                "source": "synthetic",
+                "synthetic_labels": 120,
+                "preset": "cpu-demo",
+                "steps": 20,
+                "seed": 1,
+            },
+        )
+    assert len(queued) == 1  # run_job queued after commit
+    job = services.job_run(job=job)
+    assert job.status == Job.Status.DONE, job.error + job.log
+    assert job.progress == 1.0
+    artifact = ModelArtifact.objects.get()
+    assert (artifact.kind, artifact.env, artifact.version) == ("asm", "walker", 1)
+    assert job.artifact == artifact
+    assert set(job.metrics["held_out_accuracy"]) >= {"speed", "torso_height"}
+    from django.conf import settings
+
+    folder = settings.MEDIA_ROOT / artifact.path
+    assert (folder / "asm.pt").is_file() and (folder / "asm.curves.png").is_file()
+    assert "published" in job.log
+
+    # relabelling with that version writes strengths beside the dataset
+    relabel = services.job_create(
+        kind=Job.Kind.RELABEL,
+        study=study,
+        created_by=None,
+        config={"model": artifact.pk},
+    )
+    relabel = services.job_run(job=relabel)
+    assert relabel.status == Job.Status.DONE, relabel.error
+    from learning.relabel import load_strengths, strengths_path
+
+    labels = load_strengths(strengths_path(tiny_dataset.file_path))
+    assert labels.normalised.min() >= 0 and labels.normalised.max() <= 1
+
+
+def test_training_on_too_few_labels_fails_at_once_with_a_reason(tiny_dataset):
+    study = _study(tiny_dataset)
+    job = services.job_create(
+        kind=Job.Kind.TRAIN_ASM,
+        study=study,
+        created_by=None,
+        config={"source": "study", "preset": "cpu-demo"},
+    )
+    job = services.job_run(job=job)
+    assert job.status == Job.Status.FAILED
+    assert "has 0 label sets; training needs at least 20" in job.error
+    assert not ModelArtifact.objects.exists()
+
+
+def test_a_cancelled_job_stops_and_publishes_nothing(tiny_dataset):
+    study = _study(tiny_dataset)
+    job = services.job_create(
+        kind=Job.Kind.TRAIN_ASM,
+        study=study,
+        created_by=None,
+        config={
+            "source": "synthetic",
+            "synthetic_labels": 120,
+            "steps": 2000,
+            "seed": 1,
+        },
+    )
+    services.job_cancel(job=job)  # queued: cancelled at once
+    job.refresh_from_db()
+    assert job.status == Job.Status.CANCELLED
+    assert services.job_run(job=job).status == Job.Status.CANCELLED
+    assert not ModelArtifact.objects.exists()
+
+
+def test_job_pages_start_show_and_refuse(admin_client, tiny_dataset, client):
+    study = _study(tiny_dataset)
+    page = admin_client.get(study.get_absolute_url())
+    assert b"Train attribute model" in page.content
+    response = admin_client.post(
+        reverse("job_train_asm", args=[study.pk]),
+        {
+            "source": "synthetic",
+            "preset": "cpu-demo",
+            "synthetic_labels": 200,
+            "seed": 0,
+            "steps": 10,
+        },
+    )
+    job = Job.objects.get()
+    assert response.status_code == 302 and response.url == job.get_absolute_url()
+    status = admin_client.get(reverse("job_status", args=[job.pk])).json()
+    assert status["status"] == "queued" and status["progress"] == 0
+    assert b"job-progress" in admin_client.get(job.get_absolute_url()).content
+    bad = admin_client.post(
+        reverse("job_train_asm", args=[study.pk]),
+        {"source": "nope", "preset": "x", "seed": -1},
+    )
+    assert bad.status_code == 302 and Job.objects.count() == 1
+    admin_client.post(reverse("job_cancel", args=[job.pk]))
+    job.refresh_from_db()
+    assert job.status == Job.Status.CANCELLED
