@@ -20,7 +20,8 @@ from datetime import timedelta
 import numpy as np
 from django.contrib.auth.models import Group, User
 from django.db import IntegrityError, connection, transaction
-from django.db.models import Count, F, Q
+from django.db.models import Count, Exists, F, IntegerField, OuterRef, Q, Subquery
+from django.db.models.functions import Coalesce
 from django.utils import timezone
 
 from ..models import (
@@ -142,9 +143,24 @@ def participation_instructions_seen(*, participation: Participation) -> None:
 
 # --- assignment ------------------------------------------------------------
 
+# How many open pairs one request considers; the first still open under the
+# lock is taken.
+WINDOW = 20
+
+
+def _live(now, prefix: str = "") -> Q:
+    """Assignments that hold a pair's slot: submitted, or active and not lapsed.
+
+    An active assignment past its expiry frees its slot at once, without any
+    sweep; its owner finds it expired when they come back.
+    """
+    return Q(**{f"{prefix}status": Assignment.Status.SUBMITTED}) | Q(
+        **{f"{prefix}status": Assignment.Status.ACTIVE, f"{prefix}expires_at__gte": now}
+    )
+
 
 def assignments_expire(*, study: Study) -> int:
-    """Return the pairs of lapsed assignments to the pool."""
+    """Mark lapsed assignments expired (bookkeeping; slots free themselves)."""
     return Assignment.objects.filter(
         participation__study=study,
         status=Assignment.Status.ACTIVE,
@@ -166,13 +182,6 @@ def _ready_pairs(study: Study):
     )
 
 
-def _lock(queryset):
-    """Row locks where the database has them (see the module docstring)."""
-    if connection.features.has_select_for_update_skip_locked:
-        return queryset.select_for_update(skip_locked=True, of=("self",))
-    return queryset
-
-
 def _wants_gold(participation: Participation, served: int) -> bool:
     rate = participation.study.gold_rate
     if rate <= 0:
@@ -182,47 +191,58 @@ def _wants_gold(participation: Participation, served: int) -> bool:
     return bool(rng.random() < rate)
 
 
-def _pick_pair(participation: Participation, *, gold: bool) -> Pair | None:
+def _candidate_window(participation: Participation, *, gold: bool, now) -> list[int]:
+    """Pairs that look open, read without locks (re-checked under the lock)."""
     study = participation.study
-    seen = Assignment.objects.filter(participation=participation).values("pair_id")
-    candidates = _ready_pairs(study).filter(is_gold=gold).exclude(pk__in=seen)
-    if gold:
-        pair_ids = list(
-            _lock(candidates.order_by("index")).values_list("pk", flat=True)[:50]
-        )
-        if not pair_ids:
-            return None
-        rng = np.random.default_rng([participation.pk, len(pair_ids)])
-        return Pair.objects.get(pk=int(rng.choice(pair_ids)))
-    # Lock a window of open pairs, then count their live assignments.
-    window = list(
-        _lock(
-            candidates.annotate(
-                taken=Count(
-                    "assignments",
-                    filter=Q(
-                        assignments__status__in=[
-                            Assignment.Status.ACTIVE,
-                            Assignment.Status.SUBMITTED,
-                        ]
-                    ),
-                )
-            )
-            .filter(taken__lt=F("quota"))
-            # Fill overlap pairs that have started before opening new ones.
-            .order_by("-taken", "index")
-        ).values_list("pk", flat=True)[:20]
+    seen = Assignment.objects.filter(participation=participation, pair=OuterRef("pk"))
+    candidates = _ready_pairs(study).filter(is_gold=gold).exclude(Exists(seen))
+    if gold:  # every worker may see a gold pair: no quota
+        pks = list(candidates.order_by("index").values_list("pk", flat=True)[:50])
+        rng = np.random.default_rng([participation.pk, len(pks)])
+        return [int(rng.choice(pks))] if pks else []
+    live = Assignment.objects.filter(_live(now), pair=OuterRef("pk"))
+    taken = Subquery(
+        live.order_by().values("pair").annotate(n=Count("pk")).values("n"),
+        output_field=IntegerField(),
     )
-    if not window:
-        return None
-    # Re-count under the locks just taken (PostgreSQL) or the write lock
-    # (SQLite): the annotated count above may predate a concurrent commit.
-    for pair in Pair.objects.filter(pk__in=window).order_by("index"):
-        live = pair.assignments.filter(
-            status__in=[Assignment.Status.ACTIVE, Assignment.Status.SUBMITTED]
-        ).count()
-        if live < pair.quota:
-            return pair
+    # Overlap pairs that have started are filled before new pairs open, so
+    # agreement can be computed early.
+    started = list(
+        candidates.filter(quota__gt=1)
+        .annotate(taken=Coalesce(taken, 0))
+        .filter(taken__gt=0, taken__lt=F("quota"))
+        .order_by("-taken", "index")
+        .values_list("pk", flat=True)[:WINDOW]
+    )
+    fresh = list(
+        candidates.exclude(Exists(live))
+        .order_by("index")
+        .values_list("pk", flat=True)[: WINDOW - len(started)]
+    )
+    return started + fresh
+
+
+def _first_open(window: list[int], *, now) -> int | None:
+    """Under the transaction: lock the window's pairs, count, take the first open.
+
+    PostgreSQL: every insert of an assignment for a pair happens while its row
+    is locked, so the count taken after locking is exact; rows another request
+    holds are skipped. SQLite: the transaction began IMMEDIATE and holds the
+    database's write lock, which serialises the same way.
+    """
+    pairs = Pair.objects.filter(pk__in=window)
+    if connection.features.has_select_for_update_skip_locked:
+        pairs = pairs.select_for_update(skip_locked=True)
+    quotas = dict(pairs.values_list("pk", "quota"))
+    counts = dict(
+        Assignment.objects.filter(_live(now), pair_id__in=list(quotas))
+        .values("pair")
+        .annotate(n=Count("pk"))
+        .values_list("pair", "n")
+    )
+    for pk in window:
+        if pk in quotas and counts.get(pk, 0) < quotas[pk]:
+            return pk
     return None
 
 
@@ -237,48 +257,67 @@ class Next:
         return self.assignment is None and self.done >= self.quota
 
 
+def _active(participation: Participation) -> Assignment | None:
+    return (
+        participation.assignments.select_related("pair__video", "pair__video_swapped")
+        .filter(status=Assignment.Status.ACTIVE)
+        .first()
+    )
+
+
 def assignment_next(*, participation: Participation) -> Next:
-    """The worker's unfinished assignment, or a new one; None when finished
-    or when no pair is open right now."""
+    """The worker's unfinished assignment, or a new one; none when finished
+    or when no pair is open right now.
+
+    The reads that pick candidates run outside any transaction; only the
+    re-count and the insert hold the lock, so workers asking at once queue
+    for milliseconds, not for the whole selection.
+    """
     study = participation.study
     quota = study.labels_per_worker
-    with transaction.atomic():
-        active = (
-            participation.assignments.select_related("pair")
-            .filter(status=Assignment.Status.ACTIVE)
-            .first()
+    now = timezone.now()
+    active = _active(participation)
+    if active is not None and active.expires_at >= now:
+        return Next(active, _submitted_count(participation), quota)
+    done = _submitted_count(participation)
+    if active is not None:
+        Assignment.objects.filter(pk=active.pk, status=Assignment.Status.ACTIVE).update(
+            status=Assignment.Status.EXPIRED
         )
+    if done >= quota:
+        return Next(None, done, quota)
+    gold = _wants_gold(participation, participation.assignments.count())
+    for _ in range(3):
+        window = _candidate_window(participation, gold=gold, now=now)
+        if not window and gold:
+            gold = False
+            window = _candidate_window(participation, gold=False, now=now)
+        if not window:
+            return Next(None, done, quota)
+        with transaction.atomic():
+            pair_id = window[0] if gold else _first_open(window, now=now)
+            if pair_id is None:
+                continue  # the window filled up meanwhile; look again
+            pair = Pair.objects.select_related("video", "video_swapped").get(pk=pair_id)
+            swap_rng = np.random.default_rng([participation.pk, pair.pk, 11])
+            try:
+                with transaction.atomic():
+                    assignment = Assignment.objects.create(
+                        participation=participation,
+                        pair=pair,
+                        swapped=bool(swap_rng.integers(2)),
+                        is_gold=pair.is_gold,
+                        expires_at=now
+                        + timedelta(minutes=study.assignment_expiry_minutes),
+                    )
+            except IntegrityError:
+                # The same worker asked twice at once; the other request won.
+                assignment = _active(participation)
+                if assignment is None:
+                    continue
+            return Next(assignment, done, quota)
         now = timezone.now()
-        if active is not None and active.expires_at >= now:
-            return Next(active, _submitted_count(participation), quota)
-        if active is not None:
-            active.status = Assignment.Status.EXPIRED
-            active.save(update_fields=["status"])
-        done = _submitted_count(participation)
-        if done >= quota:
-            return Next(None, done, quota)
-        assignments_expire(study=study)
-        served = participation.assignments.count()
-        gold = _wants_gold(participation, served)
-        pair = _pick_pair(participation, gold=gold)
-        if pair is None and gold:
-            pair = _pick_pair(participation, gold=False)
-        if pair is None:
-            return Next(None, done, quota)
-        swap_rng = np.random.default_rng([participation.pk, pair.pk, 11])
-        try:
-            with transaction.atomic():
-                assignment = Assignment.objects.create(
-                    participation=participation,
-                    pair=pair,
-                    swapped=bool(swap_rng.integers(2)),
-                    is_gold=pair.is_gold,
-                    expires_at=now + timedelta(minutes=study.assignment_expiry_minutes),
-                )
-        except IntegrityError:
-            # The same worker asked twice at once; the other request won.
-            assignment = participation.assignments.get(status=Assignment.Status.ACTIVE)
-        return Next(assignment, done, quota)
+    return Next(None, done, quota)
 
 
 # --- submitting labels -----------------------------------------------------
@@ -345,7 +384,12 @@ def label_set_submit(
     _check_label_set(study, labels, submit_token, time_on_task_ms)
 
     with transaction.atomic():
-        assignment = Assignment.objects.select_related("pair").get(pk=assignment.pk)
+        # PostgreSQL: a double click's two requests queue here, and the second
+        # finds the first's label set (SQLite: BEGIN IMMEDIATE does the same).
+        locked = Assignment.objects.select_related("pair")
+        if connection.features.has_select_for_update:
+            locked = locked.select_for_update(of=("self",))
+        assignment = locked.get(pk=assignment.pk)
         if assignment.status == Assignment.Status.SUBMITTED:
             if assignment.submit_token == submit_token:
                 return Submitted(

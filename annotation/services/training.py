@@ -157,10 +157,15 @@ def run_train_asm(job: Job, report: ProgressReporter) -> dict:
     latest: dict = {}
 
     def on_step(step: int, metrics: dict) -> bool:
+        if not latest.get("_seen"):
+            latest["_seen"] = True
+            if step > 1:
+                job_log(job=job, line=f"resumed from the checkpoint at step {step - 1}")
         if "held_out" in metrics:
             latest.update(metrics["held_out"]["accuracy"])
         text = f"step {step} of {config.steps}, loss {metrics['loss']:.3f}"
-        shown = {k: v for k, v in latest.items() if v is not None}
+        accuracy = {k: v for k, v in latest.items() if not k.startswith("_")}
+        shown = {k: v for k, v in accuracy.items() if v is not None}
         if shown:
             text += " · held-out " + ", ".join(f"{k} {v:.0%}" for k, v in shown.items())
         report(

@@ -88,7 +88,7 @@ def _participation(request, code: str) -> Participation:
     if study is None:
         raise Http404("no study has this code")
     participation = (
-        Participation.objects.select_related("study", "study__dataset")
+        Participation.objects.select_related("study")
         .filter(study=study, user=request.user)
         .first()
     )

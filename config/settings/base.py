@@ -125,7 +125,11 @@ CELERY_BROKER_TRANSPORT_OPTIONS = (
         "store_processed": False,
     }
     if CELERY_BROKER_URL.startswith("filesystem")
-    else {"visibility_timeout": 6 * 3600}
+    # Redis redelivers a task whose worker died after this many seconds; it must
+    # exceed the longest task (training jobs checkpoint and resume).
+    else {
+        "visibility_timeout": int(os.environ.get("CELERY_VISIBILITY_TIMEOUT", 6 * 3600))
+    }
 )
 CELERY_RESULT_BACKEND = os.environ.get(
     "CELERY_RESULT_BACKEND",
@@ -153,6 +157,12 @@ LOGGING = {
     "handlers": {"console": {"class": "logging.StreamHandler", "formatter": "plain"}},
     "loggers": {
         "annotation": {"handlers": ["console"], "level": "INFO"},
+        # 500s with their tracebacks, also when DEBUG is off.
+        "django.request": {
+            "handlers": ["console"],
+            "level": "ERROR",
+            "propagate": False,
+        },
     },
 }
 

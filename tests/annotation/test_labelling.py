@@ -93,11 +93,14 @@ def test_expired_assignments_return_to_the_pool():
     )
     taken = services.assignment_next(participation=b).assignment
     assert taken is not None and taken.pair_id == first.pair_id
-    first.refresh_from_db()
-    assert first.status == Assignment.Status.EXPIRED
+    # The lapsed assignment no longer holds the slot and can't be submitted.
     with pytest.raises(services.Conflict, match="expired"):
         _submit(a, first)
     assert not Label.objects.filter(assignment=first).exists()
+    # Its owner coming back finds it expired (and gets no pair: none is open).
+    assert services.assignment_next(participation=a).assignment is None
+    first.refresh_from_db()
+    assert first.status == Assignment.Status.EXPIRED
 
 
 @pytest.mark.django_db

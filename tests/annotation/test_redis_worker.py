@@ -1,11 +1,7 @@
-"""A real Redis server and a real Celery worker process render a video."""
+"""A real Redis server and real Celery worker processes."""
 
 from __future__ import annotations
 
-import os
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -14,120 +10,53 @@ from django.conf import settings
 from django.db import connection
 
 from annotation import services
-from annotation.models import Video
-from tests.system import ensure_debian_package
+from annotation.models import Job, ModelArtifact, Video
+from tests.servers import redis_server, start_worker, stop_worker
 
 pytestmark = [pytest.mark.redis, pytest.mark.slow]
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait_for_port(port: int, timeout: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
-                return
-        except OSError:
-            time.sleep(0.1)
-    raise RuntimeError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
 
 
 @pytest.fixture
 def redis_url(tmp_path):
-    binary = ensure_debian_package("redis-server", "/usr/bin/redis-server")
-    port = _free_port()
-    proc = subprocess.Popen(
-        [
-            binary,
-            "--port",
-            str(port),
-            "--bind",
-            "127.0.0.1",
-            "--save",
-            "",
-            "--appendonly",
-            "no",
-            "--dir",
-            str(tmp_path),
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        _wait_for_port(port)
-        yield f"redis://127.0.0.1:{port}/0"
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+    with redis_server(tmp_path) as url:
+        yield url
 
 
 @pytest.fixture
-def celery_on_redis(redis_url, tmp_path):
-    """A worker process on Redis, and a Celery client app that talks to it."""
+def client_app(redis_url):
     from celery import Celery
 
-    client = Celery("test-client", broker=redis_url, backend=redis_url)
-    env = {
-        **os.environ,
-        "DJANGO_SETTINGS_MODULE": "config.settings.test",
-        "ALIGNDIFF_VAR_DIR": str(settings.VAR_DIR),
-        "ALIGNDIFF_SQLITE_PATH": str(connection.settings_dict["NAME"]),
-        "CELERY_BROKER_URL": redis_url,
-        "CELERY_RESULT_BACKEND": redis_url,
-        "MUJOCO_GL": "egl",
-    }
-    log = tmp_path / "worker.log"
-    worker = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "celery",
-            "-A",
-            "config",
-            "worker",
-            "-Q",
-            "render,default,train",
-            "-c",
-            "1",
-            "-l",
-            "info",
-            "--without-gossip",
-            "--without-mingle",
-            "-n",
-            f"test-{os.getpid()}@%h",
-        ],
-        cwd=ROOT,
-        env=env,
-        stdout=open(log, "wb"),
-        stderr=subprocess.STDOUT,
+    return Celery("test-client", broker=redis_url, backend=redis_url)
+
+
+def _worker(redis_url, tmp_path, name, **env):
+    return start_worker(
+        broker_url=redis_url,
+        var_dir=str(settings.VAR_DIR),
+        sqlite_path=str(connection.settings_dict["NAME"]),
+        log=tmp_path / f"{name}.log",
+        name=name,
+        extra_env=env,
     )
-    try:
-        yield client
-    finally:
-        worker.terminate()
-        try:
-            worker.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            worker.kill()
-        print(log.read_text()[-3000:])
 
 
 @pytest.mark.django_db(transaction=True)
-def test_a_worker_on_redis_renders_a_pair_video(tiny_dataset, celery_on_redis):
+def test_a_worker_on_redis_renders_a_pair_video(
+    tiny_dataset, redis_url, client_app, tmp_path
+):
     study = services.study_create(
         name="redis", dataset=tiny_dataset, n_pairs=1, gold_rate=0
     )
     video = study.pairs.get().video
-    result = celery_on_redis.send_task(
-        "annotation.tasks.render_video", args=[video.pk], queue="render"
-    )
-    relative = result.get(timeout=180)
+    worker = _worker(redis_url, tmp_path, "render")
+    try:
+        result = client_app.send_task(
+            "annotation.tasks.render_video", args=[video.pk], queue="render"
+        )
+        relative = result.get(timeout=180)
+    finally:
+        stop_worker(worker)
+        print((tmp_path / "render.log").read_text()[-3000:])
     video.refresh_from_db()
     assert video.status == Video.Status.READY
     assert relative == video.file
@@ -135,3 +64,61 @@ def test_a_worker_on_redis_renders_a_pair_video(tiny_dataset, celery_on_redis):
     assert file.stat().st_size > 1000
     with open(file, "rb") as handle:
         assert handle.read(12)[4:8] == b"ftyp"
+
+
+def _wait(predicate, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.3)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.mark.django_db(transaction=True)
+def test_a_training_job_survives_its_worker_being_killed(
+    tiny_dataset, redis_url, client_app, tmp_path
+):
+    """Kill -9 the worker mid-training; the redelivered task resumes from the checkpoint."""
+    study = services.study_create(
+        name="kill", dataset=tiny_dataset, n_pairs=1, gold_rate=0
+    )
+    job = Job.objects.create(
+        kind=Job.Kind.TRAIN_ASM,
+        study=study,
+        config={
+            "source": "synthetic",
+            "synthetic_labels": 150,
+            "preset": "cpu-demo",
+            "steps": 150,
+            "seed": 3,
+        },
+    )
+    # A short visibility timeout: Redis hands an unacknowledged task to
+    # another worker this many seconds after its worker vanished.
+    first = _worker(redis_url, tmp_path, "first", CELERY_VISIBILITY_TIMEOUT="6")
+    client_app.conf.broker_transport_options = {"visibility_timeout": 6}
+    client_app.send_task("annotation.tasks.run_job", args=[job.pk], queue="train")
+    checkpoint = job.work_dir / "asm.pt"
+    try:
+        _wait(lambda: checkpoint.is_file(), 240, "a first checkpoint")
+        stop_worker(first, kill=True)
+        job.refresh_from_db()
+        assert job.status == Job.Status.RUNNING and job.progress < 1
+        second = _worker(redis_url, tmp_path, "second", CELERY_VISIBILITY_TIMEOUT="6")
+        try:
+            _wait(lambda: Job.objects.get(pk=job.pk).finished, 300, "the job to finish")
+        finally:
+            stop_worker(second)
+    finally:
+        stop_worker(first, kill=True)
+        for name in ("first", "second"):
+            log = tmp_path / f"{name}.log"
+            if log.exists():
+                print(name, log.read_text()[-2000:])
+    job.refresh_from_db()
+    assert job.status == Job.Status.DONE, job.error + job.log
+    assert job.attempts == 2
+    assert "resumed from the checkpoint at step" in job.log
+    assert ModelArtifact.objects.filter(kind="asm").count() == 1
