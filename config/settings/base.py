@@ -81,7 +81,7 @@ def _database() -> dict:
     if url:
         return dj_database_url.parse(url, conn_max_age=60, conn_health_checks=True)
     return {
-        "ENGINE": "django.db.backends.sqlite3",
+        "ENGINE": "config.sqlite",
         "NAME": Path(os.environ.get("ALIGNDIFF_SQLITE_PATH", VAR_DIR / "db.sqlite3")),
         "OPTIONS": dict(_SQLITE_OPTIONS),
     }
