@@ -60,6 +60,11 @@ class BehaviourDataset(models.Model):
 class Study(models.Model):
     """A labelling study over one dataset: which attributes, how many pairs."""
 
+    class PairSelection(models.TextChoices):
+        UNIFORM = "uniform", "Uniform"
+        # Once an attribute model exists: pairs its ensemble disputes most.
+        ACTIVE = "active", "Active (where the attribute model is unsure)"
+
     name = models.CharField(max_length=120)
     code = models.CharField(max_length=16, unique=True)
     env = models.CharField(max_length=32)
@@ -69,6 +74,9 @@ class Study(models.Model):
     # [{"name": "speed", "label": "Speed", "definition": "..."}, ...]
     attributes = models.JSONField(default=list)
     segment_length = models.PositiveIntegerField(default=100)
+    pair_selection = models.CharField(
+        max_length=8, choices=PairSelection.choices, default=PairSelection.UNIFORM
+    )
     n_pairs = models.PositiveIntegerField(default=200)
     labels_per_worker = models.PositiveIntegerField(default=120)
     overlap = models.FloatField(default=0.1)

@@ -250,6 +250,7 @@ def study_create(
     gold_rate: float = 0.05,
     assignment_expiry_minutes: int = 30,
     seed: int = 0,
+    pair_selection: str = Study.PairSelection.UNIFORM,
     completion_redirect_url: str = "",
     created_by: User | None = None,
 ) -> Study:
@@ -264,6 +265,10 @@ def study_create(
             ) from exc
     if dataset.steps_merged == 0:
         raise ServiceError(f"dataset {dataset.name} has no steps merged yet")
+    if pair_selection not in Study.PairSelection.values:
+        raise ServiceError(
+            f"pair selection must be one of {', '.join(Study.PairSelection.values)}"
+        )
     with transaction.atomic():  # a refused study leaves no row behind
         study = Study.objects.create(
             name=name,
@@ -277,6 +282,7 @@ def study_create(
             gold_rate=gold_rate,
             assignment_expiry_minutes=assignment_expiry_minutes,
             seed=seed,
+            pair_selection=pair_selection,
             completion_redirect_url=completion_redirect_url,
             created_by=created_by,
         )
@@ -286,6 +292,7 @@ def study_create(
 
 @dataclass(frozen=True)
 class _Segments:
+    observations: np.ndarray
     qpos: np.ndarray
     qvel: np.ndarray
     starts: np.ndarray
@@ -297,6 +304,7 @@ def _load_segments(dataset: BehaviourDataset, length: int) -> _Segments:
 
     data = load_dataset(dataset.file_path, env=dataset.env)
     return _Segments(
+        observations=data.observations,
         qpos=data.qpos,
         qvel=data.qvel,
         starts=segment_starts(data, length, stride=SEGMENT_STRIDE),
@@ -379,15 +387,28 @@ def study_extend_pairs(*, study: Study, upto: int) -> int:
             )
         return values[start]
 
+    need = upto - have
+    proposals = _propose_pairs(
+        rng,
+        segs.starts,
+        L,
+        taken,
+        count=need
+        * (
+            ACTIVE_POOL_FACTOR
+            if study.pair_selection == Study.PairSelection.ACTIVE
+            else 1
+        )
+        + (gold_wanted - gold_have) * 4,
+    )
+    if study.pair_selection == Study.PairSelection.ACTIVE:
+        proposals = _rank_by_disagreement(study, segs, proposals)
+
     created: list[Pair] = []
     added = 0
-    attempts = 0
-    while have + added < upto and attempts < 50 * upto:
-        attempts += 1
-        a, b = (int(s) for s in rng.choice(segs.starts, size=2, replace=False))
-        if (a, b) in taken or (b, a) in taken or abs(a - b) < L:
-            continue  # the same pair again, or two overlapping segments
-        taken.add((a, b))
+    for a, b in proposals:
+        if have + added >= upto:
+            break
         first, second = attrs(a), attrs(b)
         gold = gold_have < gold_wanted and _is_gold_candidate(study.env, first, second)
         labels = pair_labels(
@@ -421,6 +442,53 @@ def study_extend_pairs(*, study: Study, upto: int) -> int:
         for pair in waiting.order_by("index"):
             pair_videos_ensure(pair=pair, segments=segs)
     return added
+
+
+# With active selection, candidates are drawn this many times over and the
+# ones the attribute model's ensemble disputes most are kept.
+ACTIVE_POOL_FACTOR = 10
+
+
+def _propose_pairs(rng, starts: np.ndarray, length: int, taken: set, *, count: int):
+    """Up to ``count`` new pairs of non-overlapping segments, uniformly drawn."""
+    proposals: list[tuple[int, int]] = []
+    attempts = 0
+    while len(proposals) < count and attempts < 50 * count:
+        attempts += 1
+        a, b = (int(s) for s in rng.choice(starts, size=2, replace=False))
+        if (a, b) in taken or (b, a) in taken or abs(a - b) < length:
+            continue  # the same pair again, or two overlapping segments
+        taken.add((a, b))
+        proposals.append((a, b))
+    return proposals
+
+
+def _latest_asm(env: str):
+    from .. import models as m
+
+    return m.ModelArtifact.objects.filter(
+        kind=m.ModelArtifact.Kind.ASM, env=env
+    ).first()
+
+
+def _rank_by_disagreement(study: Study, segs: _Segments, proposals):
+    """Most disputed first, by the newest attribute model; uniform order without one."""
+    from learning.active import select_active_pairs
+    from learning.asm import load_asm
+
+    artifact = _latest_asm(study.env)
+    if artifact is None or not proposals:
+        return proposals
+    asm = load_asm(Path(settings.MEDIA_ROOT) / artifact.path / "asm.pt")
+    L = study.segment_length
+    obs1 = np.stack([segs.observations[a : a + L] for a, _ in proposals])  # (N, L, d)
+    obs2 = np.stack([segs.observations[b : b + L] for _, b in proposals])  # (N, L, d)
+    names = [a["name"] for a in study.attributes if a["name"] in asm.attributes]
+    chosen = select_active_pairs(
+        asm, obs1, obs2, len(proposals), attributes=names or None
+    )
+    logger.info("active selection for %s with %s", study, artifact)
+    return [proposals[i] for i in chosen.indices]
 
 
 def _segment_digest(segs: _Segments, starts: Iterable[int], length: int) -> str:

@@ -49,6 +49,12 @@ class StudyForm(forms.Form):
         initial=100,
         help_text="steps per clip; 100 steps is about 3 s at 30 fps",
     )
+    pair_selection = forms.ChoiceField(
+        choices=Study.PairSelection.choices,
+        initial=Study.PairSelection.UNIFORM,
+        help_text="active: once an attribute model exists, new pairs are those its "
+        "ensemble disagrees on most",
+    )
     n_pairs = forms.IntegerField(
         min_value=1, max_value=100_000, initial=200, label="Number of pairs"
     )
@@ -224,6 +230,7 @@ def study_new(request):
                     gold_rate=data["gold_percent"] / 100,
                     assignment_expiry_minutes=data["assignment_expiry_minutes"],
                     seed=data["seed"],
+                    pair_selection=data["pair_selection"],
                     completion_redirect_url=data["completion_redirect_url"],
                     created_by=request.user,
                 )

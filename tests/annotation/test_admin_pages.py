@@ -221,6 +221,7 @@ def _form(dataset, **changes):
         "assignment_expiry_minutes": "30",
         "completion_redirect_url": "https://app.prolific.com/submissions/complete?cc=X",
         "seed": "3",
+        "pair_selection": "uniform",
         "use_speed": "on",
         "definition_speed": "How fast it goes right.",
         "use_torso_height": "on",

@@ -1,8 +1,10 @@
+import numpy as np
 import pytest
 from django.urls import reverse
 
 from annotation import services
 from annotation.models import Job, ModelArtifact, Role
+from learning.datasets import load_dataset
 
 
 @pytest.fixture
@@ -50,6 +52,32 @@ def test_a_synthetic_training_job_publishes_a_model_version(
     folder = settings.MEDIA_ROOT / artifact.path
     assert (folder / "asm.pt").is_file() and (folder / "asm.curves.png").is_file()
     assert "published" in job.log
+
+    # Active pair selection now draws the pairs this ensemble disputes most.
+    from learning.active import pair_disagreement
+    from learning.asm import load_asm
+
+    asm = load_asm(folder / "asm.pt")
+
+    def disagreement(s):
+        data = load_dataset(tiny_dataset.file_path)
+        pairs = list(s.pairs.values_list("first_start", "second_start"))
+        obs1 = np.stack([data.observations[a : a + 100] for a, _ in pairs])
+        obs2 = np.stack([data.observations[b : b + 100] for _, b in pairs])
+        return pair_disagreement(asm.pair_probabilities(obs1, obs2)).mean()
+
+    uniform = services.study_create(
+        name="u", dataset=tiny_dataset, n_pairs=3, gold_rate=0, seed=5
+    )
+    active = services.study_create(
+        name="a",
+        dataset=tiny_dataset,
+        n_pairs=3,
+        gold_rate=0,
+        seed=5,
+        pair_selection="active",
+    )
+    assert disagreement(active) > disagreement(uniform)
 
     # relabelling with that version writes strengths beside the dataset
     relabel = services.job_create(
