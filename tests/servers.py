@@ -79,10 +79,11 @@ def start_worker(
         "ALIGNDIFF_VAR_DIR": var_dir,
         "ALIGNDIFF_SQLITE_PATH": sqlite_path,
         "CELERY_BROKER_URL": broker_url,
-        "CELERY_RESULT_BACKEND": broker_url,
         "MUJOCO_GL": "egl",
         **(extra_env or {}),
     }
+    if not broker_url.startswith("filesystem"):
+        env["CELERY_RESULT_BACKEND"] = broker_url
     return subprocess.Popen(
         [
             sys.executable,

@@ -165,7 +165,9 @@ def job_run(*, job: Job) -> Job:
     except JobCancelled:
         job_log(job=job, line="cancelled")
         Job.objects.filter(pk=job.pk).update(
-            status=Job.Status.CANCELLED, finished_at=timezone.now()
+            status=Job.Status.CANCELLED,
+            progress_text="cancelled",
+            finished_at=timezone.now(),
         )
     except Exception as exc:
         message = (
@@ -183,6 +185,7 @@ def job_run(*, job: Job) -> Job:
         Job.objects.filter(pk=job.pk).update(
             status=Job.Status.DONE,
             progress=1.0,
+            progress_text="finished",
             metrics=metrics,
             finished_at=timezone.now(),
         )
