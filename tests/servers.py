@@ -120,3 +120,77 @@ def stop_worker(proc: subprocess.Popen, *, kill: bool = False) -> None:
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
+
+
+def _as_postgres(command: list[str]) -> list[str]:
+    """PostgreSQL refuses to run as root: run its tools as the postgres user."""
+    return (
+        ["runuser", "-u", "postgres", "--", *command] if os.geteuid() == 0 else command
+    )
+
+
+@contextmanager
+def postgres_server():
+    """A throwaway PostgreSQL cluster on a free loopback port; yields a URL.
+
+    Its files live in a fresh directory under /tmp that the postgres user can
+    reach (pytest's own temporary directories are private to root).
+    """
+    import shutil
+    import tempfile
+
+    ensure_debian_package("postgresql", "/usr/lib/postgresql")
+    bins = sorted(Path("/usr/lib/postgresql").glob("*/bin/initdb"))
+    if not bins:
+        raise RuntimeError("postgresql is installed but no initdb was found")
+    bindir = bins[-1].parent
+    directory = Path(tempfile.mkdtemp(prefix="aligndiff-pg-"))
+    os.chmod(directory, 0o777)
+    data, sock, log = directory / "data", directory / "sock", directory / "pg.log"
+    sock.mkdir(exist_ok=True)
+    os.chmod(sock, 0o777)
+    port = free_port()
+    subprocess.run(
+        _as_postgres(
+            [
+                str(bindir / "initdb"),
+                "-D",
+                str(data),
+                "-A",
+                "trust",
+                "-U",
+                "postgres",
+                "--no-sync",
+            ]
+        ),
+        check=True,
+        stdout=subprocess.DEVNULL,
+    )
+    subprocess.run(
+        _as_postgres(
+            [
+                str(bindir / "pg_ctl"),
+                "-D",
+                str(data),
+                "-l",
+                str(log),
+                "-w",
+                "-o",
+                f"-p {port} -k {sock} -c listen_addresses=127.0.0.1 -c fsync=off",
+                "start",
+            ]
+        ),
+        check=True,
+        stdout=subprocess.DEVNULL,
+    )
+    try:
+        yield f"postgres://postgres@127.0.0.1:{port}/aligndiff"
+    finally:
+        subprocess.run(
+            _as_postgres(
+                [str(bindir / "pg_ctl"), "-D", str(data), "-m", "fast", "stop"]
+            ),
+            stdout=subprocess.DEVNULL,
+            check=False,
+        )
+        shutil.rmtree(directory, ignore_errors=True)

@@ -223,25 +223,25 @@ def _candidate_window(participation: Participation, *, gold: bool, now) -> list[
 
 
 def _first_open(window: list[int], *, now) -> int | None:
-    """Under the transaction: lock the window's pairs, count, take the first open.
+    """Under the transaction: the first pair of the window still open.
 
-    PostgreSQL: every insert of an assignment for a pair happens while its row
-    is locked, so the count taken after locking is exact; rows another request
-    holds are skipped. SQLite: the transaction began IMMEDIATE and holds the
-    database's write lock, which serialises the same way.
+    PostgreSQL: each candidate's row is locked on its own, skipping rows
+    another request holds (it is filling that pair right now), and counted
+    after the lock is taken; every insert of an assignment for a pair happens
+    while its row is locked, so the count is exact and requests spread over
+    the window instead of waiting on each other. SQLite: the transaction
+    began IMMEDIATE and holds the database's write lock, which serialises the
+    same way.
     """
-    pairs = Pair.objects.filter(pk__in=window)
-    if connection.features.has_select_for_update_skip_locked:
-        pairs = pairs.select_for_update(skip_locked=True)
-    quotas = dict(pairs.values_list("pk", "quota"))
-    counts = dict(
-        Assignment.objects.filter(_live(now), pair_id__in=list(quotas))
-        .values("pair")
-        .annotate(n=Count("pk"))
-        .values_list("pair", "n")
-    )
+    skip_locked = connection.features.has_select_for_update_skip_locked
     for pk in window:
-        if pk in quotas and counts.get(pk, 0) < quotas[pk]:
+        pair = Pair.objects.filter(pk=pk)
+        if skip_locked:
+            pair = pair.select_for_update(skip_locked=True)
+        quota = pair.values_list("quota", flat=True).first()
+        if quota is None:
+            continue  # locked by a concurrent request
+        if Assignment.objects.filter(_live(now), pair_id=pk).count() < quota:
             return pk
     return None
 

@@ -1,0 +1,63 @@
+import numpy as np
+import pytest
+
+from learning.envs import ENV_SPECS, make_env
+
+
+@pytest.mark.parametrize("name", sorted(ENV_SPECS))
+def test_every_env_constructs_with_consistent_sizes(name):
+    env = make_env(name, seed=0)
+    observation = env.reset(1)
+    qpos, qvel = env.state()
+
+    assert observation.dtype == np.float32
+    assert observation.shape == (env.obs_dim,)
+    assert qpos.shape == (env.nq,) and qvel.shape == (env.nv,)
+    assert env.control_timestep > 0
+    obs, reward, done = env.step(np.zeros(env.act_dim))
+    assert obs.shape == (env.obs_dim,)
+    assert np.isfinite(reward) and done is False
+
+
+def test_set_state_reproduces_a_stored_state_exactly():
+    env = make_env("walker", seed=3)
+    env.reset(3)
+    rng = np.random.default_rng(0)
+    for _ in range(20):  # move somewhere non-trivial first
+        env.step(rng.uniform(-1, 1, env.act_dim))
+    qpos, qvel = env.state()
+    stored_obs = env.observation()
+    actions = rng.uniform(-1, 1, (10, env.act_dim))
+
+    runs = []
+    for _ in range(2):
+        obs = env.set_state(qpos, qvel)
+        np.testing.assert_array_equal(obs, stored_obs)
+        runs.append([obs] + [env.step(action)[0] for action in actions])
+
+    for first, second in zip(*runs, strict=True):
+        np.testing.assert_array_equal(first, second)
+    np.testing.assert_array_equal(env.set_state(qpos, qvel), stored_obs)
+    np.testing.assert_array_equal(env.state()[0], qpos)
+
+
+def test_state_returns_copies():
+    env = make_env("walker", seed=0)
+    qpos, _ = env.state()
+    qpos[:] = 123.0
+    assert not np.any(env.state()[0] == 123.0)
+
+
+def test_set_state_rejects_wrong_shapes():
+    env = make_env("walker", seed=0)
+    with pytest.raises(ValueError, match="qpos"):
+        env.set_state(np.zeros(3), np.zeros(env.nv))
+
+
+def test_unknown_env_name_lists_the_valid_ones():
+    with pytest.raises(ValueError) as error:
+        make_env("cheetah")
+    message = str(error.value)
+    assert "'cheetah'" in message
+    for name in ENV_SPECS:
+        assert name in message

@@ -1,0 +1,238 @@
+import dataclasses
+
+import numpy as np
+import pytest
+
+from learning import generate
+from learning.behaviours import PLANNER_PRESETS, BehaviourMode, behaviour_modes
+from learning.coverage import coverage_report
+from learning.datasets import BehaviourData, load_dataset
+from learning.envs import ENV_SPECS, make_env
+from learning.generate import (
+    EpisodeSpec,
+    generate_dataset,
+    generate_shard,
+    merge_shards,
+    plan_episodes,
+    run_episode,
+)
+
+WALKER_DT = 0.025
+
+
+def _spec(index=0, steps=10, speed=1.0, seed=None):
+    mode = BehaviourMode(name=f"test-{speed}", target_speed=speed, target_height=1.25)
+    return EpisodeSpec(index=index, mode=mode, seed=seed or 100 + index, steps=steps)
+
+
+def _torso_speed(data: BehaviourData) -> float:
+    x = data.qpos[:, 1]  # walker rootx
+    return float((x[-1] - x[0]) / ((len(x) - 1) * WALKER_DT))
+
+
+def _speed_under(actions_for_step, steps, seed):
+    env = make_env("walker", seed=seed)
+    generate.initial_state(env, seed)
+    x0 = env.state()[0][1]
+    for t in range(steps):
+        env.step(actions_for_step(t))
+    return float((env.state()[0][1] - x0) / (steps * WALKER_DT))
+
+
+@pytest.mark.parametrize("name", sorted(ENV_SPECS))
+def test_each_env_has_at_least_20_distinct_modes(name):
+    modes = behaviour_modes(name, 32)
+    assert len({mode.name for mode in modes}) == 32
+    targets = {(mode.target_speed, mode.target_height) for mode in modes}
+    assert len(targets) >= 20
+
+
+def test_plan_of_the_demo_dataset():
+    specs = plan_episodes("walker", total_steps=50_000, seed=0)
+    assert len(specs) == 100
+    assert sum(spec.steps for spec in specs) == 50_000
+    assert len({spec.mode.name for spec in specs}) >= 20
+    assert len({spec.seed for spec in specs}) == 100
+    assert [spec.index for spec in specs] == list(range(100))
+
+    short = plan_episodes("walker", total_steps=1_050, episode_steps=500)
+    assert [spec.steps for spec in short] == [500, 500, 50]
+
+
+def test_mpc_tracks_the_target_speed_unlike_zero_or_random_controls():
+    steps = 60
+    fast = run_episode("walker", _spec(steps=steps, speed=2.0, seed=7))
+    still = run_episode("walker", _spec(steps=steps, speed=0.0, seed=7))
+    rng = np.random.default_rng(0)
+    random_speed = _speed_under(lambda t: rng.uniform(-1, 1, 6), steps, seed=7)
+    zero_speed = _speed_under(lambda t: np.zeros(6), steps, seed=7)
+
+    fast_speed, still_speed = _torso_speed(fast), _torso_speed(still)
+    assert fast_speed > 0.6, fast_speed
+    assert fast_speed > still_speed + 0.5
+    assert fast_speed > random_speed + 0.5
+    assert fast_speed > zero_speed + 0.5
+    assert abs(still_speed) < 0.3
+    # Standing upright, not collapsed: torso height is qpos rootz + 1.3 m.
+    assert still.qpos[-10:, 0].mean() + 1.3 > 1.0
+
+
+def test_episode_records_the_state_before_each_action():
+    data = run_episode("walker", _spec(steps=12))
+    assert data.n_steps == 12
+    assert not data.terminals.any()
+    assert data.timeouts.tolist() == [False] * 11 + [True]
+    assert data.metadata["mode"]["target_speed"] == 1.0
+    assert data.metadata["generator"]["name"] == generate.GENERATOR_NAME
+
+    env = make_env("walker")
+    for t in (0, 5, 11):
+        obs = env.set_state(data.qpos[t], data.qvel[t])
+        np.testing.assert_array_equal(obs, data.observations[t])
+    # Replaying action t from state t lands on state t + 1.
+    env.set_state(data.qpos[5], data.qvel[5])
+    env.step(data.actions[5])
+    np.testing.assert_allclose(env.state()[0], data.qpos[6], atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["hopper", "humanoid"])
+def test_other_envs_run_a_few_mpc_steps(name):
+    mode = behaviour_modes(name, 4)[2]
+    data = run_episode(name, EpisodeSpec(index=0, mode=mode, seed=1, steps=4))
+    assert data.n_steps == 4
+    assert np.all(np.isfinite(data.qpos))
+
+
+def test_generate_shard_skips_an_existing_complete_shard(tmp_path, monkeypatch):
+    calls = []
+    real_run = generate.run_episode
+
+    def counting_run(*args, **kwargs):
+        calls.append(args[1].index)
+        return real_run(*args, **kwargs)
+
+    monkeypatch.setattr(generate, "run_episode", counting_run)
+    spec = _spec(index=3, steps=6)
+    path = generate_shard("walker", spec, tmp_path)
+    assert path.name == "episode_00003.h5"
+    mtime = path.stat().st_mtime_ns
+
+    assert generate_shard("walker", spec, tmp_path) == path
+    assert calls == [3]
+    assert path.stat().st_mtime_ns == mtime
+
+    other_plan = _spec(index=3, steps=6, seed=999)
+    with pytest.raises(ValueError, match="another plan"):
+        generate_shard("walker", other_plan, tmp_path)
+
+
+def test_merge_keeps_episode_order_and_ids(tmp_path):
+    specs = [_spec(index=i, steps=n) for i, n in [(0, 5), (1, 7), (2, 4)]]
+    for spec in reversed(specs):
+        generate_shard("walker", spec, tmp_path / "parts")
+
+    merged = merge_shards(tmp_path / "parts", tmp_path / "all.h5", expected=3)
+    assert merged.episode_ids.tolist() == [0] * 5 + [1] * 7 + [2] * 4
+    assert [e["index"] for e in merged.metadata["episodes"]] == [0, 1, 2]
+    assert merged.timeouts.sum() == 3
+    reloaded = load_dataset(tmp_path / "all.h5", env="walker")
+    np.testing.assert_array_equal(reloaded.qpos, merged.qpos)
+
+    with pytest.raises(ValueError, match="missing: 3"):
+        merge_shards(tmp_path / "parts", tmp_path / "more.h5", expected=4)
+
+
+def test_generate_dataset_resumes_after_an_interruption(tmp_path, monkeypatch):
+    out = tmp_path / "walker.h5"
+    first = generate_dataset(
+        "walker", total_steps=24, episode_steps=8, out_path=out, progress=False
+    )
+    assert first.n_steps == 24
+    parts = tmp_path / "walker.h5.parts"
+    (parts / "episode_00001.h5").unlink()  # as if killed before writing it
+
+    calls = []
+    real_run = generate.run_episode
+    monkeypatch.setattr(
+        generate,
+        "run_episode",
+        lambda *a, **k: calls.append(a[1].index) or real_run(*a, **k),
+    )
+    second = generate_dataset(
+        "walker", total_steps=24, episode_steps=8, out_path=out, progress=False
+    )
+    assert calls == [1]
+    np.testing.assert_array_equal(second.qpos, first.qpos)  # deterministic
+
+    with pytest.raises(ValueError, match="another plan"):
+        generate_dataset(
+            "walker", total_steps=24, episode_steps=8, out_path=out, seed=5
+        )
+
+
+def test_generate_dataset_with_a_worker_pool(tmp_path):
+    data = generate_dataset(
+        "walker",
+        total_steps=16,
+        episode_steps=8,
+        out_path=tmp_path / "pool.h5",
+        workers=2,
+        progress=False,
+    )
+    assert data.episode_ids.tolist() == [0] * 8 + [1] * 8
+
+
+def _synthetic_walker(segment_speeds, segment_heights, length=100):
+    """Episodes of one segment each, moving at a constant speed and height."""
+    rows = len(segment_speeds) * length
+    qpos = np.zeros((rows, 9))
+    for i, (speed, height) in enumerate(
+        zip(segment_speeds, segment_heights, strict=True)
+    ):
+        window = slice(i * length, (i + 1) * length)
+        qpos[window, 1] = speed * WALKER_DT * np.arange(length)  # rootx
+        qpos[window, 0] = height - 1.3  # rootz: torso stands at 1.3 m
+    episode_ids = np.repeat(np.arange(len(segment_speeds)), length)
+    timeouts = np.zeros(rows, bool)
+    timeouts[length - 1 :: length] = True
+    return BehaviourData(
+        observations=np.zeros((rows, 24), np.float32),
+        actions=np.zeros((rows, 6), np.float32),
+        rewards=np.zeros(rows, np.float32),
+        terminals=np.zeros(rows, bool),
+        timeouts=timeouts,
+        qpos=qpos,
+        qvel=np.zeros((rows, 9)),
+        episode_ids=episode_ids.astype(np.int32),
+        metadata={"env": "walker", "control_timestep": WALKER_DT},
+    )
+
+
+def test_coverage_passes_when_every_bin_is_filled():
+    speeds = np.linspace(0.1, 2.9, 24)
+    heights = np.tile(np.linspace(0.83, 1.17, 6), 4)
+    report = coverage_report(_synthetic_walker(speeds, heights))
+    assert report.passed, report.failures
+    assert report.n_segments == 24
+    assert report.histograms["speed"].counts.tolist() == [4] * 6
+    assert "PASSED" in report.format()
+
+
+def test_coverage_fails_naming_the_empty_bin():
+    speeds = np.linspace(0.1, 2.4, 24)  # nothing in [2.5, 3.0]
+    heights = np.tile(np.linspace(0.83, 1.17, 6), 4)
+    report = coverage_report(_synthetic_walker(speeds, heights))
+    assert not report.passed
+    assert len(report.failures) == 1
+    assert "speed bin [2.50, 3.00]" in report.failures[0]
+    assert "0 of 24 segments" in report.failures[0]
+    text = report.format()
+    assert "FAILED" in text and "too few" in text
+    assert "#" in text
+
+
+def test_mppi_averaging_variant_runs():
+    config = dataclasses.replace(PLANNER_PRESETS["walker"], temperature=0.2)
+    data = run_episode("walker", _spec(steps=5), config=config)
+    assert data.metadata["generator"]["planner"]["temperature"] == 0.2
+    assert np.all(np.abs(data.actions) <= 1.0)
