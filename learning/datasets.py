@@ -270,6 +270,9 @@ def save_dataset(path: str | os.PathLike, data: BehaviourData) -> None:
                 h5.create_dataset(key, data=getattr(data, key))
         with open(tmp_name, "rb+") as handle:
             os.fsync(handle.fileno())
+        # mkstemp makes the file private; a dataset is read by the web and
+        # worker processes, which may run as another user.
+        os.chmod(tmp_name, 0o644)
         os.replace(tmp_name, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

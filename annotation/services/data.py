@@ -144,7 +144,6 @@ def dataset_generate_shards_locally(
     from learning.generate import generate_shards
 
     plan = _plan(dataset)
-    dataset.shard_dir.mkdir(parents=True, exist_ok=True)
     generate_shards(
         dataset.env, [plan[i] for i in indices], dataset.shard_dir, workers=workers
     )

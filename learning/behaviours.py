@@ -1,0 +1,486 @@
+"""Diverse, physically simulated locomotion from sampling-based MPC.
+
+The paper collects its Walker and Humanoid datasets from SAC policies trained
+with modified rewards towards random target speeds and heights. Training 32
+policies is out of reach of a CPU-only demo, so this module produces the same
+kind of data with model-predictive control instead: at every control step a
+predictive-sampling planner (as in MuJoCo MPC, with an optional MPPI average)
+perturbs a warm-started plan of piecewise-linear control knots, rolls every
+candidate out in MuJoCo (`mujoco.rollout`: a C++ loop, no Python per physics
+step), scores them with an attribute-targeted cost, keeps the best and
+executes its first action.
+
+The planner simulates a copy of the model with a coarser timestep (Walker:
+0.0125 s instead of 0.0025 s) and the cost's sensors added; the recorded
+episode is always stepped by the unmodified dm_control environment.
+
+Quality, honestly: Walker walks, runs, crouches, stands and limps; in the
+50,000-step demo about 6% of steps are fallen (torso below 0.6 m or tilted
+past 60 degrees), mostly in a few crouched-and-limping modes, and it usually
+gets up again. The deepest crouches (torso near 0.8 m) move in a squatting
+scoot rather than a clean gait, and the gaits have the jerky look typical of
+sampling MPC. Hopper balances when asked to stand but falls often when asked
+to hop forward; Humanoid takes a few steps and falls. Both follow their
+targets only roughly.
+
+A `BehaviourMode` says what the cost asks for (target speed, torso height,
+stride, leg asymmetry, ...); `behaviour_modes` spreads many modes over those
+targets so the dataset covers the attribute ranges the annotators compare.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from learning.envs import Env, check_env_name
+
+
+@dataclass(frozen=True)
+class BehaviourMode:
+    """The targets one episode's controller is asked to hold."""
+
+    name: str
+    target_speed: float = 1.0  # forward (+x) speed of the centre of mass, m/s
+    # walker: torso z; hopper: apex of the torso during a hop; humanoid: head z (m)
+    target_height: float = 1.25
+    target_stride: float = 0.0  # largest fore-aft foot separation, m (0: free)
+    # -1: right foot leads and the left one drags; +1: the mirror image; 0: even
+    asymmetry: float = 0.0
+    effort: float = 1.0  # multiplies the control-effort cost
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> BehaviourMode:
+        return cls(**values)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Predictive sampling over piecewise-linear control knots."""
+
+    n_samples: int = 32  # candidate plans per control step (one is the nominal)
+    horizon: int = 16  # control steps looked ahead
+    n_knots: int = 4  # spline knots spread evenly over the horizon
+    noise_std: float = 0.3  # Gaussian knot perturbation, in control units
+    # 0: keep the best candidate (predictive sampling); > 0: MPPI average with
+    # this temperature relative to the spread of the costs
+    temperature: float = 0.0
+    # physics steps per control step inside the planner: a coarser planning
+    # model than the simulation (same dynamics, larger timestep) halves the cost
+    # of a rollout; None keeps the environment's own substeps
+    plan_substeps: int | None = None
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+PLANNER_PRESETS: dict[str, PlannerConfig] = {
+    # dm_control walker: 0.0025 s physics, 10 substeps per 0.025 s control step
+    "walker": PlannerConfig(horizon=24, plan_substeps=2),
+    # hopper: 0.005 s physics, 4 substeps per 0.02 s control step
+    "hopper": PlannerConfig(horizon=25, plan_substeps=2),
+    # humanoid: 0.005 s physics, 5 substeps per 0.025 s; keeps its fine step
+    "humanoid": PlannerConfig(n_knots=3, noise_std=0.2),
+}
+
+
+# -- attribute-targeted costs -------------------------------------------------
+#
+# Each cost names the sensors it needs (added to a private copy of the model,
+# so the simulated environment is untouched) and maps the rolled-out values at
+# the end of each planned control step -- sensors (N, H, S), joint velocities
+# (N, H, nv) -- and the controls (N, H, nu) to one cost per candidate, (N,).
+
+_SENSOR_TYPES = {
+    "pos": mujoco.mjtSensor.mjSENS_FRAMEPOS,
+    "zaxis": mujoco.mjtSensor.mjSENS_FRAMEZAXIS,
+    "com_vel": mujoco.mjtSensor.mjSENS_SUBTREELINVEL,
+}
+
+
+class _Cost:
+    # (sensor name, kind, body)
+    sensors: tuple[tuple[str, str, str], ...] = ()
+
+    def bind(self, model: mujoco.MjModel) -> None:
+        self.slices = {}
+        for name, _, _ in self.sensors:
+            sensor = model.sensor(f"plan_{name}")
+            self.slices[name] = slice(sensor.adr[0], sensor.adr[0] + sensor.dim[0])
+
+    def __call__(
+        self,
+        sensordata: np.ndarray,
+        qvel: np.ndarray,
+        controls: np.ndarray,
+        mode: BehaviourMode,
+    ) -> np.ndarray:
+        raise NotImplementedError
+
+    def get(self, sensordata: np.ndarray, name: str) -> np.ndarray:
+        return sensordata[..., self.slices[name]]
+
+
+class WalkerCost(_Cost):
+    """Planar walker: speed, torso height, stride, leading/dragging leg."""
+
+    sensors = (
+        ("torso", "pos", "torso"),
+        ("torso_z", "zaxis", "torso"),
+        ("com_vel", "com_vel", "torso"),
+        ("left_foot", "pos", "left_foot"),
+        ("right_foot", "pos", "right_foot"),
+        ("left_shin", "pos", "left_leg"),
+        ("right_shin", "pos", "right_leg"),
+    )
+    w_speed = 2.0
+    w_height = 40.0
+    w_upright = 2.0
+    w_stride = 8.0
+    w_lead = 5.0
+    w_drag = 15.0
+    w_effort = 0.05
+    w_foot_lift = 20.0
+    w_kneel = 400.0
+    min_shin_z = 0.18  # shin centre below this: kneeling or lying on the floor
+    max_lift = 0.25  # foot centre height above which a swing is a kick, m
+    w_joint_vel = 0.002
+    foot_rest_z = 0.05  # foot capsule centre on flat ground
+
+    def __call__(self, sensordata, qvel, controls, mode):
+        torso = self.get(sensordata, "torso")  # (N, H, 3)
+        upright = self.get(sensordata, "torso_z")[..., 2]  # (N, H)
+        vx = self.get(sensordata, "com_vel")[..., 0]  # (N, H)
+        left = self.get(sensordata, "left_foot")  # (N, H, 3)
+        right = self.get(sensordata, "right_foot")
+
+        cost = self.w_speed * (vx - mode.target_speed) ** 2
+        cost += self.w_height * (torso[..., 2] - mode.target_height) ** 2
+        cost += self.w_upright * (1.0 - upright)
+        cost += self.w_effort * mode.effort * np.mean(controls**2, axis=-1)
+        # Natural gait: no leg kicked high up, no thrashing joints.
+        for foot in (left, right):
+            cost += self.w_foot_lift * np.maximum(foot[..., 2] - self.max_lift, 0) ** 2
+        cost += self.w_joint_vel * np.mean(qvel[..., 3:] ** 2, axis=-1)
+        for shin in ("left_shin", "right_shin"):
+            shin_z = self.get(sensordata, shin)[..., 2]
+            cost += self.w_kneel * np.maximum(self.min_shin_z - shin_z, 0.0) ** 2
+        cost = cost.mean(axis=1)  # (N,)
+
+        separation = left[..., 0] - right[..., 0]  # (N, H) left ahead > 0
+        if mode.target_stride > 0:
+            widest = np.abs(separation).max(axis=1)
+            cost += self.w_stride * (widest - mode.target_stride) ** 2
+        if mode.asymmetry != 0:
+            # The leading foot stays ahead of the other one, which is dragged
+            # behind it along the ground instead of swinging through.
+            lead = 0.3 * mode.asymmetry
+            cost += self.w_lead * np.mean((separation - lead) ** 2, axis=1)
+            trailing = right if mode.asymmetry > 0 else left
+            lift = np.maximum(trailing[..., 2] - self.foot_rest_z, 0.0)
+            cost += self.w_drag * abs(mode.asymmetry) * np.mean(lift**2, axis=1)
+        return cost
+
+
+class HopperCost(_Cost):
+    """One-legged hopper: forward speed and the apex height of its hops."""
+
+    sensors = (
+        ("torso", "pos", "torso"),
+        ("torso_z", "zaxis", "torso"),
+        ("com_vel", "com_vel", "torso"),
+        ("foot", "pos", "foot"),
+    )
+    w_speed = 2.0
+    w_apex = 20.0
+    w_floor = 20.0
+    w_upright = 10.0
+    w_balance = 2.0
+    w_effort = 0.02
+    min_height = 0.7  # torso below this is a crouch on the way to a fall
+
+    def __call__(self, sensordata, qvel, controls, mode):
+        torso = self.get(sensordata, "torso")
+        upright = self.get(sensordata, "torso_z")[..., 2]
+        vx = self.get(sensordata, "com_vel")[..., 0]
+        foot = self.get(sensordata, "foot")
+        height = torso[..., 2]
+        cost = self.w_speed * (vx - mode.target_speed) ** 2
+        cost += self.w_upright * (1.0 - upright)
+        cost += self.w_floor * np.maximum(self.min_height - height, 0.0) ** 2
+        # A pogo stick stays up by landing with the foot under the torso.
+        cost += self.w_balance * (torso[..., 0] - foot[..., 0]) ** 2
+        cost += self.w_effort * mode.effort * np.mean(controls**2, axis=-1)
+        cost = cost.mean(axis=1)
+        # Jump height: the highest point reached within the horizon.
+        cost += self.w_apex * (height.max(axis=1) - mode.target_height) ** 2
+        return cost
+
+
+class HumanoidCost(_Cost):
+    """3D humanoid: forward speed, head height, upright torso, stay on course."""
+
+    sensors = (
+        ("head", "pos", "head"),
+        ("torso", "pos", "torso"),
+        ("torso_z", "zaxis", "torso"),
+        ("com_vel", "com_vel", "torso"),
+        ("left_foot", "pos", "left_foot"),
+        ("right_foot", "pos", "right_foot"),
+    )
+    w_speed = 2.0
+    w_lateral = 1.0
+    w_height = 20.0
+    w_upright = 3.0
+    w_balance = 4.0
+    w_lead = 4.0
+    w_effort = 0.02
+
+    def __call__(self, sensordata, qvel, controls, mode):
+        head = self.get(sensordata, "head")
+        torso = self.get(sensordata, "torso")
+        upright = self.get(sensordata, "torso_z")[..., 2]
+        vel = self.get(sensordata, "com_vel")
+        left = self.get(sensordata, "left_foot")
+        right = self.get(sensordata, "right_foot")
+        feet_centre = 0.5 * (left[..., :2] + right[..., :2])
+
+        cost = self.w_speed * (vel[..., 0] - mode.target_speed) ** 2
+        cost += self.w_lateral * vel[..., 1] ** 2
+        cost += self.w_height * (head[..., 2] - mode.target_height) ** 2
+        cost += self.w_upright * (1.0 - upright)
+        # Keep the torso over the feet so that the plan does not buy speed by
+        # falling forward.
+        cost += self.w_balance * np.sum((torso[..., :2] - feet_centre) ** 2, axis=-1)
+        if mode.asymmetry != 0:
+            lead = 0.2 * mode.asymmetry
+            cost += self.w_lead * (left[..., 0] - right[..., 0] - lead) ** 2
+        cost += self.w_effort * mode.effort * np.mean(controls**2, axis=-1)
+        return cost.mean(axis=1)
+
+
+COSTS: dict[str, type[_Cost]] = {
+    "walker": WalkerCost,
+    "hopper": HopperCost,
+    "humanoid": HumanoidCost,
+}
+
+
+# -- the planner --------------------------------------------------------------
+
+
+def _planning_model(env: Env, cost: _Cost, plan_substeps: int) -> mujoco.MjModel:
+    """The environment's model plus the cost's sensors, stepped more coarsely."""
+    xml, assets = env.model_xml_and_assets()
+    includes = {name.removeprefix("./"): content for name, content in assets.items()}
+    spec = mujoco.MjSpec.from_string(xml, include=includes)
+    for name, kind, body in cost.sensors:
+        spec.add_sensor(
+            name=f"plan_{name}",
+            type=_SENSOR_TYPES[kind],
+            # frame sensors read the body frame (xpos), subtree ones a body
+            objtype=mujoco.mjtObj.mjOBJ_BODY
+            if kind == "com_vel"
+            else mujoco.mjtObj.mjOBJ_XBODY,
+            objname=body,
+        )
+    spec.option.timestep = env.control_timestep / plan_substeps
+    model = spec.compile()
+    if model.nq != env.nq or model.nv != env.nv or model.nu != env.act_dim:
+        raise RuntimeError(f"{env.name}: planning model does not match the env")
+    return model
+
+
+def _interpolation_matrix(query_times: np.ndarray, knot_times: np.ndarray):
+    """(len(query), len(knots)) weights of piecewise-linear interpolation.
+
+    Queries past the last knot hold its value.
+    """
+    query = np.clip(query_times, knot_times[0], knot_times[-1])
+    weights = np.zeros((len(query), len(knot_times)))
+    upper = np.clip(np.searchsorted(knot_times, query, side="right"), 1, None)
+    upper = np.minimum(upper, len(knot_times) - 1)
+    lower = upper - 1
+    span = knot_times[upper] - knot_times[lower]
+    frac = (query - knot_times[lower]) / span
+    rows = np.arange(len(query))
+    weights[rows, lower] = 1.0 - frac
+    weights[rows, upper] += frac
+    return weights
+
+
+class MPCController:
+    """Receding-horizon predictive sampling towards one `BehaviourMode`.
+
+    `act()` plans from the environment's current physics state and returns
+    the action for this control step; the plan is kept and shifted in time to
+    warm-start the next call.
+    """
+
+    def __init__(
+        self,
+        env: Env,
+        mode: BehaviourMode,
+        *,
+        config: PlannerConfig | None = None,
+        seed: int = 0,
+    ) -> None:
+        check_env_name(env.name)
+        self.env = env
+        self.mode = mode
+        self.config = config or PLANNER_PRESETS[env.name]
+        self.rng = np.random.default_rng(seed)
+        self.cost = COSTS[env.name]()
+        cfg = self.config
+        self.plan_substeps = cfg.plan_substeps or env.n_substeps
+        self.model = _planning_model(env, self.cost, self.plan_substeps)
+        self.cost.bind(self.model)
+        self.plan_data = mujoco.MjData(self.model)
+        self.state_spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.state_size = mujoco.mj_stateSize(self.model, self.state_spec)
+        self.initial_state = np.zeros(self.state_size)
+        self.rollout = mj_rollout.Rollout(nthread=0)
+
+        dt = env.control_timestep
+        step_times = np.arange(cfg.horizon) * dt
+        self.knot_times = np.linspace(0.0, step_times[-1], cfg.n_knots)
+        self.step_weights = _interpolation_matrix(step_times, self.knot_times)
+        self.shift_weights = _interpolation_matrix(
+            self.knot_times + dt, self.knot_times
+        )
+        self.low = env.action_low
+        self.high = env.action_high
+        self.nominal = np.zeros((cfg.n_knots, env.act_dim))  # (K, nu)
+        nstep = cfg.horizon * self.plan_substeps
+        # Preallocated rollout buffers (`skip_checks` wants exact shapes).
+        self._nstep = nstep
+        self._models = [self.model] * cfg.n_samples
+        self._initial_states = np.zeros((cfg.n_samples, self.state_size))
+        self._states = np.zeros((cfg.n_samples, nstep, self.state_size))
+        self._sensors = np.zeros((cfg.n_samples, nstep, self.model.nsensordata))
+
+    def close(self) -> None:
+        self.rollout.close()
+
+    def reset(self) -> None:
+        self.nominal[:] = 0.0
+
+    def act(self) -> np.ndarray:
+        cfg = self.config
+        # 1. Candidate knots: the warm-started nominal plus Gaussian noise.
+        noise = self.rng.normal(
+            0.0, cfg.noise_std, (cfg.n_samples, cfg.n_knots, self.env.act_dim)
+        )
+        noise[0] = 0.0
+        knots = np.clip(self.nominal[None] + noise, self.low, self.high)  # (N, K, nu)
+        # 2. Controls held over each planned control step.
+        controls = np.einsum("hk,nku->nhu", self.step_weights, knots)  # (N, H, nu)
+        physics_controls = np.repeat(controls, self.plan_substeps, axis=1)
+
+        # 3. Roll every candidate out from the current state.
+        mujoco.mj_getState(
+            self.env.model, self.env.data, self.initial_state, self.state_spec
+        )
+        self._initial_states[:] = self.initial_state
+        self.rollout.rollout(
+            self._models,
+            [self.plan_data],
+            self._initial_states,
+            np.ascontiguousarray(physics_controls),
+            nstep=self._nstep,
+            state=self._states,
+            sensordata=self._sensors,
+            skip_checks=True,
+        )
+        step_ends = self._sensors[:, self.plan_substeps - 1 :: self.plan_substeps]
+        state_ends = self._states[:, self.plan_substeps - 1 :: self.plan_substeps]
+        qvel = state_ends[..., 1 + self.env.nq : 1 + self.env.nq + self.env.nv]
+        costs = self.cost(step_ends, qvel, controls, self.mode)  # (N,)
+        costs = np.where(np.isfinite(costs), costs, np.inf)
+
+        # 4. Update the nominal plan: best candidate, or the MPPI average.
+        if cfg.temperature > 0:
+            spread = max(np.ptp(costs[np.isfinite(costs)]), 1e-9)
+            weights = np.exp(-(costs - costs.min()) / (cfg.temperature * spread))
+            best = np.einsum("n,nku->ku", weights / weights.sum(), knots)
+        else:
+            best = knots[int(np.argmin(costs))]
+        action = self.step_weights[0] @ best  # (nu,)
+        # 5. Warm start: the plan seen one control step later.
+        self.nominal = self.shift_weights @ best
+        self.last_cost = float(costs.min())
+        return action.astype(np.float64)
+
+
+# -- behaviour modes ----------------------------------------------------------
+
+# Target ranges per environment: name -> (low, high). The ranges reach a bit
+# past the ones the coverage report asks for, since the achieved values fall
+# short of extreme targets.
+MODE_RANGES: dict[str, dict[str, tuple[float, float]]] = {
+    "walker": {
+        "target_speed": (0.0, 3.6),
+        "target_height": (0.78, 1.32),
+        "target_stride": (0.3, 1.0),
+        "asymmetry": (-1.0, 1.0),
+    },
+    "hopper": {
+        "target_speed": (0.0, 2.5),
+        "target_height": (1.0, 1.6),  # torso apex; it stands at about 1.0
+    },
+    "humanoid": {
+        "target_speed": (0.0, 2.0),
+        "target_height": (1.0, 1.6),  # head; it stands at about 1.55
+        "asymmetry": (-1.0, 1.0),
+    },
+}
+
+
+def _van_der_corput(index: int, base: int) -> float:
+    value, scale = 0.0, 1.0 / base
+    while index:
+        index, digit = divmod(index, base)
+        value += digit * scale
+        scale /= base
+    return value
+
+
+def behaviour_modes(env_name: str, n: int = 32) -> list[BehaviourMode]:
+    """`n` distinct modes spread over the environment's targets.
+
+    The targets follow a Halton sequence (bases 2, 3, 5, 7 for speed,
+    height, stride and asymmetry): the `n` speeds are exactly evenly spaced
+    when `n` is a power of two, and every prefix of the list is spread over
+    all targets, so a small dataset that cycles through the first few modes
+    still covers fast and slow, tall and crouched. Mode 0 stands still (speed
+    0), every fourth mode walks symmetrically.
+    """
+    check_env_name(env_name)
+    if n < 1:
+        raise ValueError(f"n must be positive, got {n}")
+    ranges = MODE_RANGES[env_name]
+    modes = []
+    for i in range(n):
+        unit = {
+            "target_speed": _van_der_corput(i, 2),
+            "target_height": _van_der_corput(i + 1, 3),
+            "target_stride": _van_der_corput(i + 1, 5),
+            "asymmetry": _van_der_corput(i + 1, 7),
+        }
+        values = {}
+        for key, (low, high) in ranges.items():
+            values[key] = round(low + unit[key] * (high - low), 3)
+        if "asymmetry" in values and i % 4 == 0:
+            values["asymmetry"] = 0.0
+        label = "-".join(
+            f"{key.removeprefix('target_')}{value:g}" for key, value in values.items()
+        )
+        modes.append(BehaviourMode(name=f"{env_name}-{i:03d}-{label}", **values))
+    return modes

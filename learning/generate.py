@@ -1,0 +1,523 @@
+"""Generate behaviour datasets: a plan of MPC episodes, run as resumable shards.
+
+A dataset is planned as a list of `EpisodeSpec`s cycling through the
+environment's behaviour modes. Each episode is one shard file
+(`<out>.parts/episode_00042.h5`, written atomically), so a killed run resumes
+where it stopped and a large run can be spread over Celery workers (one
+`generate_shard` per task, then `merge_shards`).
+
+    data = generate_dataset("walker", total_steps=50_000, out_path="walker.h5",
+                            workers=2)
+
+`workers` > 1 uses a pool of *spawned* processes: a script calling it needs
+the usual `if __name__ == "__main__":` guard, and it cannot run inside a
+daemonic process (a Celery prefork worker); there, call `generate_shard`
+once per task instead.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import multiprocessing
+import os
+import queue
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from tqdm import tqdm
+
+from learning.behaviours import (
+    COSTS,
+    PLANNER_PRESETS,
+    BehaviourMode,
+    MPCController,
+    PlannerConfig,
+    behaviour_modes,
+)
+from learning.datasets import (
+    BehaviourData,
+    DatasetError,
+    concatenate,
+    load_dataset,
+    save_dataset,
+)
+from learning.envs import Env, check_env_name, make_env
+
+GENERATOR_NAME = "mpc-predictive-sampling"
+
+# Modes a plan cycles through, as many as the paper trained policies for
+# (32 SAC policies for Walker, 40 for Humanoid); Hopper's PPO agents are
+# matched by the Walker count.
+DEFAULT_MODE_COUNTS = {"walker": 32, "hopper": 32, "humanoid": 40}
+
+# Root joint and component whose qpos entry is the robot's height.
+_ROOT_HEIGHT = {"walker": ("rootz", 0), "hopper": ("rootz", 0), "humanoid": ("root", 2)}
+# Joint angles of dm_control's random reset are scaled by this so that the
+# robot starts upright with a seed-dependent posture instead of lying down
+# (the one-legged hopper only keeps its balance from a nearly straight leg).
+_START_POSTURE_SCALE = {"walker": 0.25, "hopper": 0.05, "humanoid": 0.1}
+_PROGRESS_EVERY = 25  # steps between progress reports
+
+ProgressCallback = Callable[[int], None]  # called with the number of new steps
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One planned episode: which mode, which seed, how many steps."""
+
+    index: int
+    mode: BehaviourMode
+    seed: int
+    steps: int
+
+    def to_dict(self) -> dict:
+        return {
+            "index": self.index,
+            "mode": self.mode.to_dict(),
+            "seed": self.seed,
+            "steps": self.steps,
+        }
+
+    @classmethod
+    def from_dict(cls, values: dict) -> EpisodeSpec:
+        return cls(
+            index=int(values["index"]),
+            mode=BehaviourMode.from_dict(values["mode"]),
+            seed=int(values["seed"]),
+            steps=int(values["steps"]),
+        )
+
+
+def episode_seed(plan_seed: int, index: int) -> int:
+    """Independent 32-bit seed of episode `index` of the plan seeded `plan_seed`."""
+    return int(np.random.SeedSequence([plan_seed, index]).generate_state(1)[0])
+
+
+def plan_episodes(
+    env_name: str,
+    *,
+    total_steps: int,
+    episode_steps: int = 500,
+    seed: int = 0,
+    n_modes: int | None = None,
+) -> list[EpisodeSpec]:
+    """Episodes of `episode_steps` steps (the last may be shorter) that add up
+    to `total_steps`, cycling through `n_modes` behaviour modes."""
+    check_env_name(env_name)
+    if total_steps < 1 or episode_steps < 1:
+        raise ValueError(
+            f"total_steps and episode_steps must be positive, "
+            f"got {total_steps} and {episode_steps}"
+        )
+    modes = behaviour_modes(env_name, n_modes or DEFAULT_MODE_COUNTS[env_name])
+    n_episodes = math.ceil(total_steps / episode_steps)
+    specs = []
+    for index in range(n_episodes):
+        steps = min(episode_steps, total_steps - index * episode_steps)
+        specs.append(
+            EpisodeSpec(
+                index=index,
+                mode=modes[index % len(modes)],
+                seed=episode_seed(seed, index),
+                steps=steps,
+            )
+        )
+    return specs
+
+
+def generator_settings(env_name: str) -> dict:
+    """What produced the data, for the dataset's metadata."""
+    cost = COSTS[env_name]
+    weights = {
+        name: value
+        for name, value in vars(cost).items()
+        if not name.startswith("_") and isinstance(value, int | float)
+    }
+    return {
+        "name": GENERATOR_NAME,
+        "planner": PLANNER_PRESETS[env_name].to_dict(),
+        "cost": cost.__name__,
+        "cost_weights": weights,
+        "start": (
+            f"upright, joint angles {_START_POSTURE_SCALE[env_name]} x those of "
+            "a dm_control reset"
+        ),
+        "mujoco": mujoco.__version__,
+    }
+
+
+def initial_state(env: Env, seed: int) -> np.ndarray:
+    """Put `env` in the episode's start state and return the observation.
+
+    dm_control's reset draws random joint angles (and a random facing for the
+    planar robots, which would start most episodes lying on the floor). The
+    start here keeps the robot upright in its default pose, bends its joints
+    by a fraction of that random draw, and lowers it until a foot touches.
+    """
+    env.reset(seed)
+    random_qpos, _ = env.state()
+    model = env.model
+    qpos = model.qpos0.copy()
+    scale = _START_POSTURE_SCALE[env.name]
+    for joint in range(model.njnt):
+        limited = bool(model.jnt_limited[joint])
+        if model.jnt_type[joint] == mujoco.mjtJoint.mjJNT_HINGE and limited:
+            address = model.jnt_qposadr[joint]
+            low, high = model.jnt_range[joint]
+            qpos[address] = np.clip(scale * random_qpos[address], low, high)
+    joint_name, component = _ROOT_HEIGHT[env.name]
+    height_address = model.joint(joint_name).qposadr[0] + component
+    qvel = np.zeros(env.nv)
+    # Lower in 5 mm steps to the first floor contact (at most 0.5 m).
+    for _ in range(100):
+        env.set_state(qpos, qvel)
+        if env.data.ncon > 0:
+            break
+        qpos[height_address] -= 0.005
+    # Raise by the deepest penetration so that the start is contact-clean.
+    if env.data.ncon > 0:
+        depth = -min(float(env.data.contact.dist.min()), 0.0)
+        qpos[height_address] += depth
+    return env.set_state(qpos, qvel)
+
+
+def run_episode(
+    env_name: str,
+    spec: EpisodeSpec,
+    *,
+    progress: ProgressCallback | None = None,
+    config: PlannerConfig | None = None,
+) -> BehaviourData:
+    """Simulate one episode under MPC towards `spec.mode`.
+
+    Row t holds the state before action t (`qpos[t]`, `qvel[t]`, and
+    `observations[t]` computed from them), the action, and the task's reward
+    after it. Locomotion never terminates: `terminals` is all False and the
+    last row is a timeout. A simulation that diverges ends the episode early
+    at the last finite state (recorded in metadata as `diverged_at`).
+    """
+    env = make_env(env_name, seed=spec.seed)
+    config = config or PLANNER_PRESETS[env_name]
+    observation = initial_state(env, spec.seed)
+    controller = MPCController(env, spec.mode, config=config, seed=spec.seed)
+    rows = {
+        "observations": np.zeros((spec.steps, env.obs_dim), np.float32),
+        "actions": np.zeros((spec.steps, env.act_dim), np.float32),
+        "rewards": np.zeros(spec.steps, np.float32),
+        "qpos": np.zeros((spec.steps, env.nq)),
+        "qvel": np.zeros((spec.steps, env.nv)),
+    }
+    started = time.perf_counter()
+    started_cpu = time.process_time()
+    recorded = spec.steps
+    diverged_at = None
+    reported = 0
+    try:
+        for t in range(spec.steps):
+            qpos, qvel = env.state()
+            action = controller.act()
+            rows["observations"][t] = observation
+            rows["actions"][t] = action
+            rows["qpos"][t] = qpos
+            rows["qvel"][t] = qvel
+            observation, reward, done = env.step(action)
+            rows["rewards"][t] = reward
+            if done:
+                recorded, diverged_at = t, t
+                break
+            if progress is not None and (t + 1) % _PROGRESS_EVERY == 0:
+                progress(t + 1 - reported)
+                reported = t + 1
+    finally:
+        controller.close()
+    if recorded == 0:
+        raise RuntimeError(f"{env_name} episode {spec.index}: diverged at step 0")
+    if progress is not None and recorded > reported:
+        progress(recorded - reported)
+    seconds = time.perf_counter() - started
+    cpu_seconds = time.process_time() - started_cpu
+
+    rows = {key: value[:recorded] for key, value in rows.items()}
+    timeouts = np.zeros(recorded, bool)
+    timeouts[-1] = True
+    metadata = {
+        "env": env_name,
+        "episode_index": spec.index,
+        "seed": spec.seed,
+        "steps": spec.steps,
+        "mode": spec.mode.to_dict(),
+        "generator": generator_settings(env_name) | {"planner": config.to_dict()},
+        "control_timestep": env.control_timestep,
+        "seconds": round(seconds, 3),  # wall clock
+        "cpu_seconds": round(cpu_seconds, 3),  # this process only
+        "diverged_at": diverged_at,
+    }
+    return BehaviourData(
+        **rows,
+        terminals=np.zeros(recorded, bool),
+        timeouts=timeouts,
+        episode_ids=np.full(recorded, spec.index, np.int32),
+        metadata=metadata,
+    )
+
+
+def shard_path(shard_dir: str | os.PathLike, index: int) -> Path:
+    return Path(shard_dir) / f"episode_{index:05d}.h5"
+
+
+def shard_is_complete(path: Path, spec: EpisodeSpec) -> bool:
+    """Whether `path` holds this spec's finished episode.
+
+    A file from a different plan (other seed or mode) is an error rather
+    than something to overwrite silently.
+    """
+    if not path.is_file():
+        return False
+    try:
+        data = load_dataset(path)
+    except DatasetError:
+        return False  # unreadable leftovers are regenerated
+    meta = data.metadata
+    if meta.get("seed") != spec.seed or meta.get("mode") != spec.mode.to_dict():
+        raise ValueError(
+            f"{path} belongs to another plan (seed {meta.get('seed')}, mode "
+            f"{meta.get('mode', {}).get('name')}), not episode {spec.index} "
+            f"(seed {spec.seed}, mode {spec.mode.name}); use a fresh shard_dir"
+        )
+    return meta.get("diverged_at") is not None or data.n_steps == spec.steps
+
+
+def generate_shard(
+    env_name: str,
+    spec: EpisodeSpec,
+    shard_dir: str | os.PathLike,
+    *,
+    progress: ProgressCallback | None = None,
+) -> Path:
+    """Run episode `spec` into `shard_dir/episode_{index:05d}.h5`.
+
+    A complete shard already there is kept (the call returns at once), so a
+    plan can be re-run after an interruption.
+    """
+    shard_dir = Path(shard_dir)
+    shard_dir.mkdir(parents=True, exist_ok=True)
+    path = shard_path(shard_dir, spec.index)
+    if shard_is_complete(path, spec):
+        return path
+    save_dataset(path, run_episode(env_name, spec, progress=progress))
+    return path
+
+
+def merge_shards(
+    shard_dir: str | os.PathLike,
+    out_path: str | os.PathLike,
+    *,
+    expected: int | None = None,
+) -> BehaviourData:
+    """Concatenate the shards of `shard_dir` in index order into `out_path`.
+
+    `expected` (the plan's episode count) makes a missing shard an error
+    naming the missing indices. Episode ids of the result are the episodes'
+    positions in index order (equal to the plan indices when none is missing).
+    """
+    shard_dir = Path(shard_dir)
+    paths = sorted(shard_dir.glob("episode_*.h5"))
+    if not paths:
+        raise ValueError(f"no episode shards in {shard_dir}")
+    indices = [int(path.stem.removeprefix("episode_")) for path in paths]
+    if expected is not None:
+        missing = sorted(set(range(expected)) - set(indices))
+        if missing:
+            shown = ", ".join(map(str, missing[:10]))
+            more = f" and {len(missing) - 10} more" if len(missing) > 10 else ""
+            raise ValueError(
+                f"{shard_dir}: {len(missing)} of {expected} shards missing: "
+                f"{shown}{more}"
+            )
+        paths = [
+            path for path, index in zip(paths, indices, strict=True) if index < expected
+        ]
+    parts = [load_dataset(path) for path in paths]
+    merged = concatenate(parts)
+    first = parts[0].metadata
+    merged.metadata = {
+        "env": first["env"],
+        "renderable": True,
+        "generator": first["generator"],
+        "control_timestep": first["control_timestep"],
+        "n_episodes": len(parts),
+        "episodes": [
+            {
+                "index": part.metadata["episode_index"],
+                "seed": part.metadata["seed"],
+                "steps": part.n_steps,
+                "mode": part.metadata["mode"],
+                "diverged_at": part.metadata.get("diverged_at"),
+            }
+            for part in parts
+        ],
+    }
+    plan_file = shard_dir / "plan.json"
+    if plan_file.is_file():
+        merged.metadata["plan"] = json.loads(plan_file.read_text())
+    save_dataset(out_path, merged)
+    return merged
+
+
+# -- the local multi-process runner -------------------------------------------
+
+_worker_queue = None
+
+
+def _init_worker(progress_queue) -> None:
+    global _worker_queue
+    _worker_queue = progress_queue
+    # Each worker is one planner thread; keep numpy from adding its own.
+    for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(variable, "1")
+
+
+def _worker_run(args: tuple[str, dict, str]) -> str:
+    env_name, spec_dict, shard_dir = args
+    spec = EpisodeSpec.from_dict(spec_dict)
+    return str(generate_shard(env_name, spec, shard_dir, progress=_worker_queue.put))
+
+
+def _write_plan(shard_dir: Path, plan: dict) -> None:
+    """Record the plan beside the shards; refuse to mix two plans."""
+    plan_file = shard_dir / "plan.json"
+    if plan_file.is_file():
+        existing = json.loads(plan_file.read_text())
+        if existing != plan:
+            raise ValueError(
+                f"{shard_dir} holds shards of another plan ({existing}), not "
+                f"{plan}; delete it or choose another out_path"
+            )
+        return
+    tmp = plan_file.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(plan, sort_keys=True, indent=1))
+    os.replace(tmp, plan_file)
+
+
+def generate_dataset(
+    env_name: str,
+    *,
+    total_steps: int,
+    out_path: str | os.PathLike,
+    workers: int = 1,
+    seed: int = 0,
+    episode_steps: int = 500,
+    progress: bool = True,
+) -> BehaviourData:
+    """Generate (or finish generating) a dataset and merge it into `out_path`.
+
+    Shards go to `<out_path>.parts/`; the ones already complete are kept, so
+    running again after a kill resumes. `workers` > 1 runs episodes in a pool
+    of spawned processes (one planner thread each).
+    """
+    out_path = Path(out_path)
+    specs = plan_episodes(
+        env_name, total_steps=total_steps, episode_steps=episode_steps, seed=seed
+    )
+    shard_dir = out_path.with_name(out_path.name + ".parts")
+    shard_dir.mkdir(parents=True, exist_ok=True)
+    _write_plan(
+        shard_dir,
+        {
+            "env": env_name,
+            "total_steps": total_steps,
+            "episode_steps": episode_steps,
+            "seed": seed,
+            "n_episodes": len(specs),
+        },
+    )
+    # Temporary files of writes killed half way.
+    for stale in shard_dir.glob(".episode_*.tmp"):
+        with contextlib.suppress(FileNotFoundError):
+            stale.unlink()
+
+    todo = [
+        spec
+        for spec in specs
+        if not shard_is_complete(shard_path(shard_dir, spec.index), spec)
+    ]
+    done_steps = total_steps - sum(spec.steps for spec in todo)
+    bar = tqdm(
+        total=total_steps,
+        initial=done_steps,
+        unit="step",
+        desc=f"{env_name} episodes",
+        disable=not progress,
+        smoothing=0.05,
+    )
+    with bar:
+        generate_shards(env_name, todo, shard_dir, workers=workers, bar=bar)
+    return merge_shards(shard_dir, out_path, expected=len(specs))
+
+
+def generate_shards(
+    env_name: str,
+    specs: list[EpisodeSpec],
+    shard_dir: str | os.PathLike,
+    *,
+    workers: int = 1,
+    bar: tqdm | None = None,
+) -> None:
+    """Generate the shards of ``specs`` that are not complete yet.
+
+    ``workers`` > 1 runs them in a pool of spawned processes (call it under
+    an ``if __name__ == "__main__":`` guard, and not inside a daemonic
+    process such as a Celery prefork worker).
+    """
+    shard_dir = Path(shard_dir)
+    shard_dir.mkdir(parents=True, exist_ok=True)
+    todo = [
+        s for s in specs if not shard_is_complete(shard_path(shard_dir, s.index), s)
+    ]
+    own_bar = bar is None
+    if own_bar:
+        bar = tqdm(
+            total=sum(s.steps for s in todo), unit="step", desc=f"{env_name} episodes"
+        )
+    try:
+        if workers <= 1:
+            for spec in todo:
+                generate_shard(env_name, spec, shard_dir, progress=bar.update)
+        elif todo:
+            _run_pool(env_name, todo, shard_dir, workers, bar)
+    finally:
+        if own_bar:
+            bar.close()
+
+
+def _run_pool(
+    env_name: str,
+    todo: list[EpisodeSpec],
+    shard_dir: Path,
+    workers: int,
+    bar: tqdm,
+) -> None:
+    context = multiprocessing.get_context("spawn")
+    progress_queue = context.Queue()
+    jobs = [(env_name, spec.to_dict(), str(shard_dir)) for spec in todo]
+    with context.Pool(
+        processes=min(workers, len(todo)),
+        initializer=_init_worker,
+        initargs=(progress_queue,),
+    ) as pool:
+        results = pool.map_async(_worker_run, jobs, chunksize=1)
+        while not results.ready():
+            with contextlib.suppress(queue.Empty):
+                bar.update(progress_queue.get(timeout=0.5))
+        while True:
+            try:
+                bar.update(progress_queue.get_nowait())
+            except queue.Empty:
+                break
+        results.get()  # re-raises a worker's exception

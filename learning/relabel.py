@@ -1,0 +1,283 @@
+"""Relabel a behaviour dataset with the attribute strength model (section 4.2).
+
+Every ``H``-step window inside an episode (H = 32 for Walker, 100 for Hopper
+and Humanoid, the planning horizons of the diffusion model; stride 1 unless
+asked otherwise) gets the ensemble-mean strength vector. The raw outputs are
+mapped to [0, 1] per attribute with the minimum and maximum over all windows
+of the dataset (appendix F.1):
+
+    v_i = (z_i - min_w z_i(w)) / (max_w z_i(w) - min_w z_i(w))
+
+The result is stored beside the dataset as ``<dataset>.strengths.h5``:
+
+==============  ======  =======  ==========================================
+key             shape   dtype    meaning
+==============  ======  =======  ==========================================
+window_starts   (M,)    int64    first step of each window
+raw             (M, k)  float32  ensemble-mean model output
+normalised      (M, k)  float32  raw mapped to [0, 1] with raw_min, raw_max
+std             (M, k)  float32  ensemble std, in normalised units
+raw_min         (k,)    float32  minimum of raw over the windows
+raw_max         (k,)    float32  maximum of raw over the windows
+labelled        (k,)    bool     the model saw labels for the attribute
+==============  ======  =======  ==========================================
+
+An attribute the model never saw a label for (humanness under synthetic
+labels) carries no information: its ``normalised`` column is 0.5 throughout
+and ``labelled`` is False, so a planner can mask it out.
+
+Root attributes: ``format``, ``format_version``, ``attributes`` (JSON list),
+``horizon``, ``stride``, ``model_version`` (`TrainedASM.version`),
+``dataset_sha256`` (the dataset's content hash, "" when unknown), ``env``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+from tqdm import tqdm
+
+from learning.asm import TrainedASM
+from learning.datasets import (
+    BehaviourData,
+    DatasetError,
+    dataset_hash,
+    load_dataset,
+    segment_starts,
+)
+
+FORMAT_NAME = "aligndiff-strengths"
+FORMAT_VERSION = 1
+
+_EMPTY_RANGE = 1e-6  # a max - min this small is treated as no range at all
+
+# Window length H per environment (the diffusion planner's horizon).
+DEFAULT_HORIZONS = {"walker": 32, "hopper": 100, "humanoid": 100}
+
+
+@dataclass
+class StrengthLabels:
+    """Strength vectors of a dataset's windows; see the module docstring."""
+
+    window_starts: np.ndarray  # (M,) int64
+    raw: np.ndarray  # (M, k) float32
+    normalised: np.ndarray  # (M, k) float32 in [0, 1]
+    std: np.ndarray  # (M, k) float32, normalised units
+    raw_min: np.ndarray  # (k,) float32
+    raw_max: np.ndarray  # (k,) float32
+    labelled: np.ndarray  # (k,) bool, the model saw labels for the attribute
+    attributes: tuple[str, ...]
+    horizon: int
+    stride: int
+    model_version: str
+    dataset_sha256: str  # "" when relabelled from memory without a file
+    env: str
+
+    def __len__(self) -> int:
+        return len(self.window_starts)
+
+
+def normalise_strengths(
+    raw: np.ndarray, raw_min: np.ndarray, raw_max: np.ndarray, *, clip: bool = True
+) -> np.ndarray:
+    """Map raw outputs (..., k) to [0, 1] per attribute: min -> 0, max -> 1.
+
+    An attribute whose range is empty (max - min <= 1e-6: outputs are
+    bounded by 20, so this is no signal) maps to 0.5, the middle, since the
+    model tells its windows apart in no way. With ``clip`` values
+    outside [min, max] (new trajectories) are clipped to [0, 1].
+    """
+    raw = np.asarray(raw, dtype=np.float64)
+    low = np.asarray(raw_min, dtype=np.float64)
+    span = np.asarray(raw_max, dtype=np.float64) - low  # (k,)
+    flat = span <= _EMPTY_RANGE
+    value = (raw - low) / np.where(flat, 1.0, span)
+    value = np.where(flat, 0.5, value)
+    if clip:
+        value = np.clip(value, 0.0, 1.0)
+    return value.astype(np.float32)
+
+
+def relabel_dataset(
+    asm: TrainedASM,
+    data: BehaviourData,
+    *,
+    horizon: int | None = None,
+    stride: int = 1,
+    batch_size: int = 1024,
+    progress: bool = True,
+    dataset_sha256: str = "",
+) -> StrengthLabels:
+    """Strength vectors of every ``horizon``-step window of ``data``.
+
+    ``horizon`` defaults to `DEFAULT_HORIZONS` of the dataset's env; windows
+    start every ``stride`` steps inside each episode (`segment_starts`).
+    """
+    if horizon is None:
+        if data.env not in DEFAULT_HORIZONS:
+            raise ValueError(f"no default horizon for env {data.env!r}; pass horizon=")
+        horizon = DEFAULT_HORIZONS[data.env]
+    if horizon > asm.config.max_length:
+        raise ValueError(
+            f"horizon {horizon} exceeds the model's max_length {asm.config.max_length}"
+        )
+    obs_dim = data.observations.shape[1]
+    if obs_dim != asm.config.obs_dim:
+        raise DatasetError(
+            None,
+            "observations",
+            f"has width {obs_dim}, the attribute strength model reads {asm.config.obs_dim}",
+        )
+    starts = segment_starts(data, horizon, stride)  # (M,)
+    if len(starts) == 0:
+        raise DatasetError(
+            None, "episode_ids", f"no episode holds a {horizon}-step window"
+        )
+
+    offsets = np.arange(horizon)
+    means, stds = [], []
+    batches = range(0, len(starts), batch_size)
+    for first in tqdm(
+        batches, desc="relabel windows", unit="batch", disable=not progress
+    ):
+        steps = starts[first : first + batch_size, None] + offsets  # (b, H)
+        mean, std = asm.predict(
+            data.observations[steps], batch_size=batch_size
+        )  # (b, k)
+        means.append(mean)
+        stds.append(std)
+    raw = np.concatenate(means).astype(np.float32)  # (M, k)
+    raw_std = np.concatenate(stds)  # (M, k)
+    label_counts = asm.metrics.get("label_counts") or {}
+    labelled = np.array([label_counts.get(name, 1) > 0 for name in asm.attributes])
+    raw_min, raw_max = raw.min(axis=0), raw.max(axis=0)  # (k,)
+    # Untrained outputs are noise around 0: no range to normalise over.
+    raw_min = np.where(labelled, raw_min, 0.0)
+    raw_max = np.where(labelled, raw_max, 0.0)
+    span = np.where(raw_max - raw_min > _EMPTY_RANGE, raw_max - raw_min, 1.0)
+    return StrengthLabels(
+        window_starts=starts.astype(np.int64),
+        raw=raw,
+        normalised=normalise_strengths(raw, raw_min, raw_max),
+        std=(raw_std / span).astype(np.float32),
+        raw_min=raw_min.astype(np.float32),
+        raw_max=raw_max.astype(np.float32),
+        labelled=labelled,
+        attributes=tuple(asm.attributes),
+        horizon=int(horizon),
+        stride=int(stride),
+        model_version=asm.version,
+        dataset_sha256=dataset_sha256,
+        env=data.env,
+    )
+
+
+def strengths_path(dataset_path: str | os.PathLike) -> Path:
+    """``walker.h5`` -> ``walker.strengths.h5`` in the same folder."""
+    return Path(dataset_path).with_suffix(".strengths.h5")
+
+
+_ARRAYS = (
+    "window_starts",
+    "raw",
+    "normalised",
+    "std",
+    "raw_min",
+    "raw_max",
+    "labelled",
+)
+
+
+def save_strengths(path: str | os.PathLike, labels: StrengthLabels) -> Path:
+    """Write ``labels`` to ``path`` through a temporary file and a rename."""
+    path = Path(path)
+    fd, tmp_name = tempfile.mkstemp(
+        dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"
+    )
+    os.close(fd)
+    try:
+        with h5py.File(tmp_name, "w") as h5:
+            h5.attrs["format"] = FORMAT_NAME
+            h5.attrs["format_version"] = FORMAT_VERSION
+            h5.attrs["attributes"] = json.dumps(list(labels.attributes))
+            h5.attrs["horizon"] = labels.horizon
+            h5.attrs["stride"] = labels.stride
+            h5.attrs["model_version"] = labels.model_version
+            h5.attrs["dataset_sha256"] = labels.dataset_sha256
+            h5.attrs["env"] = labels.env
+            for key in _ARRAYS:
+                h5.create_dataset(key, data=getattr(labels, key))
+        os.chmod(tmp_name, 0o644)
+        os.replace(tmp_name, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp_name)
+        raise
+    return path
+
+
+def load_strengths(path: str | os.PathLike) -> StrengthLabels:
+    """Read a file written by `save_strengths`; `DatasetError` naming the key if wrong."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(path, None, "no such file")
+    try:
+        h5 = h5py.File(path, "r")
+    except OSError as exc:
+        raise DatasetError(path, None, f"not a readable HDF5 file: {exc}") from exc
+    with h5:
+        if h5.attrs.get("format") != FORMAT_NAME:
+            raise DatasetError(path, "format", f"not an {FORMAT_NAME} file")
+        if int(h5.attrs.get("format_version", 0)) > FORMAT_VERSION:
+            raise DatasetError(path, "format_version", "newer than this code")
+        arrays = {}
+        for key in _ARRAYS:
+            if key not in h5:
+                raise DatasetError(path, key, "missing")
+            arrays[key] = h5[key][()]
+        attrs = {key: h5.attrs[key] for key in h5.attrs}
+
+    def text(value) -> str:
+        return value.decode() if isinstance(value, bytes) else str(value)
+
+    return StrengthLabels(
+        **arrays,
+        attributes=tuple(json.loads(text(attrs["attributes"]))),
+        horizon=int(attrs["horizon"]),
+        stride=int(attrs["stride"]),
+        model_version=text(attrs["model_version"]),
+        dataset_sha256=text(attrs["dataset_sha256"]),
+        env=text(attrs["env"]),
+    )
+
+
+def relabel_file(
+    asm: TrainedASM,
+    dataset_path: str | os.PathLike,
+    *,
+    out_path: str | os.PathLike | None = None,
+    horizon: int | None = None,
+    stride: int = 1,
+    batch_size: int = 1024,
+    progress: bool = True,
+) -> Path:
+    """Relabel the dataset file and store ``<dataset>.strengths.h5`` beside it."""
+    dataset_path = Path(dataset_path)
+    data = load_dataset(dataset_path)
+    labels = relabel_dataset(
+        asm,
+        data,
+        horizon=horizon,
+        stride=stride,
+        batch_size=batch_size,
+        progress=progress,
+        dataset_sha256=dataset_hash(dataset_path),
+    )
+    return save_strengths(out_path or strengths_path(dataset_path), labels)
