@@ -36,7 +36,9 @@ class DatabaseWrapper(base.DatabaseWrapper):
             self._release_write_lock()
             raise
 
-    def set_autocommit(self, autocommit, force_begin_transaction_with_broken_autocommit=False):
+    def set_autocommit(
+        self, autocommit, force_begin_transaction_with_broken_autocommit=False
+    ):
         try:
             return super().set_autocommit(
                 autocommit,
