@@ -231,19 +231,30 @@ def _first_open(window: list[int], *, now) -> int | None:
     while its row is locked, so the count is exact and requests spread over
     the window instead of waiting on each other. SQLite: the transaction
     began IMMEDIATE and holds the database's write lock, which serialises the
-    same way.
+    same way; one grouped count serves the whole window, keeping the lock
+    held for as short as possible.
     """
-    skip_locked = connection.features.has_select_for_update_skip_locked
-    for pk in window:
-        pair = Pair.objects.filter(pk=pk)
-        if skip_locked:
-            pair = pair.select_for_update(skip_locked=True)
-        quota = pair.values_list("quota", flat=True).first()
-        if quota is None:
-            continue  # locked by a concurrent request
-        if Assignment.objects.filter(_live(now), pair_id=pk).count() < quota:
-            return pk
-    return None
+    if connection.features.has_select_for_update_skip_locked:
+        for pk in window:
+            quota = (
+                Pair.objects.filter(pk=pk)
+                .select_for_update(skip_locked=True)
+                .values_list("quota", flat=True)
+                .first()
+            )
+            if quota is None:
+                continue  # locked by a concurrent request
+            if Assignment.objects.filter(_live(now), pair_id=pk).count() < quota:
+                return pk
+        return None
+    quotas = dict(Pair.objects.filter(pk__in=window).values_list("pk", "quota"))
+    counts = dict(
+        Assignment.objects.filter(_live(now), pair_id__in=window)
+        .values("pair")
+        .annotate(n=Count("pk"))
+        .values_list("pair", "n")
+    )
+    return next((pk for pk in window if counts.get(pk, 0) < quotas.get(pk, 0)), None)
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -109,10 +110,15 @@ def _publish_artifact(
 
 @runner(Job.Kind.TRAIN_ASM)
 def run_train_asm(job: Job, report: ProgressReporter) -> dict:
+    import torch
+
     from learning.asm import ASM_PRESETS, observation_stats, train_asm
     from learning.datasets import load_dataset
     from learning.synthetic_labels import split_feedback, synthetic_feedback
 
+    # Workers run several tasks on few cores: one thread each is much faster
+    # than threads fighting over the cores (measured: 9 steps/s against 0.7).
+    torch.set_num_threads(int(os.environ.get("ALIGNDIFF_TORCH_THREADS", "1")))
     study = job.study
     options = job.config
     preset = options.get("preset", "cpu-demo")

@@ -116,6 +116,8 @@ class Command(BaseCommand):
             f"The worker generates {queued} more episodes and renders the rest of the "
             f"pair videos; progress is on the study page. Logs: {logs}/. Ctrl-C stops."
         )
+        # `kill` (SIGTERM) stops the demo as cleanly as Ctrl-C does.
+        signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
         try:
             while worker.poll() is None and server.poll() is None:
                 time.sleep(1)
@@ -131,3 +133,7 @@ class Command(BaseCommand):
                     proc.wait(timeout=20)
                 except subprocess.TimeoutExpired:
                     proc.kill()
+
+
+def _raise_keyboard_interrupt(signum, frame):
+    raise KeyboardInterrupt
