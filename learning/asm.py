@@ -34,13 +34,11 @@ and held-out accuracy per step).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import json
 import math
 import os
-import tempfile
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -53,6 +51,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
+
+from learning.atomic import atomic_path
 
 CHECKPOINT_FORMAT = "aligndiff-asm"
 CHECKPOINT_VERSION = 1
@@ -700,44 +700,14 @@ def _check_attributes(pairs: FeedbackPairs, attributes: Sequence[str]) -> None:
 # ---------------------------------------------------------------- checkpoints
 
 
-def _publish(tmp_name: str, path: Path) -> None:
-    """Rename a finished temporary file over ``path``.
-
-    mkstemp creates files readable by the owner only; the published file gets
-    the usual rw-r--r-- so that a web server or worker can read it.
-    """
-    os.chmod(tmp_name, 0o644)
-    os.replace(tmp_name, path)
-
-
 def _atomic_torch_save(obj: dict[str, Any], path: Path) -> None:
-    fd, tmp_name = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"
-    )
-    os.close(fd)
-    try:
-        torch.save(obj, tmp_name)
-        with open(tmp_name, "rb+") as handle:
-            os.fsync(handle.fileno())
-        _publish(tmp_name, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp_name)
-        raise
+    with atomic_path(path) as tmp:
+        torch.save(obj, tmp)
 
 
 def _atomic_write_text(text: str, path: Path) -> None:
-    fd, tmp_name = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"
-    )
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-        _publish(tmp_name, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp_name)
-        raise
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
 
 
 def curves_path(checkpoint_path: str | os.PathLike) -> Path:
@@ -804,17 +774,9 @@ def plot_curves(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    fd, tmp_name = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.name}.", suffix=".png"
-    )
-    os.close(fd)
     try:
-        fig.savefig(tmp_name, dpi=100)
-        _publish(tmp_name, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp_name)
-        raise
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=100)
     finally:
         plt.close(fig)
     return True

@@ -32,12 +32,10 @@ never sees a half-written dataset.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
 import re
-import tempfile
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +44,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from learning.atomic import atomic_path
 from learning.quantities import ENV_TASKS, env_spec
 
 FORMAT_NAME = "aligndiff-behaviour"
@@ -228,16 +227,6 @@ def _content_hash(data: BehaviourData) -> str:
     return digest.hexdigest()
 
 
-def _fsync_directory(directory: Path) -> None:
-    # Makes the rename itself durable; not every platform allows it.
-    with contextlib.suppress(OSError):
-        fd = os.open(directory, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
 def save_dataset(path: str | os.PathLike, data: BehaviourData) -> None:
     """Validate ``data`` and write it to ``path`` atomically.
 
@@ -256,29 +245,13 @@ def save_dataset(path: str | os.PathLike, data: BehaviourData) -> None:
         ) from exc
     content_hash = _content_hash(data)
 
-    fd, tmp_name = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"
-    )
-    os.close(fd)
-    try:
-        with h5py.File(tmp_name, "w") as h5:
-            h5.attrs["format"] = FORMAT_NAME
-            h5.attrs["format_version"] = FORMAT_VERSION
-            h5.attrs["metadata"] = metadata_json
-            h5.attrs["content_sha256"] = content_hash
-            for key in ARRAY_KEYS:
-                h5.create_dataset(key, data=getattr(data, key))
-        with open(tmp_name, "rb+") as handle:
-            os.fsync(handle.fileno())
-        # mkstemp makes the file private; a dataset is read by the web and
-        # worker processes, which may run as another user.
-        os.chmod(tmp_name, 0o644)
-        os.replace(tmp_name, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp_name)
-        raise
-    _fsync_directory(path.parent)
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
+        h5.attrs["format"] = FORMAT_NAME
+        h5.attrs["format_version"] = FORMAT_VERSION
+        h5.attrs["metadata"] = metadata_json
+        h5.attrs["content_sha256"] = content_hash
+        for key in ARRAY_KEYS:
+            h5.create_dataset(key, data=getattr(data, key))
 
 
 def _open_hdf5(path: Path) -> h5py.File:

@@ -51,7 +51,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,6 +58,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from learning.atomic import atomic_path
 from learning.datasets import BehaviourData, DatasetError
 
 FORMAT_NAME = "aligndiff-feedback"
@@ -194,33 +194,22 @@ def save_feedback_h5(path: str | os.PathLike, data: FeedbackData) -> None:
     data.validate(source=path)
     if data.obs1 is None:
         raise FeedbackFileError(path, "obs1", "the HDF5 layout needs observations")
-    fd, tmp_name = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"
-    )
-    os.close(fd)
-    try:
-        with h5py.File(tmp_name, "w") as h5:
-            h5.attrs["format"] = FORMAT_NAME
-            h5.attrs["format_version"] = FORMAT_VERSION
-            h5.attrs["segment_length"] = int(data.segment_length)
-            h5.attrs["pref_convention"] = PREF_CONVENTION
-            h5.attrs["metadata"] = json.dumps(data.metadata, sort_keys=True)
-            h5.create_dataset(
-                "attributes",
-                data=np.array(data.attributes, dtype=object),
-                dtype=h5py.string_dtype(),
-            )
-            h5.create_dataset("y", data=data.y.astype(np.float32))
-            for key, dtype in _DTYPES.items():
-                array = getattr(data, key)
-                if array is not None:
-                    h5.create_dataset(key, data=np.asarray(array, dtype=dtype))
-        with open(tmp_name, "rb+") as handle:
-            os.fsync(handle.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
+        h5.attrs["format"] = FORMAT_NAME
+        h5.attrs["format_version"] = FORMAT_VERSION
+        h5.attrs["segment_length"] = int(data.segment_length)
+        h5.attrs["pref_convention"] = PREF_CONVENTION
+        h5.attrs["metadata"] = json.dumps(data.metadata, sort_keys=True)
+        h5.create_dataset(
+            "attributes",
+            data=np.array(data.attributes, dtype=object),
+            dtype=h5py.string_dtype(),
+        )
+        h5.create_dataset("y", data=data.y.astype(np.float32))
+        for key, dtype in _DTYPES.items():
+            array = getattr(data, key)
+            if array is not None:
+                h5.create_dataset(key, data=np.asarray(array, dtype=dtype))
 
 
 def load_feedback_h5(path: str | os.PathLike) -> FeedbackData:

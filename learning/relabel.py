@@ -33,10 +33,8 @@ Root attributes: ``format``, ``format_version``, ``attributes`` (JSON list),
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,6 +43,7 @@ import numpy as np
 from tqdm import tqdm
 
 from learning.asm import TrainedASM
+from learning.atomic import atomic_path
 from learning.datasets import (
     BehaviourData,
     DatasetError,
@@ -198,28 +197,17 @@ _ARRAYS = (
 def save_strengths(path: str | os.PathLike, labels: StrengthLabels) -> Path:
     """Write ``labels`` to ``path`` through a temporary file and a rename."""
     path = Path(path)
-    fd, tmp_name = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"
-    )
-    os.close(fd)
-    try:
-        with h5py.File(tmp_name, "w") as h5:
-            h5.attrs["format"] = FORMAT_NAME
-            h5.attrs["format_version"] = FORMAT_VERSION
-            h5.attrs["attributes"] = json.dumps(list(labels.attributes))
-            h5.attrs["horizon"] = labels.horizon
-            h5.attrs["stride"] = labels.stride
-            h5.attrs["model_version"] = labels.model_version
-            h5.attrs["dataset_sha256"] = labels.dataset_sha256
-            h5.attrs["env"] = labels.env
-            for key in _ARRAYS:
-                h5.create_dataset(key, data=getattr(labels, key))
-        os.chmod(tmp_name, 0o644)
-        os.replace(tmp_name, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp_name)
-        raise
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
+        h5.attrs["format"] = FORMAT_NAME
+        h5.attrs["format_version"] = FORMAT_VERSION
+        h5.attrs["attributes"] = json.dumps(list(labels.attributes))
+        h5.attrs["horizon"] = labels.horizon
+        h5.attrs["stride"] = labels.stride
+        h5.attrs["model_version"] = labels.model_version
+        h5.attrs["dataset_sha256"] = labels.dataset_sha256
+        h5.attrs["env"] = labels.env
+        for key in _ARRAYS:
+            h5.create_dataset(key, data=getattr(labels, key))
     return path
 
 
