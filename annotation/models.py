@@ -485,8 +485,13 @@ class Job(models.Model):
 
     @property
     def work_dir(self) -> Path:
-        """Checkpoints and plots while the job runs."""
-        return Path(settings.MEDIA_ROOT) / "jobs" / str(self.pk)
+        """Checkpoints and plots while the job runs.
+
+        Named by id and creation time, so a job never resumes from the
+        checkpoint of an older job that had the same id (a reset database).
+        """
+        stamp = self.created_at.strftime("%Y%m%dT%H%M%S%f")
+        return Path(settings.MEDIA_ROOT) / "jobs" / f"{self.pk}-{stamp}"
 
     @property
     def finished(self) -> bool:

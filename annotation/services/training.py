@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import secrets
 import shutil
 import tempfile
 from pathlib import Path
@@ -84,9 +85,8 @@ def _publish_artifact(
             )["v"]
             or 0
         ) + 1
-        target = root / f"v{version}"
-        if target.exists():
-            continue
+        # The folder name is unique even if a reset database reuses a number.
+        target = root / f"v{version}-{secrets.token_hex(4)}"
         try:
             with transaction.atomic():
                 artifact = ModelArtifact.objects.create(
@@ -101,7 +101,7 @@ def _publish_artifact(
                 )
                 staging.rename(target)
         except IntegrityError:
-            continue
+            continue  # another job took this version number first
         Job.objects.filter(pk=job.pk).update(artifact=artifact)
         return artifact
     shutil.rmtree(staging, ignore_errors=True)
