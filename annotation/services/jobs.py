@@ -134,8 +134,9 @@ def runner(kind: str):
     return register
 
 
-def job_run(*, job: Job) -> Job:
-    """Run (or resume) a job in this process. Called by the Celery task."""
+def job_run(*, job: Job, reporter: type[ProgressReporter] = ProgressReporter) -> Job:
+    """Run (or resume) a job in this process. Called by the Celery task and by
+    the command-line entry points (which pass a reporter that draws a bar)."""
     updated = Job.objects.filter(
         pk=job.pk,
         status__in=[Job.Status.QUEUED, Job.Status.RUNNING],
@@ -157,7 +158,7 @@ def job_run(*, job: Job) -> Job:
     if job.attempts > 1:
         job_log(job=job, line=f"attempt {job.attempts}: resuming")
     run = RUNNERS.get(job.kind)
-    report = ProgressReporter(job)
+    report = reporter(job)
     try:
         if run is None:
             raise ServiceError(f"no runner for job kind {job.kind!r}")

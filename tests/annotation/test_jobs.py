@@ -155,3 +155,21 @@ def test_job_pages_start_show_and_refuse(admin_client, tiny_dataset, client):
     admin_client.post(reverse("job_cancel", args=[job.pk]))
     job.refresh_from_db()
     assert job.status == Job.Status.CANCELLED
+
+
+def test_train_asm_command_runs_a_job_and_refuses_bad_input(tiny_dataset, capsys):
+    from django.core.management import call_command
+    from django.core.management.base import CommandError
+
+    study = _study(tiny_dataset)
+    call_command(
+        "train_asm", "--synthetic", str(study.pk), "--labels", "100", "--steps", "12"
+    )
+    out = capsys.readouterr().out
+    assert "published asm walker v1" in out and "held-out accuracy speed" in out
+    assert Job.objects.get().status == Job.Status.DONE
+    with pytest.raises(CommandError, match="has 0 label sets"):
+        call_command("train_asm", "--study", str(study.pk))
+    with pytest.raises(CommandError, match="no study with id 999"):
+        call_command("train_asm", "--study", "999")
+    assert ModelArtifact.objects.count() == 1

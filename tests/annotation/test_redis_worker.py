@@ -28,7 +28,9 @@ def client_app(redis_url):
 
     # Not the current app: the project's shared tasks must keep using the
     # project's app (and its embedded broker) in the other tests.
-    return Celery("test-client", broker=redis_url, backend=redis_url, set_as_current=False)
+    return Celery(
+        "test-client", broker=redis_url, backend=redis_url, set_as_current=False
+    )
 
 
 def _worker(redis_url, tmp_path, name, **env):

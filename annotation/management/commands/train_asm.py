@@ -1,0 +1,91 @@
+"""Train the attribute strength model from the command line, as a job."""
+
+from __future__ import annotations
+
+from django.core.management.base import BaseCommand, CommandError
+from tqdm import tqdm
+
+
+class Command(BaseCommand):
+    help = (
+        "Train an attribute strength model on a study's labels (--study ID) or on "
+        "synthetic script labels of a study's dataset (--synthetic), here and now, "
+        "with a progress bar. The run is recorded as a job and publishes a model "
+        "version, exactly as the admin page's button does."
+    )
+
+    def add_arguments(self, parser):
+        source = parser.add_mutually_exclusive_group(required=True)
+        source.add_argument("--study", type=int, help="train on this study's labels")
+        source.add_argument(
+            "--synthetic",
+            metavar="STUDY",
+            type=int,
+            help="train on synthetic labels of this study's dataset",
+        )
+        parser.add_argument("--labels", type=int, default=3200, help="synthetic labels")
+        parser.add_argument(
+            "--preset", default="cpu-demo", choices=["cpu-demo", "paper"]
+        )
+        parser.add_argument(
+            "--steps", type=int, help="gradient steps (default: preset's)"
+        )
+        parser.add_argument("--seed", type=int, default=0)
+        parser.add_argument(
+            "--include-excluded",
+            action="store_true",
+            help="keep excluded workers' labels",
+        )
+
+    def handle(
+        self,
+        *args,
+        study,
+        synthetic,
+        labels,
+        preset,
+        steps,
+        seed,
+        include_excluded,
+        **options,
+    ):
+        from annotation import services
+        from annotation.models import Job, Study
+        from annotation.services.jobs import ProgressReporter
+
+        study_id = study or synthetic
+        row = Study.objects.filter(pk=study_id).first()
+        if row is None:
+            raise CommandError(f"no study with id {study_id}")
+        config = {
+            "source": "synthetic" if synthetic else "study",
+            "synthetic_labels": labels,
+            "preset": preset,
+            "exclude_flagged": not include_excluded,
+            "seed": seed,
+        }
+        if steps:
+            config["steps"] = steps
+        job = Job.objects.create(kind=Job.Kind.TRAIN_ASM, study=row, config=config)
+        bar = tqdm(total=1000, unit="‰", desc=f"train_asm job {job.pk}")
+
+        class BarReporter(ProgressReporter):
+            def __call__(self, done, total, text="", metrics=None, *, force=False):
+                if total:
+                    bar.n = int(1000 * min(done / total, 1))
+                    bar.set_postfix_str(text[-80:], refresh=True)
+                super().__call__(done, total, text, metrics, force=force)
+
+        try:
+            job = services.job_run(job=job, reporter=BarReporter)
+        finally:
+            bar.close()
+        if job.status != Job.Status.DONE:
+            raise CommandError(f"job {job.pk} {job.status}: {job.error}")
+        accuracy = job.metrics.get("held_out_accuracy") or {}
+        self.stdout.write(
+            self.style.SUCCESS(f"published {job.artifact} (job {job.pk})")
+        )
+        for name, value in accuracy.items():
+            if value is not None:
+                self.stdout.write(f"  held-out accuracy {name}: {value:.3f}")
