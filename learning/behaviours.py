@@ -30,6 +30,7 @@ targets so the dataset covers the attribute ranges the annotators compare.
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 from dataclasses import dataclass
 
@@ -105,7 +106,7 @@ _SENSOR_TYPES = {
 }
 
 
-class _Cost:
+class _Cost(abc.ABC):
     # (sensor name, kind, body)
     sensors: tuple[tuple[str, str, str], ...] = ()
 
@@ -115,6 +116,7 @@ class _Cost:
             sensor = model.sensor(f"plan_{name}")
             self.slices[name] = slice(sensor.adr[0], sensor.adr[0] + sensor.dim[0])
 
+    @abc.abstractmethod
     def __call__(
         self,
         sensordata: np.ndarray,
@@ -122,7 +124,7 @@ class _Cost:
         controls: np.ndarray,
         mode: BehaviourMode,
     ) -> np.ndarray:
-        raise NotImplementedError
+        """One cost per candidate, (N,); each environment's cost defines it."""
 
     def get(self, sensordata: np.ndarray, name: str) -> np.ndarray:
         return sensordata[..., self.slices[name]]
