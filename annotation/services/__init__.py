@@ -1,13 +1,31 @@
-"""Services: the functions that change state. Views and tasks call these."""
+"""Services: the functions that change state. Views and tasks call these.
 
-from .data import *  # noqa: F401,F403
-from .data import (  # noqa: F401
+This package re-exports each module's public names (ruff's F401/F403 are off
+for this file in pyproject.toml).
+"""
+
+from .data import (
     MERGE_EVERY_EPISODES,
+    PAIR_CAPTIONS,
     SEGMENT_STRIDE,
     ServiceError,
-    _load_segments,
+    dataset_after_growth,
+    dataset_create_generated,
+    dataset_enqueue_missing_shards,
+    dataset_generate_shard,
+    dataset_generate_shards_locally,
+    dataset_merge,
+    dataset_shards_done,
+    default_attributes,
+    pair_videos_ensure,
+    roles_ensure,
+    study_create,
+    study_extend_pairs,
+    user_create_with_role,
+    video_get_or_queue,
+    video_render,
 )
-from .jobs import (  # noqa: F401
+from .jobs import (
     JobCancelled,
     ProgressReporter,
     job_cancel,
@@ -17,7 +35,21 @@ from .jobs import (  # noqa: F401
     job_resume,
     job_run,
 )
-from .labelling import *  # noqa: F401,F403
-from .labelling import Conflict, Next, NotYours, Submitted  # noqa: F401
-from .quality import *  # noqa: F401,F403
-from .training import run_relabel, run_train_asm  # noqa: F401
+from .labelling import (
+    FPS,
+    PLATFORM_PARAMS,
+    Conflict,
+    Next,
+    NotYours,
+    Submitted,
+    assignment_next,
+    assignments_expire,
+    invitation_create,
+    invitation_use,
+    label_set_submit,
+    participation_consent,
+    participation_enter,
+    participation_instructions_seen,
+)
+from .quality import *  # it declares __all__
+from .training import run_relabel, run_train_asm  # importing registers the runners

@@ -11,12 +11,18 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def _check(env_extra: dict) -> subprocess.CompletedProcess:
     env = {
-        k: v for k, v in os.environ.items() if not k.startswith(("DJANGO_", "DATABASE_URL"))
+        k: v
+        for k, v in os.environ.items()
+        if not k.startswith(("DJANGO_", "DATABASE_URL"))
     }
     env.update({"DJANGO_SETTINGS_MODULE": "config.settings.production", **env_extra})
     return subprocess.run(
         [sys.executable, "manage.py", "check", "--deploy", "--fail-level", "WARNING"],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=120,
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
 
 
@@ -33,6 +39,8 @@ def test_check_deploy_reports_no_warning(tmp_path):
 
 
 def test_production_refuses_to_start_without_a_secret(tmp_path):
-    result = _check({"DJANGO_ALLOWED_HOSTS": "x.org", "ALIGNDIFF_VAR_DIR": str(tmp_path)})
+    result = _check(
+        {"DJANGO_ALLOWED_HOSTS": "x.org", "ALIGNDIFF_VAR_DIR": str(tmp_path)}
+    )
     assert result.returncode != 0
     assert "DJANGO_SECRET_KEY must be set" in result.stderr

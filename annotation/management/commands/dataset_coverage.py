@@ -19,7 +19,6 @@ class Command(BaseCommand):
 
     def handle(self, *args, path, segment_length, **options):
         from learning.coverage import coverage_report
-
         from learning.datasets import DatasetError, load_dataset
 
         try:
