@@ -76,6 +76,20 @@ def study_pairs_with_videos(*, study: Study, limit: int = 12):
     )
 
 
+def participations_of(*, user: User):
+    """The studies a worker has joined, with how far they got (their own only)."""
+    return (
+        Participation.objects.filter(user=user)
+        .select_related("study")
+        .annotate(
+            done=Count(
+                "assignments", filter=Q(assignments__status=Assignment.Status.SUBMITTED)
+            )
+        )
+        .order_by("-created_at")
+    )
+
+
 def participation_done_count(*, participation: Participation) -> int:
     """Label sets the worker has stored (the server's count, not the page's)."""
     return participation.assignments.filter(status=Assignment.Status.SUBMITTED).count()

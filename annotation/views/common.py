@@ -32,7 +32,15 @@ def healthz(request):
 def home(request):
     is_admin = selectors.user_is_admin(request.user)
     studies = selectors.studies_for_admin(user=request.user) if is_admin else []
-    return render(request, "home.html", {"studies": studies, "is_admin": is_admin})
+    return render(
+        request,
+        "home.html",
+        {
+            "studies": studies,
+            "is_admin": is_admin,
+            "participations": selectors.participations_of(user=request.user),
+        },
+    )
 
 
 @login_required

@@ -177,3 +177,15 @@ def test_annotators_cannot_reach_admin_pages():
     worker, client = _api_client(study)
     assert client.get(reverse("study_detail", args=[study.pk])).status_code == 403
     assert client.get(reverse("study_progress", args=[study.pk])).status_code == 403
+
+
+@pytest.mark.django_db
+def test_home_lists_only_the_workers_own_studies():
+    study, other = make_study(), make_study()
+    worker, client = _api_client(study)
+    make_worker(other)  # someone else's participation
+    page = client.get("/")
+    assert page.status_code == 200
+    html = page.content.decode()
+    assert study.name in html and other.name not in html
+    assert reverse("annotate", args=[study.code]) in html
