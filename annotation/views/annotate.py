@@ -84,17 +84,16 @@ def resume(request, token: str):
 
 
 def _participation(request, code: str) -> Participation:
-    study = Study.objects.filter(code=code).first()
-    if study is None:
-        raise Http404("no study has this code")
     participation = (
         Participation.objects.select_related("study")
-        .filter(study=study, user=request.user)
+        .filter(study__code=code, user=request.user)
         .first()
     )
-    if participation is None:
-        raise Http404("you have not joined this study; use its link or code")
-    return participation
+    if participation is not None:
+        return participation
+    if not Study.objects.filter(code=code).exists():
+        raise Http404("no study has this code")
+    raise Http404("you have not joined this study; use its link or code")
 
 
 @login_required
