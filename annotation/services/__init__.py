@@ -43,7 +43,6 @@ from .labelling import (
     NotYours,
     Submitted,
     assignment_next,
-    assignments_expire,
     invitation_create,
     invitation_use,
     label_set_submit,

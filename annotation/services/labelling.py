@@ -159,15 +159,6 @@ def _live(now, prefix: str = "") -> Q:
     )
 
 
-def assignments_expire(*, study: Study) -> int:
-    """Mark lapsed assignments expired (bookkeeping; slots free themselves)."""
-    return Assignment.objects.filter(
-        participation__study=study,
-        status=Assignment.Status.ACTIVE,
-        expires_at__lt=timezone.now(),
-    ).update(status=Assignment.Status.EXPIRED)
-
-
 def _submitted_count(participation: Participation) -> int:
     from ..selectors import participation_done_count
 
