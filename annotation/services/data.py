@@ -92,10 +92,6 @@ def _plan(dataset: BehaviourDataset):
     )
 
 
-def _shard_path(dataset: BehaviourDataset, index: int) -> Path:
-    return dataset.shard_dir / f"episode_{index:05d}.h5"
-
-
 def dataset_shards_done(*, dataset: BehaviourDataset) -> list[int]:
     """Indices of the episodes whose shard file is complete on disk."""
     if not dataset.shard_dir.is_dir():
@@ -167,7 +163,8 @@ def dataset_merge(*, dataset: BehaviourDataset, force: bool = False) -> bool:
     already in use by pairs never move. Two workers merging at once serialise
     on a lock file beside the shards.
     """
-    from learning.datasets import concatenate, dataset_hash, load_dataset, save_dataset
+    from learning.datasets import dataset_hash
+    from learning.generate import merge_shards
 
     with _file_lock(dataset.shard_dir.with_name(dataset.shard_dir.name + ".lock")):
         dataset.refresh_from_db()
@@ -179,21 +176,8 @@ def dataset_merge(*, dataset: BehaviourDataset, force: bool = False) -> bool:
         grew_enough = prefix - dataset.episodes_merged >= MERGE_EVERY_EPISODES
         if prefix <= dataset.episodes_merged or not (complete or grew_enough or force):
             return False
-        parts = [
-            load_dataset(_shard_path(dataset, i), env=dataset.env)
-            for i in range(prefix)
-        ]
-        merged = concatenate(parts)
-        merged.metadata.update(
-            {
-                "env": dataset.env,
-                "name": dataset.name,
-                "seed": dataset.seed,
-                "episodes": prefix,
-                "episodes_planned": dataset.episodes_total,
-            }
-        )
-        save_dataset(dataset.file_path, merged)
+        # `expected=prefix`: shards 0..prefix-1, each required to be there.
+        merged = merge_shards(dataset.shard_dir, dataset.file_path, expected=prefix)
         dataset.episodes_merged = prefix
         dataset.steps_merged = int(merged.n_steps)
         dataset.metadata = {
