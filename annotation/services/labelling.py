@@ -1,9 +1,9 @@
 """Entry, assignment and labelling: what annotators do.
 
 The assignment is the one contended write path: many workers ask for their
-next pair at once. On PostgreSQL the candidate pair rows are locked with
-``SELECT ... FOR UPDATE SKIP LOCKED``, so two transactions never count and
-fill the same pair's quota at once. SQLite has no row locks; there every
+next pair at once. On PostgreSQL each candidate pair's row is locked with
+``SELECT ... FOR UPDATE SKIP LOCKED`` before its slots are counted, so two
+transactions never count and fill the same pair's quota at once. SQLite has no row locks; there every
 write transaction starts with ``BEGIN IMMEDIATE`` (settings), which takes the
 database's write lock before the count, so the count-then-insert is
 serialised just the same. Unique constraints back both: a worker never holds
@@ -300,23 +300,23 @@ def assignment_next(*, participation: Participation) -> Next:
             pair_id = window[0] if gold else _first_open(window, now=now)
             if pair_id is None:
                 continue  # the window filled up meanwhile; look again
-            pair = Pair.objects.select_related("video", "video_swapped").get(pk=pair_id)
-            swap_rng = np.random.default_rng([participation.pk, pair.pk, 11])
+            swap_rng = np.random.default_rng([participation.pk, pair_id, 11])
             try:
                 with transaction.atomic():
-                    assignment = Assignment.objects.create(
+                    Assignment.objects.create(
                         participation=participation,
-                        pair=pair,
+                        pair_id=pair_id,
                         swapped=bool(swap_rng.integers(2)),
-                        is_gold=pair.is_gold,
+                        is_gold=gold,
                         expires_at=now
                         + timedelta(minutes=study.assignment_expiry_minutes),
                     )
             except IntegrityError:
-                # The same worker asked twice at once; the other request won.
-                assignment = _active(participation)
-                if assignment is None:
-                    continue
+                pass  # the same worker asked twice at once; the other one won
+        # Read back after the lock is released: the new assignment, or the one
+        # a concurrent request of the same worker created.
+        assignment = _active(participation)
+        if assignment is not None:
             return Next(assignment, done, quota)
         now = timezone.now()
     return Next(None, done, quota)
