@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -14,15 +13,10 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import TINY_EPISODE, TINY_STEPS
+from tests.servers import free_port
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _demo_command(port: int, *extra: str) -> list[str]:
@@ -65,7 +59,7 @@ def _env(var: Path) -> dict:
 
 
 def test_demo_serves_a_study_with_a_playing_pair_video(demo_var, page, screenshot):
-    port = _free_port()
+    port = free_port()
     log = demo_var.parent / "demo.log"
     proc = subprocess.Popen(
         _demo_command(port),
