@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from django.conf import settings
 from django.db import connection
 
 
@@ -45,7 +44,6 @@ def broker_check(*, timeout: float = 2.0) -> tuple[bool, str]:
 def health() -> dict:
     db_ok, db_detail = database_check()
     broker_ok, broker_detail = broker_check()
-    _ = settings  # settings are read at call time, never at import
     return {
         "status": "ok" if db_ok and broker_ok else "degraded",
         "database": {"ok": db_ok, "detail": db_detail},

@@ -14,6 +14,7 @@ from pathlib import Path
 from django.conf import settings
 from django.http import FileResponse, Http404, HttpResponse, StreamingHttpResponse
 from django.utils._os import safe_join
+from django.utils.http import http_date
 
 _RANGE = re.compile(r"^bytes=(\d*)-(\d*)$")
 _CHUNK = 64 * 1024
@@ -80,11 +81,5 @@ def media_response(request, relative_path: str) -> HttpResponse | StreamingHttpR
         response["Content-Length"] = str(size)
     response["Accept-Ranges"] = "bytes"
     response["Cache-Control"] = "private, max-age=3600"
-    response["Last-Modified"] = _http_date(os.path.getmtime(path))
+    response["Last-Modified"] = http_date(os.path.getmtime(path))
     return response
-
-
-def _http_date(timestamp: float) -> str:
-    from django.utils.http import http_date
-
-    return http_date(timestamp)
