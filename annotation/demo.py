@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from django.contrib.auth.models import User
 from django.db import transaction
 from tqdm import tqdm
 
@@ -62,6 +63,8 @@ def demo_build(*, size: DemoSize = DemoSize(), render_first: bool = True) -> Stu
         services.dataset_merge(dataset=dataset, force=True)
         dataset.refresh_from_db()
 
+    # The demo admin owns the demo study (also one built before ownership).
+    owner = User.objects.filter(username=DEMO_USERS[0][0]).first()
     with transaction.atomic():
         study = Study.objects.filter(name=DEMO_STUDY, dataset=dataset).first()
         if study is None:
@@ -70,7 +73,11 @@ def demo_build(*, size: DemoSize = DemoSize(), render_first: bool = True) -> Stu
                 dataset=dataset,
                 n_pairs=size.n_pairs,
                 initial_pairs=size.first_pairs,
+                owner=owner,
             )
+        elif study.owner_id is None and owner is not None:
+            study.owner = owner
+            study.save(update_fields=["owner"])
     if render_first:
         first_pairs = study.pairs.filter(is_gold=False).order_by("index")[
             : size.first_pairs

@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from django.db import connection
+
+# user:password@ in a URL a driver's error message repeats (/healthz is public).
+_CREDENTIALS = re.compile(r"(\w+://)[^/@\s]*@")
+
+
+def _without_credentials(text: str) -> str:
+    return _CREDENTIALS.sub(r"\1***@", text)
 
 
 def database_check() -> tuple[bool, str]:
@@ -46,6 +54,6 @@ def health() -> dict:
     broker_ok, broker_detail = broker_check()
     return {
         "status": "ok" if db_ok and broker_ok else "degraded",
-        "database": {"ok": db_ok, "detail": db_detail},
-        "broker": {"ok": broker_ok, "detail": broker_detail},
+        "database": {"ok": db_ok, "detail": _without_credentials(db_detail)},
+        "broker": {"ok": broker_ok, "detail": _without_credentials(broker_detail)},
     }

@@ -113,6 +113,17 @@ class Study(models.Model):
         on_delete=models.SET_NULL,
         related_name="studies_created",
     )
+    # The admin who manages the study and its jobs, exports, invitations and
+    # models; superusers manage every study. A study without an owner (its
+    # owner was deleted, or it was made from the command line) is managed by
+    # superusers only until one gives it an owner in the Django admin.
+    owner = models.ForeignKey(
+        settings.AUTH_USER_MODEL,
+        null=True,
+        blank=True,
+        on_delete=models.SET_NULL,
+        related_name="studies_owned",
+    )
     created_at = models.DateTimeField(auto_now_add=True)
 
     class Meta:
@@ -425,6 +436,7 @@ class Job(models.Model):
     class Kind(models.TextChoices):
         TRAIN_ASM = "train_asm", "Train attribute model"
         RELABEL = "relabel", "Relabel dataset"
+        EVALUATE = "evaluate", "Train and evaluate planners"
 
     class Status(models.TextChoices):
         QUEUED = "queued", "Queued"
@@ -500,3 +512,55 @@ class Job(models.Model):
             self.Status.FAILED,
             self.Status.CANCELLED,
         )
+
+
+class PlaygroundSession(models.Model):
+    """A live planner run an admin steers from the results page.
+
+    The worker running it reads ``target``/``mask`` before every decision, so
+    a change takes effect at once; it writes the latest frame and the running
+    strengths into ``media/playground/<pk>/`` for the page to poll, and stops
+    when asked, when the page has not polled for a while, or at its time limit.
+    """
+
+    class Status(models.TextChoices):
+        STARTING = "starting", "Starting"
+        RUNNING = "running", "Running"
+        STOPPED = "stopped", "Stopped"
+        FAILED = "failed", "Failed"
+
+    study = models.ForeignKey(
+        Study, on_delete=models.CASCADE, related_name="playground_sessions"
+    )
+    artifact = models.ForeignKey(
+        ModelArtifact, on_delete=models.CASCADE, related_name="playground_sessions"
+    )
+    created_by = models.ForeignKey(
+        settings.AUTH_USER_MODEL, null=True, blank=True, on_delete=models.SET_NULL
+    )
+    status = models.CharField(
+        max_length=16, choices=Status.choices, default=Status.STARTING
+    )
+    # Strength per attribute name in [0, 1], and the asked-for attribute names.
+    target = models.JSONField(default=dict)
+    mask = models.JSONField(default=list)
+    options = models.JSONField(default=dict)  # planner settings of this run
+    stop_requested = models.BooleanField(default=False)
+    error = models.TextField(blank=True)
+    created_at = models.DateTimeField(auto_now_add=True)
+    last_seen_at = models.DateTimeField(null=True, blank=True)
+    finished_at = models.DateTimeField(null=True, blank=True)
+
+    class Meta:
+        ordering = ["-created_at"]
+
+    def __str__(self) -> str:
+        return f"playground #{self.pk} ({self.status})"
+
+    @property
+    def finished(self) -> bool:
+        return self.status in (self.Status.STOPPED, self.Status.FAILED)
+
+    @property
+    def media_dir(self) -> Path:
+        return Path(settings.MEDIA_ROOT) / "playground" / str(self.pk)

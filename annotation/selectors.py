@@ -2,11 +2,22 @@
 
 from __future__ import annotations
 
+import posixpath
+
 from django.contrib.auth.models import User
 from django.db.models import Count, Q
 
 from . import services
-from .models import Assignment, BehaviourDataset, Participation, Role, Study, Video
+from .models import (
+    Assignment,
+    BehaviourDataset,
+    Job,
+    ModelArtifact,
+    Participation,
+    Role,
+    Study,
+    Video,
+)
 
 
 def user_is_admin(user: User) -> bool:
@@ -15,15 +26,79 @@ def user_is_admin(user: User) -> bool:
     )
 
 
+# --- what an admin may manage ------------------------------------------------
+#
+# A study is managed by its owner and by superusers; everything hanging off a
+# study (jobs, exports, invitations, workers, models) follows the study. The
+# views look objects up through these querysets, so another study's admin
+# gets the same 404 as for an id that does not exist.
+
+
+def studies_manageable_by(*, user: User):
+    if not user_is_admin(user):
+        return Study.objects.none()
+    if user.is_superuser:
+        return Study.objects.all()
+    return Study.objects.filter(owner=user)
+
+
+def jobs_manageable_by(*, user: User):
+    """Jobs of the studies the user manages (jobs without a study: superusers)."""
+    if user.is_authenticated and user.is_superuser:
+        return Job.objects.all()
+    return Job.objects.filter(study__in=studies_manageable_by(user=user))
+
+
+def model_artifacts_usable_by(*, user: User):
+    """Trained models of the studies the user manages."""
+    if user.is_authenticated and user.is_superuser:
+        return ModelArtifact.objects.all()
+    return ModelArtifact.objects.filter(study__in=studies_manageable_by(user=user))
+
+
+def media_visible_to(*, user: User, path: str) -> bool:
+    """Whether a logged-in user may read a file under MEDIA_ROOT.
+
+    Pair videos (``videos/``) are for everyone logged in: annotators watch
+    them. Job folders (``jobs/<id>-<stamp>/``) and model versions
+    (``models/<kind>/<env>/<folder>/``) belong to their study's admins.
+    Anything else is for superusers only.
+    """
+    if not user.is_authenticated:
+        return False
+    # As the file will be opened: "videos/../models/..." is a model file.
+    normalised = posixpath.normpath(path)
+    if normalised.startswith(("/", "..")):
+        return False
+    parts = normalised.split("/")
+    if parts[0] == "videos":
+        return True
+    if user.is_superuser:
+        return True
+    if parts[0] == "jobs" and len(parts) >= 3:
+        job_id = parts[1].split("-", 1)[0]
+        return job_id.isdigit() and (
+            jobs_manageable_by(user=user).filter(pk=int(job_id)).exists()
+        )
+    if parts[0] == "models" and len(parts) >= 5:
+        folder = "/".join(parts[:4])
+        return model_artifacts_usable_by(user=user).filter(path=folder).exists()
+    return False
+
+
 _PAIR_READY = Q(pairs__video__status=Video.Status.READY) & Q(
     pairs__video_swapped__status=Video.Status.READY
 )
 
 
 def studies_for_admin(*, user: User):
-    return Study.objects.select_related("dataset").annotate(
-        pairs_total=Count("pairs", distinct=True),
-        videos_ready=Count("pairs", filter=_PAIR_READY, distinct=True),
+    return (
+        studies_manageable_by(user=user)
+        .select_related("dataset")
+        .annotate(
+            pairs_total=Count("pairs", distinct=True),
+            videos_ready=Count("pairs", filter=_PAIR_READY, distinct=True),
+        )
     )
 
 

@@ -44,3 +44,8 @@ def run_job(self, job_id: int) -> str:
 
     job = services.job_run(job=Job.objects.get(pk=job_id))
     return job.status
+
+
+@shared_task
+def run_playground(session_id: int) -> str:
+    return services.playground_run(session_id=session_id)

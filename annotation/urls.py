@@ -39,10 +39,47 @@ urlpatterns = [
         name="job_train_asm",
     ),
     path("studies/<int:study_id>/jobs/relabel/", views.job_relabel, name="job_relabel"),
+    path(
+        "studies/<int:study_id>/jobs/evaluate/",
+        views.job_evaluate,
+        name="job_evaluate",
+    ),
     path("jobs/<int:job_id>/", views.job_detail, name="job_detail"),
     path("jobs/<int:job_id>/status.json", views.job_status, name="job_status"),
     path("jobs/<int:job_id>/cancel/", views.job_cancel, name="job_cancel"),
     path("jobs/<int:job_id>/resume/", views.job_resume, name="job_resume"),
+    # Results and the playground.
+    path("studies/<int:study_id>/results/", views.study_results, name="study_results"),
+    path(
+        "studies/<int:study_id>/playground/",
+        views.playground_start,
+        name="playground_start",
+    ),
+    path(
+        "playground/<int:session_id>/state.json",
+        views.playground_state,
+        name="playground_state",
+    ),
+    path(
+        "playground/<int:session_id>/frame.jpg",
+        views.playground_frame,
+        name="playground_frame",
+    ),
+    path(
+        "playground/<int:session_id>/target",
+        views.playground_target,
+        name="playground_target",
+    ),
+    path(
+        "playground/<int:session_id>/instruct",
+        views.playground_instruct,
+        name="playground_instruct",
+    ),
+    path(
+        "playground/<int:session_id>/stop",
+        views.playground_stop,
+        name="playground_stop",
+    ),
     # Annotators.
     path("join/", views.join_code, name="join"),
     path("join/<str:token>/", views.join_invitation, name="join_invitation"),

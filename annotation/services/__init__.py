@@ -25,6 +25,7 @@ from .data import (
     video_get_or_queue,
     video_render,
 )
+from .evaluation import evaluation_results, run_evaluate
 from .jobs import (
     JobCancelled,
     ProgressReporter,
@@ -38,17 +39,28 @@ from .jobs import (
 from .labelling import (
     FPS,
     PLATFORM_PARAMS,
+    TOKEN_PATTERN,
     Conflict,
     Next,
     NotYours,
     Submitted,
     assignment_next,
+    invitation_accept,
     invitation_create,
     invitation_use,
     label_set_submit,
     participation_consent,
     participation_enter,
     participation_instructions_seen,
+    user_is_platform_worker,
+)
+from .playground import (
+    playground_instruct,
+    playground_run,
+    playground_set_target,
+    playground_start,
+    playground_state,
+    playground_stop,
 )
 from .quality import *  # it declares __all__
 from .training import run_relabel, run_train_asm  # importing registers the runners

@@ -43,12 +43,16 @@ def roles_ensure() -> None:
         Group.objects.get_or_create(name=role.value)
 
 
-def user_create_with_role(*, username: str, password: str, role: Role) -> User:
+def user_create_with_role(
+    *, username: str, password: str, role: Role, superuser: bool = False
+) -> User:
+    """A user in the role's group. Admins manage the studies they own; only a
+    ``superuser`` (also staff, for the Django admin) manages every study."""
     roles_ensure()
     user, created = User.objects.get_or_create(username=username)
     if created:
         user.set_password(password)
-    if role == Role.ADMIN:
+    if superuser:
         user.is_staff = True
         user.is_superuser = True
     user.save()
@@ -236,8 +240,15 @@ def study_create(
     pair_selection: str = Study.PairSelection.UNIFORM,
     completion_redirect_url: str = "",
     created_by: User | None = None,
+    owner: User | None = None,
 ) -> Study:
-    """Create a study, sample its first pairs and queue their videos."""
+    """Create a study, sample its first pairs and queue their videos.
+
+    ``owner`` (by default ``created_by``) is the admin who manages it.
+    """
+    name_max = Study._meta.get_field("name").max_length
+    if not name.strip() or len(name) > name_max or not name.isprintable():
+        raise ServiceError(f"study name must be 1 to {name_max} printable characters")
     completion_redirect_url = (completion_redirect_url or "").strip()
     if completion_redirect_url:
         try:
@@ -268,6 +279,7 @@ def study_create(
             pair_selection=pair_selection,
             completion_redirect_url=completion_redirect_url,
             created_by=created_by,
+            owner=owner or created_by,
         )
         study_extend_pairs(study=study, upto=initial_pairs or n_pairs)
     return study

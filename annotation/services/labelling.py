@@ -13,6 +13,7 @@ a pair twice and holds at most one active assignment.
 from __future__ import annotations
 
 import logging
+import re
 import secrets
 from dataclasses import dataclass
 from datetime import timedelta
@@ -46,6 +47,10 @@ PLATFORM_PARAMS = {
 }
 # The clip's length at 30 fps: a label set sent faster than this is flagged.
 FPS = 30
+# Invitation and resume tokens are secrets.token_urlsafe; anything else is not
+# one and is refused before it reaches a query.
+TOKEN_PATTERN = re.compile(r"[A-Za-z0-9_-]{1,64}")
+_SUBMIT_TOKEN = re.compile(r"[A-Za-z0-9_.:-]{8,64}")
 
 
 class NotYours(ServiceError):
@@ -86,6 +91,11 @@ def participation_enter(
             pid = platform["prolific_pid"]
             username = f"w-{pid}" if pid else f"w-{secrets.token_hex(6)}"
             user = User.objects.filter(username=username).first()
+            if user is not None and not user_is_platform_worker(user=user):
+                # Never hand out an account with a password (an admin named
+                # "w-..."): this entry needs no credentials at all.
+                user = None
+                username = f"w-{secrets.token_hex(6)}"
             if user is None:
                 user = User.objects.create_user(username=username)
                 user.set_unusable_password()
@@ -106,7 +116,19 @@ def participation_enter(
     return participation
 
 
+def user_is_platform_worker(*, user: User) -> bool:
+    """An account this module made for a worker: no password, no privileges."""
+    return (
+        not user.has_usable_password()
+        and not user.is_staff
+        and not user.is_superuser
+        and not user.groups.exclude(name=Role.ANNOTATOR.value).exists()
+    )
+
+
 def invitation_use(*, token: str) -> Study:
+    if not isinstance(token, str) or not TOKEN_PATTERN.fullmatch(token):
+        raise NotYours("this invitation link is not valid")
     with transaction.atomic():
         invitation = (
             Invitation.objects.select_related("study").filter(token=token).first()
@@ -119,6 +141,18 @@ def invitation_use(*, token: str) -> Study:
         if not updated:
             raise Conflict("this invitation link has been used up")
     return invitation.study
+
+
+def invitation_accept(
+    *, token: str, user: User | None, params: dict[str, str]
+) -> Participation:
+    """Use an invitation link and enter its study, in one transaction: an entry
+    refused for its platform parameters does not use up the link."""
+    with transaction.atomic():
+        study = invitation_use(token=token)
+        return participation_enter(
+            study=study, user=user, params=params, via="invitation"
+        )
 
 
 def invitation_create(*, study: Study, max_uses: int = 1000) -> Invitation:
@@ -344,9 +378,10 @@ def _check_label_set(study: Study, labels, submit_token, time_on_task_ms) -> Non
         raise ServiceError("labels must be an object mapping attribute to choice")
     unknown = sorted(set(labels) - set(names))
     if unknown:
-        raise ServiceError(
-            f"attributes not in this study: {', '.join(map(str, unknown))}"
+        shown = ", ".join(
+            name[:40] if name.isprintable() else repr(name[:40]) for name in unknown[:5]
         )
+        raise ServiceError(f"attributes not in this study: {shown}")
     missing = [n for n in names if n not in labels]
     if missing:
         raise ServiceError(f"missing labels for: {', '.join(missing)}")
@@ -354,10 +389,14 @@ def _check_label_set(study: Study, labels, submit_token, time_on_task_ms) -> Non
     if bad:
         name = sorted(bad)[0]
         raise ServiceError(
-            f"label for {name} must be one of left, equal, right; got {bad[name]!r}"
+            f"label for {name} must be one of left, equal, right; "
+            f"got {repr(bad[name])[:40]}"
         )
-    if not isinstance(submit_token, str) or not 8 <= len(submit_token) <= 64:
-        raise ServiceError("submit_token must be a string of 8 to 64 characters")
+    if not isinstance(submit_token, str) or not _SUBMIT_TOKEN.fullmatch(submit_token):
+        raise ServiceError(
+            "submit_token must be a string of 8 to 64 letters, digits, "
+            "'-', '_', '.' or ':'"
+        )
     if time_on_task_ms is not None and (
         not isinstance(time_on_task_ms, int)
         or isinstance(time_on_task_ms, bool)

@@ -27,3 +27,13 @@ from .jobs import (  # noqa: F401
     job_status,
     job_train_asm,
 )
+from .results import (  # noqa: F401
+    job_evaluate,
+    playground_frame,
+    playground_instruct,
+    playground_start,
+    playground_state,
+    playground_stop,
+    playground_target,
+    study_results,
+)

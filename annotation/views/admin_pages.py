@@ -1,8 +1,8 @@
 """Admin pages: create a study, watch label quality, export the feedback.
 
-Every page here is for study admins (``_require_admin``). For now every admin
-sees and manages every study; per-study ownership (``Study.created_by``) is
-not enforced yet.
+Every page here is for study admins (``_require_admin``), and a study's pages
+for the admins who manage it (its owner and superusers, ``_managed_study``):
+another admin's study answers 404, as an unknown id does.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from learning.datasets import DatasetError
 
 from .. import export, quality, services
 from ..models import BehaviourDataset, Participation, Study
-from .common import _require_admin
+from .common import _managed_study, _require_admin
 
 # --- forms -----------------------------------------------------------------
 
@@ -191,8 +191,12 @@ class InvitationForm(forms.Form):
 # --- pages -----------------------------------------------------------------
 
 
-def _study(study_id: int) -> Study:
-    return get_object_or_404(Study.objects.select_related("dataset"), pk=study_id)
+def _field_errors(form: forms.Form) -> str:
+    """The form's errors as one line naming each field, for plain-text 400s."""
+    return "; ".join(
+        f"{name}: {' '.join(errors)}" if name != "__all__" else " ".join(errors)
+        for name, errors in form.errors.items()
+    )
 
 
 @login_required
@@ -269,15 +273,13 @@ def _quality_page(request, study: Study, *, exclude_form=None, status=200):
 @require_GET
 @never_cache
 def study_quality(request, study_id: int):
-    _require_admin(request)
-    return _quality_page(request, _study(study_id))
+    return _quality_page(request, _managed_study(request, study_id))
 
 
 @login_required
 @require_POST
 def study_exclude_below(request, study_id: int):
-    _require_admin(request)
-    study = _study(study_id)
+    study = _managed_study(request, study_id)
     form = ExcludeBelowForm(request.POST)
     if not form.is_valid():
         return _quality_page(request, study, exclude_form=form, status=400)
@@ -297,15 +299,15 @@ def study_exclude_below(request, study_id: int):
 @login_required
 @require_POST
 def worker_exclusion(request, study_id: int, participation_id: int):
-    _require_admin(request)
-    study = _study(study_id)
+    study = _managed_study(request, study_id)
     participation = get_object_or_404(
         Participation.objects.select_related("user"), pk=participation_id, study=study
     )
     form = WorkerExclusionForm(request.POST)
     if not form.is_valid():
         return HttpResponse(
-            "excluded must be 1 (exclude) or 0 (include)",
+            f"worker not changed: {_field_errors(form)} "
+            "(excluded is 1 to exclude or 0 to include; reason at most 200 characters)",
             status=400,
             content_type="text/plain",
         )
@@ -323,8 +325,7 @@ def worker_exclusion(request, study_id: int, participation_id: int):
 @require_GET
 @never_cache
 def study_export(request, study_id: int, fmt: str):
-    _require_admin(request)
-    study = _study(study_id)
+    study = _managed_study(request, study_id)
     if fmt not in export.FORMATS:
         raise Http404(f"no export format {fmt!r}; use one of {export.FORMATS}")
     include_excluded = request.GET.get("include_excluded") == "1"
@@ -356,12 +357,12 @@ def study_export(request, study_id: int, fmt: str):
 @login_required
 @require_POST
 def study_invitation_create(request, study_id: int):
-    _require_admin(request)
-    study = _study(study_id)
+    study = _managed_study(request, study_id)
     form = InvitationForm(request.POST)
     if not form.is_valid():
         return HttpResponse(
-            "max_uses must be a whole number from 1 to 1000000",
+            f"no invitation created: {_field_errors(form)} "
+            "(max_uses is a whole number from 1 to 1000000)",
             status=400,
             content_type="text/plain",
         )

@@ -7,6 +7,7 @@ import logging
 
 from django.contrib.auth import login
 from django.contrib.auth.decorators import login_required
+from django.contrib.auth.views import redirect_to_login
 from django.http import Http404, JsonResponse
 from django.shortcuts import redirect, render
 from django.urls import reverse
@@ -19,35 +20,39 @@ from ..models import Participation, Study
 logger = logging.getLogger("annotation.requests")
 
 MAX_SUBMIT_BYTES = 16 * 1024
+_CODE_MAX = Study._meta.get_field("code").max_length
 
 
 def _platform_params(request) -> dict[str, str]:
     return {k: request.GET.get(k, "") for k in services.PLATFORM_PARAMS}
 
 
-def _enter(request, study: Study, via: str):
-    try:
-        participation = services.participation_enter(
-            study=study, user=request.user, params=_platform_params(request), via=via
-        )
-    except services.ServiceError as exc:
-        return render(request, "annotate/error.html", {"message": str(exc)}, status=400)
+def _log_in_as_participant(request, participation: Participation):
     if not request.user.is_authenticated or request.user != participation.user:
         login(
             request,
             participation.user,
             backend="django.contrib.auth.backends.ModelBackend",
         )
-    return redirect("annotate", code=study.code)
+    return redirect("annotate", code=participation.study.code)
+
+
+def _plausible_code(code: str) -> bool:
+    """Whether ``code`` could be a study code; anything else is not looked up."""
+    return 0 < len(code) <= _CODE_MAX and code.isprintable()
 
 
 @never_cache
 def join_invitation(request, token: str):
     try:
-        study = services.invitation_use(token=token)
-    except services.ServiceError as exc:
+        participation = services.invitation_accept(
+            token=token, user=request.user, params=_platform_params(request)
+        )
+    except (services.NotYours, services.Conflict) as exc:
         return render(request, "annotate/error.html", {"message": str(exc)}, status=404)
-    return _enter(request, study, via="invitation")
+    except services.ServiceError as exc:
+        return render(request, "annotate/error.html", {"message": str(exc)}, status=400)
+    return _log_in_as_participant(request, participation)
 
 
 @never_cache
@@ -56,20 +61,36 @@ def join_code(request):
     code = (request.POST.get("code") or request.GET.get("code") or "").strip().upper()
     if not code:
         return render(request, "annotate/join.html", {})
-    study = Study.objects.filter(code=code).first()
+    study = Study.objects.filter(code=code).first() if _plausible_code(code) else None
     if study is None:
         logger.info("join with unknown study code %r", code[:32])
         return render(
             request,
             "annotate/join.html",
-            {"error": "No study has that code. Check it and try again.", "code": code},
+            {
+                "error": "No study has that code. Check it and try again.",
+                "code": code[:_CODE_MAX],
+            },
             status=404,
         )
-    return _enter(request, study, via="code")
+    try:
+        participation = services.participation_enter(
+            study=study, user=request.user, params=_platform_params(request), via="code"
+        )
+    except services.ServiceError as exc:
+        return render(request, "annotate/error.html", {"message": str(exc)}, status=400)
+    return _log_in_as_participant(request, participation)
 
 
+@never_cache
 def resume(request, token: str):
-    participation = Participation.objects.filter(resume_token=token).first()
+    participation = (
+        Participation.objects.select_related("study", "user")
+        .filter(resume_token=token)
+        .first()
+        if services.TOKEN_PATTERN.fullmatch(token)
+        else None
+    )
     if participation is None:
         return render(
             request,
@@ -77,13 +98,18 @@ def resume(request, token: str):
             {"message": "This resume link is not valid."},
             status=404,
         )
-    login(
-        request, participation.user, backend="django.contrib.auth.backends.ModelBackend"
-    )
-    return redirect("annotate", code=participation.study.code)
+    if request.user != participation.user and not services.user_is_platform_worker(
+        user=participation.user
+    ):
+        # An account with a password (an admin who joined a study) is never
+        # opened by a link: its owner logs in and comes back here.
+        return redirect_to_login(request.get_full_path())
+    return _log_in_as_participant(request, participation)
 
 
 def _participation(request, code: str) -> Participation:
+    if not _plausible_code(code):
+        raise Http404("no study has this code")
     participation = (
         Participation.objects.select_related("study")
         .filter(study__code=code, user=request.user)
@@ -252,7 +278,7 @@ def api_submit(request, code: str):
         return refuse(413, f"the request body is larger than {MAX_SUBMIT_BYTES} bytes")
     try:
         body = json.loads(request.body)
-    except (ValueError, UnicodeDecodeError):
+    except (ValueError, UnicodeDecodeError, RecursionError):
         return refuse(400, "the request body is not valid JSON")
     if not isinstance(body, dict):
         return refuse(400, "the request body must be a JSON object")

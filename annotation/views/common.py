@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from django.contrib.auth.decorators import login_required
 from django.core.exceptions import PermissionDenied
-from django.http import JsonResponse
+from django.http import Http404, JsonResponse
 from django.shortcuts import get_object_or_404, render
 from django.views.decorators.cache import never_cache
 from django.views.decorators.http import require_GET
@@ -12,7 +12,7 @@ from django.views.decorators.http import require_GET
 from .. import selectors
 from ..health import health
 from ..media import media_response
-from ..models import Study
+from ..models import Job, Study
 
 
 def _require_admin(request) -> None:
@@ -20,6 +20,26 @@ def _require_admin(request) -> None:
     to the login page by ``login_required`` first)."""
     if not selectors.user_is_admin(request.user):
         raise PermissionDenied("this page is for study admins")
+
+
+def _managed_study(request, study_id: int) -> Study:
+    """The study if the admin manages it; 404 otherwise, also for another
+    admin's study, so that the page does not tell which studies exist."""
+    _require_admin(request)
+    return get_object_or_404(
+        selectors.studies_manageable_by(user=request.user).select_related("dataset"),
+        pk=study_id,
+    )
+
+
+def _managed_job(request, job_id: int) -> Job:
+    _require_admin(request)
+    return get_object_or_404(
+        selectors.jobs_manageable_by(user=request.user).select_related(
+            "study", "artifact"
+        ),
+        pk=job_id,
+    )
 
 
 @require_GET
@@ -43,12 +63,12 @@ def home(request):
     )
 
 
-@login_required
-def study_detail(request, study_id: int):
+def _study_page(
+    request, study: Study, *, train_form=None, relabel_form=None, status=200
+):
+    """The study page; the job views show it again with their refused form."""
     from .jobs import RelabelForm, TrainASMForm
 
-    _require_admin(request)
-    study = get_object_or_404(Study.objects.select_related("dataset"), pk=study_id)
     return render(
         request,
         "studies/detail.html",
@@ -57,20 +77,27 @@ def study_detail(request, study_id: int):
             "progress": selectors.study_progress(study=study),
             "pairs": selectors.study_pairs_with_videos(study=study),
             "jobs": selectors.study_jobs(study=study),
-            "train_form": TrainASMForm(),
-            "relabel_form": RelabelForm(study=study),
+            "train_form": train_form or TrainASMForm(),
+            "relabel_form": relabel_form or RelabelForm(study=study, user=request.user),
         },
+        status=status,
     )
+
+
+@login_required
+def study_detail(request, study_id: int):
+    return _study_page(request, _managed_study(request, study_id))
 
 
 @login_required
 @never_cache
 def study_progress(request, study_id: int):
-    _require_admin(request)
-    study = get_object_or_404(Study.objects.select_related("dataset"), pk=study_id)
+    study = _managed_study(request, study_id)
     return JsonResponse(selectors.study_progress(study=study))
 
 
 @login_required
 def media(request, path: str):
+    if not selectors.media_visible_to(user=request.user, path=path):
+        raise Http404("no such media file")
     return media_response(request, path)

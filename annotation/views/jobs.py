@@ -6,13 +6,13 @@ from django import forms
 from django.contrib import messages
 from django.contrib.auth.decorators import login_required
 from django.http import JsonResponse
-from django.shortcuts import get_object_or_404, redirect, render
+from django.shortcuts import redirect, render
 from django.views.decorators.cache import never_cache
 from django.views.decorators.http import require_POST
 
 from .. import selectors, services
 from ..models import Job, ModelArtifact, Study
-from .common import _require_admin
+from .common import _managed_job, _managed_study, _study_page
 
 ASM_PRESETS = ("cpu-demo", "paper")
 
@@ -50,23 +50,30 @@ class TrainASMForm(forms.Form):
 class RelabelForm(forms.Form):
     model = forms.ModelChoiceField(queryset=ModelArtifact.objects.none())
 
-    def __init__(self, *args, study: Study, **kwargs):
+    def __init__(self, *args, study: Study, user, **kwargs):
         super().__init__(*args, **kwargs)
-        self.fields["model"].queryset = ModelArtifact.objects.filter(
-            kind=ModelArtifact.Kind.ASM, env=study.env
-        )
+        # Only models of studies this admin manages: another admin's model
+        # is refused like one that does not exist.
+        self.fields["model"].queryset = selectors.model_artifacts_usable_by(
+            user=user
+        ).filter(kind=ModelArtifact.Kind.ASM, env=study.env)
+
+
+def _form_errors(form: forms.Form) -> str:
+    return "; ".join(
+        f"{name}: {' '.join(errors)}" if name != "__all__" else " ".join(errors)
+        for name, errors in form.errors.items()
+    )
 
 
 @login_required
 @require_POST
 def job_train_asm(request, study_id: int):
-    _require_admin(request)
-    study = get_object_or_404(Study, pk=study_id)
+    study = _managed_study(request, study_id)
     form = TrainASMForm(request.POST)
     if not form.is_valid():
-        errors = "; ".join(f"{k}: {' '.join(v)}" for k, v in form.errors.items())
-        messages.error(request, f"Training not started: {errors}")
-        return redirect(study.get_absolute_url())
+        messages.error(request, f"Training not started: {_form_errors(form)}")
+        return _study_page(request, study, train_form=form, status=400)
     job = services.job_create(
         kind=Job.Kind.TRAIN_ASM,
         study=study,
@@ -79,14 +86,15 @@ def job_train_asm(request, study_id: int):
 @login_required
 @require_POST
 def job_relabel(request, study_id: int):
-    _require_admin(request)
-    study = get_object_or_404(Study, pk=study_id)
-    form = RelabelForm(request.POST, study=study)
+    study = _managed_study(request, study_id)
+    form = RelabelForm(request.POST, study=study, user=request.user)
     if not form.is_valid():
         messages.error(
-            request, "Relabelling not started: choose a trained attribute model."
+            request,
+            "Relabelling not started: choose one of this study's trained "
+            f"attribute models ({_form_errors(form)})",
         )
-        return redirect(study.get_absolute_url())
+        return _study_page(request, study, relabel_form=form, status=400)
     job = services.job_create(
         kind=Job.Kind.RELABEL,
         study=study,
@@ -96,44 +104,46 @@ def job_relabel(request, study_id: int):
     return redirect(job.get_absolute_url())
 
 
-@login_required
-def job_detail(request, job_id: int):
-    _require_admin(request)
-    job = get_object_or_404(Job.objects.select_related("study", "artifact"), pk=job_id)
+def _job_page(request, job: Job, *, status: int = 200):
     return render(
         request,
         "jobs/detail.html",
         {"job": job, "status": selectors.job_status(job=job)},
+        status=status,
     )
+
+
+@login_required
+def job_detail(request, job_id: int):
+    return _job_page(request, _managed_job(request, job_id))
 
 
 @login_required
 @never_cache
 def job_status(request, job_id: int):
-    _require_admin(request)
-    job = get_object_or_404(Job, pk=job_id)
+    job = _managed_job(request, job_id)
     return JsonResponse(selectors.job_status(job=job))
 
 
 @login_required
 @require_POST
 def job_cancel(request, job_id: int):
-    _require_admin(request)
-    job = get_object_or_404(Job, pk=job_id)
+    job = _managed_job(request, job_id)
     try:
         services.job_cancel(job=job)
     except services.ServiceError as exc:
-        messages.error(request, str(exc))
+        messages.error(request, f"Cannot cancel: {exc}")
+        return _job_page(request, job, status=409)
     return redirect(job.get_absolute_url())
 
 
 @login_required
 @require_POST
 def job_resume(request, job_id: int):
-    _require_admin(request)
-    job = get_object_or_404(Job, pk=job_id)
+    job = _managed_job(request, job_id)
     try:
         services.job_resume(job=job)
     except services.ServiceError as exc:
-        messages.error(request, str(exc))
+        messages.error(request, f"Cannot resume: {exc}")
+        return _job_page(request, job, status=409)
     return redirect(job.get_absolute_url())

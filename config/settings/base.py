@@ -106,6 +106,11 @@ MEDIA_URL = "/media/"
 MEDIA_ROOT = Path(os.environ.get("ALIGNDIFF_MEDIA_ROOT", VAR_DIR / "media"))
 # Behaviour datasets (HDF5) and their generation shards.
 DATASETS_ROOT = Path(os.environ.get("ALIGNDIFF_DATASETS_ROOT", VAR_DIR / "datasets"))
+# The largest dataset file `import_dataset` reads; a larger one is refused
+# before it is opened. 2 GiB holds D4RL's million-step files several times.
+ALIGNDIFF_MAX_UPLOAD_BYTES = int(
+    os.environ.get("ALIGNDIFF_MAX_UPLOAD_BYTES", str(2 * 1024**3))
+)
 
 LOGIN_URL = "login"
 LOGIN_REDIRECT_URL = "home"
@@ -171,6 +176,8 @@ CELERY_TASK_DEFAULT_QUEUE = "default"
 CELERY_TASK_ROUTES = {
     "annotation.tasks.render_video": {"queue": "render"},
     "annotation.tasks.run_job": {"queue": "train"},
+    # Interactive: never queued behind a training job.
+    "annotation.tasks.run_playground": {"queue": "default"},
 }
 
 CSRF_FAILURE_VIEW = "annotation.views.annotate.csrf_failure"

@@ -12,7 +12,7 @@ from django.utils.html import escape
 from annotation import services
 from annotation.models import BehaviourDataset, Invitation, Participation, Role, Study
 from learning import feedback
-from tests.annotation.factories import make_study, make_worker
+from tests.annotation.factories import make_admin, make_study, make_worker
 from tests.annotation.test_quality import (
     make_fixed_study,
     submit_preferences,
@@ -20,10 +20,8 @@ from tests.annotation.test_quality import (
 )
 
 
-def _admin_client():
-    user = services.user_create_with_role(
-        username="boss", password="pw-12345678", role=Role.ADMIN
-    )
+def _admin_client(*owned: Study):
+    user = make_admin("boss", owns=owned)
     client = Client()
     client.force_login(user)
     return client
@@ -60,11 +58,11 @@ def test_admin_pages_refuse_annotators_and_send_anonymous_to_login():
 
 @pytest.mark.django_db
 def test_unknown_study_or_format_is_404():
-    client = _admin_client()
+    study = make_study(n_pairs=1)
+    client = _admin_client(study)
     for _, url in _pages(987654)[1:]:
         method = "post" if "exclude" in url or "invitations" in url else "get"
         assert getattr(client, method)(url).status_code == 404, url
-    study = make_study(n_pairs=1)
     assert client.get(f"/studies/{study.pk}/export.xlsx").status_code == 404
     other = make_study(n_pairs=1)
     stranger = make_worker(other)
@@ -75,7 +73,7 @@ def test_unknown_study_or_format_is_404():
 @pytest.mark.django_db
 def test_quality_dashboard_shows_the_paper_table_and_the_workers():
     study, workers = make_fixed_study()
-    client = _admin_client()
+    client = _admin_client(study)
     page = client.get(reverse("study_quality", args=[study.pk]))
     assert page.status_code == 200
     html = page.content.decode()
@@ -102,7 +100,7 @@ def test_exclude_below_form_and_per_worker_buttons():
     good, bad = make_worker(study), make_worker(study)
     submit_preferences(good, {i: {"speed": 1, "torso_height": -1} for i in (4, 5)})
     submit_preferences(bad, {i: {"speed": -1, "torso_height": -1} for i in (4, 5)})
-    client = _admin_client()
+    client = _admin_client(study)
     url = reverse("study_exclude_below", args=[study.pk])
 
     refused = client.post(
@@ -148,7 +146,7 @@ def test_export_downloads_with_and_without_excluded_workers(tmp_path):
     study, (w1, w2, w3) = make_fixed_study()
     write_behaviour_file(study.dataset, tmp_path / "walker.h5")
     services.worker_set_excluded(participation=w3, excluded=True)
-    client = _admin_client()
+    client = _admin_client(study)
 
     response = client.get(reverse("study_export", args=[study.pk, "h5"]))
     assert response.status_code == 200
@@ -182,7 +180,7 @@ def test_export_downloads_with_and_without_excluded_workers(tmp_path):
 @pytest.mark.django_db
 def test_invitation_button_makes_a_link():
     study = make_study(n_pairs=1)
-    client = _admin_client()
+    client = _admin_client(study)
     url = reverse("study_invitation_create", args=[study.pk])
     response = client.post(url, {"max_uses": "25", "back": "quality"}, follow=True)
     invitation = Invitation.objects.get(study=study)

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from django.contrib.auth.models import User
 from django.urls import reverse
 
 from annotation import services
@@ -16,9 +17,9 @@ def admin_client(client, db):
     return client
 
 
-def _study(tiny_dataset):
+def _study(tiny_dataset, owner=None):
     return services.study_create(
-        name="jobs", dataset=tiny_dataset, n_pairs=4, gold_rate=0
+        name="jobs", dataset=tiny_dataset, n_pairs=4, gold_rate=0, owner=owner
     )
 
 
@@ -129,7 +130,7 @@ def test_a_cancelled_job_stops_and_publishes_nothing(tiny_dataset):
 
 
 def test_job_pages_start_show_and_refuse(admin_client, tiny_dataset, client):
-    study = _study(tiny_dataset)
+    study = _study(tiny_dataset, owner=User.objects.get(username="boss"))
     page = admin_client.get(study.get_absolute_url())
     assert b"Train attribute model" in page.content
     response = admin_client.post(
@@ -151,7 +152,8 @@ def test_job_pages_start_show_and_refuse(admin_client, tiny_dataset, client):
         reverse("job_train_asm", args=[study.pk]),
         {"source": "nope", "preset": "x", "seed": -1},
     )
-    assert bad.status_code == 302 and Job.objects.count() == 1
+    assert bad.status_code == 400 and Job.objects.count() == 1
+    assert b'data-field="source"' in bad.content
     admin_client.post(reverse("job_cancel", args=[job.pk]))
     job.refresh_from_db()
     assert job.status == Job.Status.CANCELLED

@@ -33,6 +33,17 @@ class Command(BaseCommand):
             )
         if BehaviourDataset.objects.filter(name=name).exists():
             raise CommandError(f"a dataset named {name!r} exists already")
+        # Checked before the file is opened. h5py never unpickles, and the
+        # import reads only numeric arrays of the expected keys and widths.
+        if not src.is_file():
+            raise CommandError(f"{src}: no such file")
+        limit = settings.ALIGNDIFF_MAX_UPLOAD_BYTES
+        size = src.stat().st_size
+        if size > limit:
+            raise CommandError(
+                f"{src}: {size} bytes is more than the limit of {limit} bytes "
+                "(setting ALIGNDIFF_MAX_UPLOAD_BYTES)"
+            )
         dst = Path(settings.DATASETS_ROOT) / f"{name}.h5"
         dst.parent.mkdir(parents=True, exist_ok=True)
         try:

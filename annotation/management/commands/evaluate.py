@@ -1,0 +1,144 @@
+"""Train AlignDiff and the baselines on a study's dataset and evaluate them."""
+
+from __future__ import annotations
+
+from django.core.management.base import BaseCommand, CommandError
+from tqdm import tqdm
+
+ALGORITHMS = ("AlignDiff", "GC", "SM", "TDL")
+
+
+class Command(BaseCommand):
+    help = (
+        "Train the chosen algorithms on a study's dataset (labels from an "
+        "attribute model, or a new one trained on synthetic script labels), run "
+        "the matching, switching and covering evaluation and store the table and "
+        "plots on the study's results page. Runs here with a progress bar, or "
+        "with --celery as a job on the workers. A re-run of an interrupted job "
+        "(--resume JOB) continues from its checkpoints."
+    )
+
+    def add_arguments(self, parser):
+        parser.add_argument("--study", type=int, help="the study (its dataset)")
+        parser.add_argument("--resume", type=int, metavar="JOB", help="resume a job")
+        parser.add_argument(
+            "--algorithms", nargs="+", default=list(ALGORITHMS), choices=ALGORITHMS
+        )
+        parser.add_argument(
+            "--preset", default="cpu-demo", choices=["cpu-demo", "paper"]
+        )
+        parser.add_argument(
+            "--model", type=int, help="attribute model version id (default: new)"
+        )
+        parser.add_argument(
+            "--labels", type=int, default=3200, help="synthetic labels for a new ASM"
+        )
+        parser.add_argument("--seeds", type=int, default=3, help="evaluation seeds")
+        parser.add_argument("--trials", type=int, default=64, help="trials per seed")
+        parser.add_argument(
+            "--steps",
+            nargs="*",
+            default=[],
+            metavar="NAME=STEPS",
+            help="training steps per algorithm, e.g. AlignDiff=20000 GC=5000",
+        )
+        parser.add_argument(
+            "--planner",
+            nargs="*",
+            default=[],
+            metavar="FIELD=VALUE",
+            help="AlignDiff planner settings for the evaluation, e.g. n_candidates=64",
+        )
+        parser.add_argument("--no-switching", action="store_true")
+        parser.add_argument("--no-covering", action="store_true")
+        parser.add_argument("--celery", action="store_true", help="queue it instead")
+
+    def handle(self, *args, **options):
+        from annotation import services
+        from annotation.models import Job, Study
+        from annotation.services.jobs import ProgressReporter
+        from learning.experiment import ExperimentSpec
+
+        if options["resume"]:
+            job = Job.objects.filter(
+                pk=options["resume"], kind=Job.Kind.EVALUATE
+            ).first()
+            if job is None:
+                raise CommandError(f"no evaluation job {options['resume']}")
+            if job.finished:
+                Job.objects.filter(pk=job.pk).update(
+                    status=Job.Status.QUEUED, cancel_requested=False
+                )
+        else:
+            if options["study"] is None:
+                raise CommandError("give --study ID (or --resume JOB)")
+            study = Study.objects.filter(pk=options["study"]).first()
+            if study is None:
+                raise CommandError(f"no study with id {options['study']}")
+            spec = {
+                "algorithms": options["algorithms"],
+                "preset": options["preset"],
+                "labels": options["labels"],
+                "seeds": list(range(options["seeds"])),
+                "n_trials": options["trials"],
+                "train_steps": _pairs(options["steps"], int, "--steps"),
+                "planner": _pairs(options["planner"], _number, "--planner"),
+                "switching": not options["no_switching"],
+            }
+            if options["no_covering"]:
+                spec["covering"] = []
+            try:
+                ExperimentSpec.from_dict(spec)
+            except (TypeError, ValueError) as error:
+                raise CommandError(str(error)) from error
+            config = {"spec": spec, "model": options["model"]}
+            if options["celery"]:
+                job = services.job_create(
+                    kind=Job.Kind.EVALUATE, study=study, config=config, created_by=None
+                )
+                self.stdout.write(f"queued evaluation job {job.pk}")
+                return
+            job = Job.objects.create(kind=Job.Kind.EVALUATE, study=study, config=config)
+        bar = tqdm(total=1000, unit="‰", desc=f"evaluate job {job.pk}")
+
+        class BarReporter(ProgressReporter):
+            def __call__(self, done, total, text="", metrics=None, *, force=False):
+                if total:
+                    bar.n = int(1000 * min(done / total, 1))
+                    bar.set_postfix_str(text[-80:], refresh=True)
+                super().__call__(done, total, text, metrics, force=force)
+
+        try:
+            job = services.job_run(job=job, reporter=BarReporter)
+        finally:
+            bar.close()
+        if job.status != Job.Status.DONE:
+            raise CommandError(f"job {job.pk} {job.status}: {job.error}")
+        self.stdout.write(self.style.SUCCESS(f"evaluation job {job.pk} done"))
+        table = job.work_dir / "table.md"
+        if table.exists():
+            self.stdout.write(table.read_text())
+
+
+def _number(text: str):
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    if text in ("true", "false"):
+        return text == "true"
+    return text
+
+
+def _pairs(items, convert, option):
+    values = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise CommandError(f"{option} takes NAME=VALUE, got {item!r}")
+        try:
+            values[name] = convert(value)
+        except ValueError as error:
+            raise CommandError(f"{option} {item!r}: {error}") from error
+    return values

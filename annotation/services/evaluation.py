@@ -1,0 +1,148 @@
+"""The evaluation job: train AlignDiff and the baselines, run the trials, publish.
+
+The run folder is the job's work directory (`learning.experiment` documents
+its layout); the results page reads ``results.json`` and the PNGs from there.
+A finished run publishes its AlignDiff planner as a model version (kind
+``planner``) holding everything the playground needs: the diffusion checkpoint,
+the attribute model and the strength labels it ranks with.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+from django.conf import settings
+
+from ..models import Job, ModelArtifact, Study
+from .data import ServiceError
+from .jobs import ProgressReporter, job_log, runner
+from .training import CHECKPOINT_NAME, _publish_artifact
+
+PLANNER_FILES = ("diffusion.pt", "asm.pt", "strengths.h5", "bundle.json")
+RESULTS_NAME = "results.json"
+
+
+def _asm_for(job: Job):
+    from learning.asm import load_asm
+
+    model_id = job.config.get("model")
+    if not model_id:
+        return None
+    artifact = ModelArtifact.objects.filter(
+        pk=model_id, kind=ModelArtifact.Kind.ASM
+    ).first()
+    if artifact is None:
+        raise ServiceError(f"attribute model {model_id!r} does not exist")
+    if artifact.env != job.study.env:
+        raise ServiceError(
+            f"model {artifact} is for {artifact.env}, the study's dataset is "
+            f"{job.study.env}"
+        )
+    return load_asm(Path(settings.MEDIA_ROOT) / artifact.path / CHECKPOINT_NAME)
+
+
+def _planner_bundle(job: Job, results: dict) -> Path:
+    """Stage the AlignDiff checkpoint, its ASM and labels in one flat folder."""
+    from learning.experiment import model_checkpoint
+
+    work = job.work_dir
+    bundle = work / "planner-bundle"
+    shutil.rmtree(bundle, ignore_errors=True)
+    bundle.mkdir()
+    shutil.copy2(model_checkpoint(work, "AlignDiff"), bundle / "diffusion.pt")
+    shutil.copy2(work / "asm" / "asm.pt", bundle / "asm.pt")
+    shutil.copy2(work / "strengths.h5", bundle / "strengths.h5")
+    (bundle / "bundle.json").write_text(
+        json.dumps(
+            {
+                "dataset": str(job.study.dataset.file_path),
+                "env": job.study.env,
+                "evaluation_job": job.pk,
+                "planner": results.get("planner_settings", {}),
+            },
+            indent=2,
+        )
+    )
+    for name in ("mae_curves.png", "table.md"):
+        if (work / name).exists():
+            shutil.copy2(work / name, bundle / name)
+    return bundle
+
+
+@runner(Job.Kind.EVALUATE)
+def run_evaluate(job: Job, report: ProgressReporter) -> dict:
+    import torch
+
+    from learning.experiment import ExperimentSpec, run_experiment
+
+    torch.set_num_threads(int(os.environ.get("ALIGNDIFF_TORCH_THREADS", "1")))
+    study: Study = job.study
+    try:
+        spec = ExperimentSpec.from_dict(job.config.get("spec", {}))
+    except (TypeError, ValueError) as error:
+        raise ServiceError(f"bad evaluation settings: {error}") from error
+    asm = _asm_for(job)
+    job.work_dir.mkdir(parents=True, exist_ok=True)
+    job_log(
+        job=job,
+        line=(
+            f"evaluating {', '.join(spec.algorithms)} ({spec.preset}) on "
+            f"{study.dataset.name}; labels: "
+            + ("the chosen attribute model" if asm else f"{spec.labels} synthetic")
+        ),
+    )
+
+    def on_progress(share: float, text: str) -> bool:
+        report(share * 1000, 1000, text)
+        return True
+
+    results = run_experiment(
+        study.dataset.file_path,
+        job.work_dir,
+        spec,
+        asm=asm,
+        progress=False,
+        on_progress=on_progress,
+    )
+    report(1000, 1000, "publishing the planner", force=True)
+    summary = {
+        "table": results["table"],
+        "seconds": results.get("seconds"),
+    }
+    if "AlignDiff" in spec.algorithms:
+        bundle = _planner_bundle(job, results)
+        artifact = _publish_artifact(
+            job=job,
+            work=bundle,
+            kind=ModelArtifact.Kind.PLANNER,
+            env=study.env,
+            metrics=summary,
+            config={
+                "spec": spec.to_dict(),
+                "evaluation_job": job.pk,
+                "attributes": results["attributes"],
+                "labelled": [
+                    name
+                    for name, known in zip(
+                        results["attributes"], results["labelled"], strict=True
+                    )
+                    if known
+                ],
+            },
+            data_hash=results.get("dataset_sha256", ""),
+        )
+        shutil.rmtree(bundle, ignore_errors=True)
+        job_log(job=job, line=f"planner {artifact} published")
+        summary["artifact"] = str(artifact)
+    return summary
+
+
+def evaluation_results(*, job: Job) -> dict | None:
+    """The stored results of a finished evaluation job (None before it ends)."""
+    path = job.work_dir / RESULTS_NAME
+    if job.kind != Job.Kind.EVALUATE or not path.exists():
+        return None
+    return json.loads(path.read_text())

@@ -1,0 +1,279 @@
+"""The study's results page: evaluation runs (table, plots) and the playground."""
+
+from __future__ import annotations
+
+import json
+
+from django import forms
+from django.contrib import messages
+from django.contrib.auth.decorators import login_required
+from django.http import FileResponse, Http404, JsonResponse
+from django.shortcuts import get_object_or_404, redirect, render
+from django.views.decorators.cache import never_cache
+from django.views.decorators.http import require_GET, require_POST
+
+from .. import selectors, services
+from ..models import Job, ModelArtifact, PlaygroundSession
+from .common import _managed_study, _require_admin
+
+PRESETS = ("cpu-demo", "paper")
+ALGORITHMS = ("AlignDiff", "GC", "SM", "TDL")
+PLOTS = (
+    ("mae_curves.png", "MAE curves"),
+    ("switching.png", "Switching"),
+    ("covering_speed.png", "Covering: speed"),
+    ("covering_torso_height.png", "Covering: torso height"),
+    ("robustness.png", "Robustness"),
+)
+MAX_JSON_BYTES = 4096
+
+
+class EvaluateForm(forms.Form):
+    algorithms = forms.MultipleChoiceField(
+        choices=[(a, a) for a in ALGORITHMS],
+        initial=list(ALGORITHMS),
+        widget=forms.CheckboxSelectMultiple,
+    )
+    preset = forms.ChoiceField(choices=[(p, p) for p in PRESETS], initial="cpu-demo")
+    model = forms.ModelChoiceField(
+        queryset=ModelArtifact.objects.none(),
+        required=False,
+        empty_label="new model from synthetic labels",
+        label="Attribute model",
+    )
+    labels = forms.IntegerField(
+        min_value=100, max_value=100_000, initial=3200, label="Synthetic labels"
+    )
+    seeds = forms.IntegerField(
+        min_value=1, max_value=10, initial=3, label="Evaluation seeds"
+    )
+    trials = forms.IntegerField(
+        min_value=4, max_value=1000, initial=64, label="Trials per seed"
+    )
+
+    def __init__(self, *args, study, user, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.fields["model"].queryset = selectors.model_artifacts_usable_by(
+            user=user
+        ).filter(kind=ModelArtifact.Kind.ASM, env=study.env)
+
+    def spec(self) -> dict:
+        data = self.cleaned_data
+        return {
+            "algorithms": list(data["algorithms"]),
+            "preset": data["preset"],
+            "labels": data["labels"],
+            "seeds": list(range(data["seeds"])),
+            "n_trials": data["trials"],
+        }
+
+
+def _study(request, study_id: int):
+    return _managed_study(request, study_id)
+
+
+def _session(request, session_id: int) -> PlaygroundSession:
+    _require_admin(request)
+    studies = selectors.studies_manageable_by(user=request.user)
+    return get_object_or_404(
+        PlaygroundSession.objects.select_related("artifact", "study"),
+        pk=session_id,
+        study__in=studies,
+    )
+
+
+def _media_url(job: Job, name: str) -> str | None:
+    from django.conf import settings
+
+    path = job.work_dir / name
+    if not path.exists():
+        return None
+    relative = path.relative_to(settings.MEDIA_ROOT).as_posix()
+    return f"{settings.MEDIA_URL}{relative}?v={int(path.stat().st_mtime)}"
+
+
+@login_required
+@require_GET
+def study_results(request, study_id: int):
+    return _results_page(request, _study(request, study_id))
+
+
+def _results_page(request, study, *, form=None, status: int = 200):
+    """The results page; ``job_evaluate`` shows it again with a refused form."""
+    jobs = list(study.jobs.filter(kind=Job.Kind.EVALUATE).order_by("-created_at"))
+    chosen = None
+    if request.GET.get("job"):
+        try:
+            chosen = next(j for j in jobs if j.pk == int(request.GET["job"]))
+        except (ValueError, StopIteration):
+            raise Http404("no such evaluation run of this study") from None
+    else:
+        chosen = next((j for j in jobs if j.status == Job.Status.DONE), None)
+    results = services.evaluation_results(job=chosen) if chosen else None
+    plots = []
+    if chosen is not None:
+        for name, title in PLOTS:
+            url = _media_url(chosen, name)
+            if url:
+                plots.append({"title": title, "url": url, "name": name})
+    planners = selectors.model_artifacts_usable_by(user=request.user).filter(
+        kind=ModelArtifact.Kind.PLANNER, env=study.env
+    )
+    attributes = []
+    if results:
+        labelled = dict(zip(results["attributes"], results["labelled"], strict=True))
+        attributes = [
+            {"name": name, "labelled": labelled[name]} for name in results["attributes"]
+        ]
+    return render(
+        request,
+        "studies/results.html",
+        {
+            "study": study,
+            "jobs": jobs,
+            "chosen": chosen,
+            "results": results,
+            "plots": plots,
+            "planners": planners,
+            "attributes": attributes,
+            "form": form or EvaluateForm(study=study, user=request.user),
+        },
+        status=status,
+    )
+
+
+@login_required
+@require_POST
+def job_evaluate(request, study_id: int):
+    study = _study(request, study_id)
+    form = EvaluateForm(request.POST, study=study, user=request.user)
+    if not form.is_valid():
+        errors = "; ".join(f"{k}: {' '.join(v)}" for k, v in form.errors.items())
+        messages.error(request, f"Evaluation not started: {errors}")
+        return _results_page(request, study, form=form, status=400)
+    model = form.cleaned_data["model"]
+    job = services.job_create(
+        kind=Job.Kind.EVALUATE,
+        study=study,
+        config={"spec": form.spec(), "model": model.pk if model else None},
+        created_by=request.user,
+    )
+    return redirect(job.get_absolute_url())
+
+
+def _json_body(request) -> dict:
+    if len(request.body) > MAX_JSON_BYTES:
+        raise services.ServiceError(f"request body over {MAX_JSON_BYTES} bytes")
+    try:
+        body = json.loads(request.body or b"{}")
+    except (ValueError, RecursionError) as error:
+        raise services.ServiceError(f"body is not JSON: {error}") from error
+    if not isinstance(body, dict):
+        raise services.ServiceError("body must be a JSON object")
+    return body
+
+
+def _error(message: str, status: int = 400) -> JsonResponse:
+    return JsonResponse({"error": message}, status=status)
+
+
+def _session_urls(session: PlaygroundSession) -> dict:
+    from django.urls import reverse
+
+    return {
+        "id": session.pk,
+        "state": reverse("playground_state", args=[session.pk]),
+        "frame": reverse("playground_frame", args=[session.pk]),
+        "target": reverse("playground_target", args=[session.pk]),
+        "instruct": reverse("playground_instruct", args=[session.pk]),
+        "stop": reverse("playground_stop", args=[session.pk]),
+    }
+
+
+@login_required
+@require_POST
+def playground_start(request, study_id: int):
+    study = _study(request, study_id)
+    try:
+        body = _json_body(request)
+        artifact_id = body.get("planner")
+        if isinstance(artifact_id, bool) or not isinstance(artifact_id, int):
+            raise services.ServiceError("planner must be a planner model id")
+        artifact = (
+            selectors.model_artifacts_usable_by(user=request.user)
+            .filter(pk=artifact_id, kind=ModelArtifact.Kind.PLANNER)
+            .first()
+        )
+        if artifact is None:
+            return _error(f"planner {artifact_id} does not exist", 404)
+        session = services.playground_start(
+            study=study, artifact=artifact, user=request.user
+        )
+    except services.ServiceError as error:
+        return _error(str(error))
+    if body.get("target") is not None or body.get("mask") is not None:
+        try:
+            session = services.playground_set_target(
+                session=session,
+                target=body.get("target") or {},
+                mask=body.get("mask") or [],
+            )
+        except services.ServiceError as error:
+            services.playground_stop(session=session)  # no run with a bad target
+            return _error(str(error))
+    return JsonResponse(_session_urls(session), status=201)
+
+
+@login_required
+@require_GET
+@never_cache
+def playground_state(request, session_id: int):
+    session = _session(request, session_id)
+    return JsonResponse(services.playground_state(session=session))
+
+
+@login_required
+@require_GET
+@never_cache
+def playground_frame(request, session_id: int):
+    session = _session(request, session_id)
+    path = session.media_dir / "frame.jpg"
+    try:
+        handle = open(path, "rb")  # noqa: SIM115 (FileResponse closes it)
+    except FileNotFoundError:
+        raise Http404("no frame yet") from None
+    return FileResponse(handle, content_type="image/jpeg")
+
+
+@login_required
+@require_POST
+def playground_target(request, session_id: int):
+    session = _session(request, session_id)
+    try:
+        body = _json_body(request)
+        session = services.playground_set_target(
+            session=session, target=body.get("target"), mask=body.get("mask")
+        )
+    except services.ServiceError as error:
+        return _error(str(error))
+    return JsonResponse({"target": session.target, "mask": session.mask})
+
+
+@login_required
+@require_POST
+def playground_instruct(request, session_id: int):
+    session = _session(request, session_id)
+    try:
+        body = _json_body(request)
+        answer = services.playground_instruct(session=session, text=body.get("text"))
+    except services.ServiceError as error:
+        return _error(str(error))
+    return JsonResponse(answer)
+
+
+@login_required
+@require_POST
+def playground_stop(request, session_id: int):
+    session = _session(request, session_id)
+    services.playground_stop(session=session)
+    return JsonResponse({"stopping": True})

@@ -1,0 +1,1238 @@
+"""The attribute-conditioned diffusion model of AlignDiff (section 4.3, appendix F.2).
+
+A plan is a trajectory of H steps, each step the dataset-normalised
+observation and the (scaled) action taken there:
+
+    x = [(s_t - mean) / std, a_t / action_scale]_{t=0..H-1}      # (H, obs_dim + act_dim)
+
+The pieces, kept apart as the style guide asks:
+
+* `TrajectoryDiT`, the noise predictor eps_phi(x_t, t, v, m): a DiT over the
+  H steps (one token per step, a linear map in and out, learned or sinusoidal
+  positions) whose blocks are modulated by adaLN-Zero (Peebles & Xie 2023:
+  the modulation and the final layer start at zero, so every block starts as
+  the identity and the network outputs 0). The condition vector is the
+  diffusion-time embedding plus the output of the attribute-oriented encoder
+  (`AttributeEncoder`).
+* `NoiseSchedule`, the discrete forward process with T = 200 steps,
+
+      q(x_t | x_0) = N(sqrt(abar_t) x_0, (1 - abar_t) I),   t = 0 .. T-1,       (1)
+
+  ``abar`` being the paper's xi. Step index ``t`` here is the paper's t + 1.
+* The samplers and classifier-free guidance live in `learning.samplers`; the
+  planner that scores candidates in `learning.planner`.
+
+Training minimises the paper's noise-prediction loss (eq. 3),
+
+    L = E || (eps - eps_phi(x_t, t, v, m)) * w ||^2,   x_t from (1),              (2)
+
+with t uniform over the T steps, masks m drawn per attribute from
+Bernoulli(0.8) (unlabelled attributes always 0) and w = 0 on the current state
+x[0, :obs_dim]: that state is always known at planning time, so it is never
+noised (x_t keeps the clean value) and is left out of the loss.
+
+    config = DIFFUSION_PRESETS["cpu-demo"]
+    trained = train_diffuser(planning_data, config, seed=0,
+                             checkpoint_path="runs/diffuser.pt")
+    trained = load_diffuser("runs/diffuser.pt")
+
+Checkpoints are one dict ``{model, ema, optimizer, config, step, metrics, ...}``
+written atomically (`save_diffuser` lists the rest: normalisation, attributes,
+action scale, seed, RNG state); the network is rebuilt from the stored config.
+Beside ``x.pt`` lie ``x.metrics.json`` (config, seed, metrics) and
+``x.curves.png`` (training and evaluation loss per step).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from tqdm import tqdm
+
+from learning.asm import curves_path, metrics_path, pick_device
+from learning.atomic import atomic_path
+from learning.policy import PlanningData
+
+CHECKPOINT_FORMAT = "aligndiff-diffuser"
+CHECKPOINT_VERSION = 1
+
+_ACTION_SCALE_FLOOR = 1e-3  # an action dimension that never moves is divided by this
+_X0_MARGIN = 0.1  # sampler bounds: the data's range widened by this fraction per side
+_EVAL_WINDOWS = 256  # windows of the fixed evaluation batch
+SCHEDULE_NAMES = ("cosine", "linear")  # see `SCHEDULES`
+
+# ---------------------------------------------------------------- config
+
+
+@dataclass(frozen=True)
+class DiffusionConfig:
+    """Network, diffusion and training hyperparameters; defaults are the paper's
+    Hopper/Walker table (appendix F.2)."""
+
+    # Network (DiT).
+    width: int = 384  # token width of the DiT
+    n_heads: int = 6  # attention heads per DiT block
+    depth: int = 12  # DiT blocks
+    mlp_ratio: float = 4.0  # feed-forward width, in units of width
+    dropout: float = 0.1  # attention weights, feed-forward hidden, residual branches
+    positions: str = "learned"  # "learned" or "sinusoidal" step positions
+    # Attribute-oriented encoder (as the authors' code: 128 wide, 2 heads).
+    n_bins: int = 100  # V: tokens per attribute
+    bin_slack: float = 1e-6  # delta: v is clipped to [0, 1 - delta] before binning
+    attr_width: int = 128  # width of an attribute token
+    attr_heads: int = 2  # heads of the self-attention over attribute tokens
+    # Diffusion process.
+    n_diffusion_steps: int = 200  # T
+    schedule: str = "cosine"  # "cosine" (Nichol & Dhariwal) or "linear" (DDPM)
+    # Training.
+    batch_size: int = 32  # windows per step
+    lr: float = 2e-4  # Adam learning rate
+    weight_decay: float = 1e-4  # Adam (L2) weight decay
+    warmup_steps: int = 0  # linear learning-rate warm-up, then constant
+    grad_clip: float | None = 1.0  # max gradient norm (None: no clipping)
+    steps: int = 500_000  # gradient steps
+    ema_decay: float = 0.999  # EMA of the weights, min(decay, (1+s)/(10+s)) at step s
+    p_keep: float = 0.8  # Bernoulli probability that an attribute is unmasked
+    log_every: int = 10  # steps averaged into one point of the loss curve
+    eval_every: int = 1000  # steps between two EMA losses on a fixed batch
+    # Sizes of the data, filled in by `train_diffuser` (None: not known yet).
+    obs_dim: int | None = None
+    act_dim: int | None = None
+    n_attributes: int | None = None  # k
+    horizon: int | None = None  # H
+
+    def __post_init__(self) -> None:
+        positive = (
+            "width",
+            "n_heads",
+            "depth",
+            "n_bins",
+            "attr_width",
+            "attr_heads",
+            "n_diffusion_steps",
+            "batch_size",
+            "steps",
+            "log_every",
+            "eval_every",
+        )
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(
+                    f"DiffusionConfig.{name} must be >= 1, got {getattr(self, name)}"
+                )
+        for width, heads in (("width", "n_heads"), ("attr_width", "attr_heads")):
+            if getattr(self, width) % getattr(self, heads):
+                raise ValueError(
+                    f"DiffusionConfig.{width} ({getattr(self, width)}) must be a "
+                    f"multiple of {heads} ({getattr(self, heads)})"
+                )
+        if self.positions not in ("learned", "sinusoidal"):
+            raise ValueError(
+                "DiffusionConfig.positions must be 'learned' or 'sinusoidal', "
+                f"got {self.positions!r}"
+            )
+        if self.schedule not in SCHEDULE_NAMES:
+            raise ValueError(
+                f"DiffusionConfig.schedule must be one of {SCHEDULE_NAMES}, "
+                f"got {self.schedule!r}"
+            )
+        checks = (
+            ("dropout", 0.0 <= self.dropout < 1.0, "in [0, 1)"),
+            ("p_keep", 0.0 <= self.p_keep <= 1.0, "in [0, 1]"),
+            ("ema_decay", 0.0 <= self.ema_decay < 1.0, "in [0, 1)"),
+            ("bin_slack", 0.0 < self.bin_slack < 1.0 / self.n_bins, "in (0, 1/V)"),
+            ("lr", self.lr > 0, "> 0"),
+            ("weight_decay", self.weight_decay >= 0, ">= 0"),
+            ("warmup_steps", self.warmup_steps >= 0, ">= 0"),
+            ("mlp_ratio", self.mlp_ratio > 0, "> 0"),
+            ("grad_clip", self.grad_clip is None or self.grad_clip > 0, "> 0 or None"),
+        )
+        for name, ok, rule in checks:
+            if not ok:
+                raise ValueError(
+                    f"DiffusionConfig.{name} must be {rule}, got {getattr(self, name)}"
+                )
+        for name in ("obs_dim", "act_dim", "n_attributes", "horizon"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"DiffusionConfig.{name} must be >= 1, got {value}")
+
+    @property
+    def transition_dim(self) -> int:
+        """obs_dim + act_dim, the width of one step of a trajectory."""
+        if self.obs_dim is None or self.act_dim is None:
+            raise ValueError("DiffusionConfig.obs_dim / act_dim are not filled in yet")
+        return self.obs_dim + self.act_dim
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> DiffusionConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown DiffusionConfig fields {unknown}")
+        return cls(**values)
+
+
+DIFFUSION_PRESETS: dict[str, DiffusionConfig] = {
+    # Appendix F.2, Hopper and Walker: DiT 384 wide, 6 heads, 12 blocks,
+    # dropout 0.1, batch 32, Adam lr 2e-4 / weight decay 1e-4, 5e5 steps.
+    "paper": DiffusionConfig(),
+    # Appendix F.2, Humanoid: 512 wide, 8 heads, 14 blocks, 1e6 steps.
+    "paper-humanoid": DiffusionConfig(width=512, n_heads=8, depth=14, steps=1_000_000),
+    # About 8 minutes on 2 shared CPU cores for a 50k-step Walker dataset
+    # (H = 32). A 128-wide, 4-block DiT with a larger batch and learning rate
+    # (warmed up) and a faster EMA learns speed and torso height well enough
+    # for a planner to follow them.
+    "cpu-demo": DiffusionConfig(
+        width=128,
+        n_heads=4,
+        depth=4,
+        mlp_ratio=4.0,
+        dropout=0.0,
+        attr_width=64,
+        attr_heads=2,
+        batch_size=64,
+        lr=1e-3,
+        weight_decay=0.0,
+        warmup_steps=200,
+        steps=3000,
+        ema_decay=0.995,
+        eval_every=250,
+    ),
+}
+
+
+def preset_for(name: str, env: str) -> DiffusionConfig:
+    """The preset ``name`` for environment ``env`` ("paper" on Humanoid is the
+    appendix's larger network, "paper-humanoid")."""
+    if name == "paper" and env == "humanoid":
+        name = "paper-humanoid"
+    if name not in DIFFUSION_PRESETS:
+        raise ValueError(
+            f"unknown diffusion preset {name!r}; valid names: "
+            f"{', '.join(sorted(DIFFUSION_PRESETS))}"
+        )
+    return DIFFUSION_PRESETS[name]
+
+
+# ---------------------------------------------------------------- noise schedule
+
+
+def _cosine_betas(n_steps: int, s: float = 0.008) -> np.ndarray:
+    """Nichol & Dhariwal (2021): abar(t) = f(t)/f(0), f(t) = cos^2((t/T + s)/(1 + s) pi/2)."""
+    grid = np.linspace(0, n_steps, n_steps + 1, dtype=np.float64) / n_steps
+    f = np.cos((grid + s) / (1 + s) * math.pi / 2) ** 2  # (T+1,)
+    betas = 1.0 - f[1:] / f[:-1]  # (T,)
+    return np.clip(betas, 0.0, 0.999)
+
+
+def _linear_betas(n_steps: int) -> np.ndarray:
+    """Ho et al. (2020): beta from 1e-4 to 0.02 over 1000 steps, rescaled to T."""
+    scale = 1000.0 / n_steps
+    return np.linspace(scale * 1e-4, scale * 0.02, n_steps, dtype=np.float64)
+
+
+SCHEDULES: dict[str, Callable[[int], np.ndarray]] = {
+    "cosine": _cosine_betas,
+    "linear": _linear_betas,
+}
+
+
+class NoiseSchedule:
+    """The discrete forward process (1) and the quantities samplers need.
+
+    ``alphas_cumprod[t]`` is abar_t (the paper's xi_t), t = 0 .. T-1, kept in
+    float64 on the CPU; `at` gathers any of them onto a device.
+    ``sigmas = sqrt((1 - abar) / abar)`` is the noise level of the equivalent
+    variance-exploding process x / sqrt(abar) = x_0 + sigma eps, the
+    parametrisation ODE solvers step in (as k-diffusion wraps discrete eps
+    models).
+    """
+
+    def __init__(self, n_steps: int = 200, kind: str = "cosine"):
+        if kind not in SCHEDULES:
+            raise ValueError(f"unknown schedule {kind!r}; valid: {sorted(SCHEDULES)}")
+        if n_steps < 1:
+            raise ValueError(f"n_steps must be >= 1, got {n_steps}")
+        self.kind = kind
+        self.n_steps = n_steps
+        betas = SCHEDULES[kind](n_steps)  # (T,)
+        self.betas = torch.from_numpy(betas)  # (T,) float64
+        self.alphas_cumprod = torch.cumprod(1.0 - self.betas, dim=0)  # (T,) abar_t
+        self.sigmas = ((1 - self.alphas_cumprod) / self.alphas_cumprod).sqrt()  # (T,)
+
+    @classmethod
+    def from_config(cls, config: DiffusionConfig) -> NoiseSchedule:
+        return cls(config.n_diffusion_steps, config.schedule)
+
+    def at(
+        self, t: torch.Tensor, device: torch.device, dtype: torch.dtype
+    ) -> torch.Tensor:
+        """abar_t for integer steps ``t`` (any shape), on ``device``."""
+        return self.alphas_cumprod.to(device)[t.to(device)].to(dtype)
+
+    def add_noise(
+        self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor
+    ) -> torch.Tensor:
+        """x_t = sqrt(abar_t) x_0 + sqrt(1 - abar_t) eps, eq. (1); t is (B,)."""
+        abar = self.at(t, x0.device, x0.dtype).view(-1, *([1] * (x0.dim() - 1)))
+        return abar.sqrt() * x0 + (1 - abar).sqrt() * noise  # (B, H, D)
+
+    def timesteps(
+        self, n: int, *, start: int | None = None, spacing: str = "uniform"
+    ) -> list[int]:
+        """A decreasing subsequence kappa of the steps ``start`` .. 0 with ``n`` entries.
+
+        ``"uniform"``: evenly spaced in t (DDIM's choice; n = T gives every
+        step); ``"quadratic"``: t = start (1 - i/(n-1))^2, denser near the
+        data (DDIM's CIFAR-10 choice); ``"logsnr"``: evenly spaced in
+        log(abar / (1 - abar)), then rounded (DPM-Solver's choice). Both include ``start`` and 0; ``n`` is
+        capped at ``start + 1`` (rounding may merge entries: they are unique).
+        """
+        start = self.n_steps - 1 if start is None else int(start)
+        if not 0 <= start < self.n_steps:
+            raise ValueError(f"start must be in [0, {self.n_steps - 1}], got {start}")
+        if n < 1:
+            raise ValueError(f"the number of sampling steps must be >= 1, got {n}")
+        n = min(n, start + 1)
+        if n == 1:
+            return [start]
+        if spacing == "uniform":
+            grid = np.linspace(start, 0, n)
+        elif spacing == "quadratic":
+            grid = start * np.linspace(1, 0, n) ** 2
+        elif spacing == "logsnr":
+            log_snr = (-2 * self.sigmas.log()).numpy()  # (T,) decreasing in t
+            targets = np.linspace(log_snr[start], log_snr[0], n)
+            # log_snr is decreasing: search the reversed array.
+            grid = np.interp(targets, log_snr[::-1], np.arange(self.n_steps)[::-1])
+        else:
+            raise ValueError(
+                f"unknown spacing {spacing!r}; valid: 'uniform', 'quadratic', 'logsnr'"
+            )
+        steps = sorted({int(round(v)) for v in grid}, reverse=True)
+        return steps
+
+
+# ---------------------------------------------------------------- network
+
+
+def attribute_tokens(
+    strengths: torch.Tensor, n_bins: int, slack: float = 1e-6
+) -> torch.Tensor:
+    """Token ids (B, k) of strengths (B, k), the paper's eq. (4) with 0-based i:
+
+        token_i = floor(clip(v_i, 0, 1 - delta) * V) + i * V,   i = 0 .. k-1
+
+    so each of the V bins of each attribute has its own token (v = 1 is the
+    last bin). Computed in float64 so the bins match the formula exactly.
+    """
+    values = strengths.to(torch.float64).clamp(0.0, 1.0 - slack)  # (B, k)
+    bins = torch.floor(values * n_bins).long()  # (B, k) in 0 .. V-1
+    offsets = torch.arange(strengths.shape[-1], device=strengths.device) * n_bins
+    return bins + offsets  # (B, k)
+
+
+def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """adaLN: x (B, H, d) normalised, then scaled by 1 + scale and shifted (B, d)."""
+    return x * (1 + scale[:, None, :]) + shift[:, None, :]
+
+
+def sinusoid(positions: torch.Tensor, dim: int, max_period: float = 10_000.0):
+    """Transformer sinusoids (..., dim) of (possibly fractional) positions (...)."""
+    half = dim // 2
+    frequencies = torch.exp(
+        -math.log(max_period)
+        * torch.arange(half, dtype=torch.float32, device=positions.device)
+        / half
+    )  # (dim/2,)
+    angles = positions.float()[..., None] * frequencies  # (..., dim/2)
+    embedding = torch.cat([torch.cos(angles), torch.sin(angles)], dim=-1)
+    if dim % 2:
+        embedding = F.pad(embedding, (0, 1))
+    return embedding  # (..., dim)
+
+
+class TimestepEmbedder(nn.Module):
+    """DiT's diffusion-time embedding: 256 sinusoids of t, then an MLP."""
+
+    def __init__(self, width: int, frequencies: int = 256):
+        super().__init__()
+        self.frequencies = frequencies
+        self.mlp = nn.Sequential(
+            nn.Linear(frequencies, width), nn.SiLU(), nn.Linear(width, width)
+        )
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        return self.mlp(sinusoid(t, self.frequencies))  # (B, width)
+
+
+class AttributeEncoder(nn.Module):
+    """The paper's attribute-oriented encoder: strengths and mask -> (B, width).
+
+    Each strength becomes one of V tokens of its attribute (`attribute_tokens`);
+    the embeddings are multiplied by the mask, so a masked attribute is the
+    zero vector whatever its value; self-attention mixes the k tokens; the
+    k outputs are flattened and mapped linearly to the condition width (the
+    authors' pooling: a learnt weighted sum over attributes). An all-zero
+    mask therefore gives one fixed vector: the unconditional model.
+    """
+
+    def __init__(self, config: DiffusionConfig):
+        super().__init__()
+        k = _required(config.n_attributes, "n_attributes")
+        self.n_bins, self.slack = config.n_bins, config.bin_slack
+        self.embedding = nn.Embedding(k * config.n_bins, config.attr_width)
+        self.attention = nn.MultiheadAttention(
+            config.attr_width,
+            config.attr_heads,
+            dropout=config.dropout,
+            batch_first=True,
+        )
+        self.out = nn.Linear(k * config.attr_width, config.width)
+
+    def forward(self, strengths: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        tokens = attribute_tokens(strengths, self.n_bins, self.slack)  # (B, k)
+        embedded = self.embedding(tokens) * mask[..., None].to(
+            self.embedding.weight.dtype
+        )  # (B, k, a)
+        mixed, _ = self.attention(
+            embedded, embedded, embedded, need_weights=False
+        )  # (B, k, a)
+        return self.out(mixed.flatten(1))  # (B, width)
+
+
+class DiTBlock(nn.Module):
+    """Pre-norm transformer block with adaLN-Zero modulation by the condition c:
+
+    (shift1, scale1, gate1, shift2, scale2, gate2) = Linear(SiLU(c))
+    x = x + gate1 * Attention(modulate(LN(x), shift1, scale1))
+    x = x + gate2 * MLP(modulate(LN(x), shift2, scale2))
+    """
+
+    def __init__(self, width: int, n_heads: int, mlp_ratio: float, dropout: float):
+        super().__init__()
+        self.n_heads, self.dropout = n_heads, dropout
+        hidden = int(round(width * mlp_ratio))
+        self.norm1 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.qkv = nn.Linear(width, 3 * width)
+        self.proj = nn.Linear(width, width)
+        self.norm2 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.mlp = nn.Sequential(
+            nn.Linear(width, hidden),
+            nn.GELU(approximate="tanh"),
+            nn.Dropout(dropout),
+            nn.Linear(hidden, width),
+        )
+        self.residual_dropout = nn.Dropout(dropout)
+        self.modulation = nn.Sequential(nn.SiLU(), nn.Linear(width, 6 * width))
+
+    def attention(self, x: torch.Tensor) -> torch.Tensor:
+        b, h, d = x.shape
+        q, k, v = self.qkv(x).split(d, dim=-1)  # 3 x (B, H, d)
+
+        def heads(z: torch.Tensor) -> torch.Tensor:
+            return z.view(b, h, self.n_heads, d // self.n_heads).transpose(1, 2)
+
+        out = F.scaled_dot_product_attention(
+            heads(q), heads(k), heads(v), dropout_p=self.dropout if self.training else 0
+        )  # (B, heads, H, d/heads)
+        return self.proj(out.transpose(1, 2).reshape(b, h, d))  # (B, H, d)
+
+    def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        shift1, scale1, gate1, shift2, scale2, gate2 = self.modulation(c).chunk(
+            6, dim=-1
+        )  # 6 x (B, d)
+        branch = self.attention(modulate(self.norm1(x), shift1, scale1))  # (B, H, d)
+        x = x + gate1[:, None, :] * self.residual_dropout(branch)
+        branch = self.mlp(modulate(self.norm2(x), shift2, scale2))  # (B, H, d)
+        return x + gate2[:, None, :] * self.residual_dropout(branch)  # (B, H, d)
+
+
+class FinalLayer(nn.Module):
+    """adaLN-modulated LayerNorm, then a linear map back to the step width."""
+
+    def __init__(self, width: int, out_dim: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.modulation = nn.Sequential(nn.SiLU(), nn.Linear(width, 2 * width))
+        self.linear = nn.Linear(width, out_dim)
+
+    def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        shift, scale = self.modulation(c).chunk(2, dim=-1)  # 2 x (B, d)
+        return self.linear(modulate(self.norm(x), shift, scale))  # (B, H, out)
+
+
+class TrajectoryDiT(nn.Module):
+    """The noise predictor eps_phi(x_t, t, v, m) over trajectories (B, H, D)."""
+
+    def __init__(self, config: DiffusionConfig):
+        super().__init__()
+        self.config = config
+        horizon = _required(config.horizon, "horizon")
+        transition = config.transition_dim
+        width = config.width
+        self.input = nn.Linear(transition, width)
+        if config.positions == "learned":
+            self.positions = nn.Parameter(torch.zeros(1, horizon, width))
+        else:
+            self.register_buffer(
+                "positions",
+                sinusoid(torch.arange(horizon), width)[None],
+                persistent=False,
+            )  # (1, H, d)
+        self.time = TimestepEmbedder(width)
+        self.attributes = AttributeEncoder(config)
+        self.blocks = nn.ModuleList(
+            DiTBlock(width, config.n_heads, config.mlp_ratio, config.dropout)
+            for _ in range(config.depth)
+        )
+        self.final = FinalLayer(width, transition)
+        self.initialise()
+
+    def initialise(self) -> None:
+        """DiT's initialisation (draws from torch's global generator).
+
+        Linear layers: Xavier-uniform weights, zero biases. Learned positions,
+        the time MLP and the attribute embeddings: N(0, 0.02^2). Every adaLN
+        modulation and the final linear layer: zero (adaLN-Zero), so each
+        block starts as the identity and the network's first output is 0.
+        """
+
+        def basic(module: nn.Module) -> None:
+            if isinstance(module, nn.Linear):
+                nn.init.xavier_uniform_(module.weight)
+                if module.bias is not None:
+                    nn.init.zeros_(module.bias)
+
+        self.apply(basic)
+        if isinstance(self.positions, nn.Parameter):
+            nn.init.normal_(self.positions, std=0.02)
+        for layer in (self.time.mlp[0], self.time.mlp[2]):
+            nn.init.normal_(layer.weight, std=0.02)
+        nn.init.normal_(self.attributes.embedding.weight, std=0.02)
+        # nn.MultiheadAttention keeps its own Xavier init of the packed projection.
+        for block in self.blocks:
+            nn.init.zeros_(block.modulation[-1].weight)
+            nn.init.zeros_(block.modulation[-1].bias)
+        nn.init.zeros_(self.final.modulation[-1].weight)
+        nn.init.zeros_(self.final.modulation[-1].bias)
+        nn.init.zeros_(self.final.linear.weight)
+        nn.init.zeros_(self.final.linear.bias)
+
+    def condition(
+        self, t: torch.Tensor, strengths: torch.Tensor, mask: torch.Tensor
+    ) -> torch.Tensor:
+        """c = time embedding + attribute encoding, (B, width)."""
+        return self.time(t) + self.attributes(strengths, mask)
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        t: torch.Tensor,
+        strengths: torch.Tensor,
+        mask: torch.Tensor,
+    ) -> torch.Tensor:
+        """Predicted noise (B, H, D) of x_t (B, H, D) at steps t (B,) given v, m (B, k)."""
+        h = self.input(x) + self.positions  # (B, H, d)
+        c = self.condition(t, strengths, mask)  # (B, d)
+        for block in self.blocks:
+            h = block(h, c)  # (B, H, d)
+        return self.final(h, c)  # (B, H, D)
+
+
+def _required(value: int | None, name: str) -> int:
+    if value is None:
+        raise ValueError(
+            f"DiffusionConfig.{name} is not filled in (train_diffuser does)"
+        )
+    return value
+
+
+# ---------------------------------------------------------------- trained model
+
+
+@dataclass
+class TrainedDiffuser:
+    """An EMA noise predictor with everything a planner needs to use it.
+
+    ``network`` holds the EMA weights in eval mode (what samplers use);
+    ``model_state`` the raw training weights when known (saved as ``model``).
+    ``x_low``/``x_high`` bound plausible clean trajectories per step dimension
+    in network units (the data's range widened by 10% per side); samplers clip
+    their x_0 predictions to them.
+    """
+
+    network: TrajectoryDiT
+    config: DiffusionConfig
+    env: str
+    attributes: tuple[str, ...]
+    labelled: np.ndarray  # (k,) bool: attributes the data had labels for
+    obs_mean: np.ndarray  # (obs_dim,) float32
+    obs_std: np.ndarray  # (obs_dim,) float32
+    action_scale: np.ndarray  # (act_dim,) float32: network action = action / scale
+    action_low: np.ndarray  # (act_dim,) float32, the environment's bounds
+    action_high: np.ndarray  # (act_dim,) float32
+    x_low: np.ndarray  # (obs_dim + act_dim,) float32
+    x_high: np.ndarray  # (obs_dim + act_dim,) float32
+    seed: int
+    step: int
+    metrics: dict[str, Any]
+    checkpoint_path: Path | None = None
+    model_state: dict[str, torch.Tensor] | None = None
+
+    def __post_init__(self) -> None:
+        self.schedule = NoiseSchedule.from_config(self.config)
+
+    @property
+    def horizon(self) -> int:
+        return _required(self.config.horizon, "horizon")
+
+    @property
+    def obs_dim(self) -> int:
+        return _required(self.config.obs_dim, "obs_dim")
+
+    @property
+    def act_dim(self) -> int:
+        return _required(self.config.act_dim, "act_dim")
+
+    @property
+    def n_attributes(self) -> int:
+        return len(self.attributes)
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.network.parameters()).device
+
+    @property
+    def version(self) -> str:
+        """16 hex digits of sha256 over config, attributes and EMA weights."""
+        digest = hashlib.sha256()
+        digest.update(json.dumps(self.config.to_dict(), sort_keys=True).encode())
+        digest.update(json.dumps(list(self.attributes)).encode())
+        for name, tensor in sorted(self.network.state_dict().items()):
+            digest.update(name.encode())
+            digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+        return digest.hexdigest()[:16]
+
+    def to_network(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Raw observations (..., obs_dim) and actions (..., act_dim) -> x (..., D)."""
+        return np.concatenate(
+            [
+                (observations - self.obs_mean) / self.obs_std,
+                actions / self.action_scale,
+            ],
+            axis=-1,
+        ).astype(np.float32)
+
+    def from_network(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """x (..., D) -> raw observations (..., obs_dim) and actions (..., act_dim)."""
+        obs_dim = self.obs_dim
+        actions = x[..., obs_dim:] * self.action_scale
+        return self.denormalise(x[..., :obs_dim]), actions.astype(np.float32)
+
+    def denormalise(self, observations: np.ndarray) -> np.ndarray:
+        """Normalised observations (..., obs_dim) back to raw units."""
+        return (observations * self.obs_std + self.obs_mean).astype(np.float32)
+
+    def x0_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(x_low, x_high)`` as (D,) tensors on the network's device."""
+        device = self.device
+        return (
+            torch.as_tensor(self.x_low, device=device),
+            torch.as_tensor(self.x_high, device=device),
+        )
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write this model as a checkpoint (`save_diffuser`)."""
+        return save_diffuser(self, path)
+
+
+# ---------------------------------------------------------------- checkpoints
+
+
+def _atomic_write_text(text: str, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
+def plot_loss_curves(
+    metrics: dict[str, Any], path: str | os.PathLike, *, title: str = ""
+) -> bool:
+    """Training loss (and the EMA loss on the fixed batch) per step as a PNG.
+
+    False without matplotlib.
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        warnings.warn(
+            "matplotlib is not installed: no training curves written", stacklevel=2
+        )
+        return False
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    loss = np.asarray(metrics.get("loss", []), dtype=float).reshape(-1, 2)
+    if len(loss):
+        ax.plot(loss[:, 0], loss[:, 1], lw=0.6, alpha=0.4, label="train")
+        window = max(1, len(loss) // 50)
+        smooth = np.convolve(loss[:, 1], np.ones(window) / window, mode="valid")
+        ax.plot(
+            loss[window - 1 :, 0], smooth, lw=1.5, label=f"train ({window}-pt mean)"
+        )
+    evaluation = np.asarray(metrics.get("eval_loss", []), dtype=float).reshape(-1, 2)
+    if len(evaluation):
+        ax.plot(
+            evaluation[:, 0], evaluation[:, 1], "o-", ms=3, label="EMA, fixed batch"
+        )
+    ax.set(xlabel="step", ylabel="noise-prediction MSE", title=title or "loss")
+    if len(loss) and (loss[:, 1] > 0).all():
+        ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    try:
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=100)
+    finally:
+        plt.close(fig)
+    return True
+
+
+def _state_to_cpu(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {k: v.detach().cpu().clone() for k, v in state.items()}
+
+
+def save_diffuser(
+    trained: TrainedDiffuser,
+    path: str | os.PathLike,
+    *,
+    optimizer: torch.optim.Optimizer | None = None,
+    rng: dict[str, Any] | None = None,
+    data_sha256: str | None = None,
+) -> Path:
+    """Write one checkpoint dict (tmp + rename), plus its metrics JSON and curves.
+
+    Keys: ``model`` (raw weights, or the EMA ones when no raw weights are
+    known), ``ema``, ``optimizer`` (None outside training), ``config``,
+    ``step``, ``metrics``, ``env``, ``attributes``, ``labelled``,
+    ``horizon``, ``obs_mean``, ``obs_std``, ``action_scale``, ``action_low``,
+    ``action_high``, ``x_low``, ``x_high``, ``seed``, ``rng``, ``data_sha256``.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ema = _state_to_cpu(trained.network.state_dict())
+    model = ema if trained.model_state is None else _state_to_cpu(trained.model_state)
+    checkpoint = {
+        "format": CHECKPOINT_FORMAT,
+        "format_version": CHECKPOINT_VERSION,
+        "model": model,
+        "ema": ema,
+        "optimizer": None if optimizer is None else optimizer.state_dict(),
+        "config": trained.config.to_dict(),
+        "step": trained.step,
+        "metrics": trained.metrics,
+        "env": trained.env,
+        "attributes": list(trained.attributes),
+        "labelled": torch.as_tensor(np.asarray(trained.labelled, dtype=bool)),
+        "horizon": trained.horizon,
+        "obs_mean": torch.as_tensor(trained.obs_mean),
+        "obs_std": torch.as_tensor(trained.obs_std),
+        "action_scale": torch.as_tensor(trained.action_scale),
+        "action_low": torch.as_tensor(trained.action_low),
+        "action_high": torch.as_tensor(trained.action_high),
+        "x_low": torch.as_tensor(trained.x_low),
+        "x_high": torch.as_tensor(trained.x_high),
+        "seed": trained.seed,
+        "rng": rng,
+        "data_sha256": data_sha256,
+    }
+    with atomic_path(path) as tmp:
+        torch.save(checkpoint, tmp)
+    summary = {
+        "config": trained.config.to_dict(),
+        "seed": trained.seed,
+        "step": trained.step,
+        "env": trained.env,
+        "attributes": list(trained.attributes),
+        "version": trained.version,
+        "metrics": trained.metrics,
+    }
+    _atomic_write_text(json.dumps(summary, indent=1) + "\n", metrics_path(path))
+    plot_loss_curves(
+        trained.metrics,
+        curves_path(path),
+        title=f"diffuser {path.name} step {trained.step}",
+    )
+    return path
+
+
+def _read_checkpoint(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such diffuser checkpoint")
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds for a bad file
+        raise ValueError(f"{path}: not a readable diffuser checkpoint: {exc}") from exc
+    if (
+        not isinstance(checkpoint, dict)
+        or checkpoint.get("format") != CHECKPOINT_FORMAT
+    ):
+        raise ValueError(f"{path}: not an {CHECKPOINT_FORMAT} checkpoint")
+    if int(checkpoint.get("format_version", 0)) > CHECKPOINT_VERSION:
+        raise ValueError(
+            f"{path}: checkpoint format {checkpoint['format_version']} is newer than "
+            f"this code ({CHECKPOINT_VERSION})"
+        )
+    return checkpoint
+
+
+def _numpy(tensor: torch.Tensor, dtype: type[np.generic]) -> np.ndarray:
+    return tensor.numpy().astype(dtype)
+
+
+def load_diffuser(
+    path: str | os.PathLike,
+    *,
+    device: str | torch.device | None = None,
+    weights: str = "ema",
+) -> TrainedDiffuser:
+    """Rebuild a trained diffuser from its checkpoint's stored config.
+
+    ``weights="ema"`` (default) loads the EMA weights into ``network``,
+    ``"model"`` the raw training weights.
+    """
+    if weights not in ("ema", "model"):
+        raise ValueError(f"weights must be 'ema' or 'model', got {weights!r}")
+    path = Path(path)
+    checkpoint = _read_checkpoint(path)
+    config = DiffusionConfig.from_dict(checkpoint["config"])
+    network = TrajectoryDiT(config)
+    network.load_state_dict(checkpoint[weights])
+    network.to(pick_device(device)).eval().requires_grad_(False)
+    return TrainedDiffuser(
+        network=network,
+        config=config,
+        env=str(checkpoint["env"]),
+        attributes=tuple(checkpoint["attributes"]),
+        labelled=_numpy(checkpoint["labelled"], np.bool_),
+        obs_mean=_numpy(checkpoint["obs_mean"], np.float32),
+        obs_std=_numpy(checkpoint["obs_std"], np.float32),
+        action_scale=_numpy(checkpoint["action_scale"], np.float32),
+        action_low=_numpy(checkpoint["action_low"], np.float32),
+        action_high=_numpy(checkpoint["action_high"], np.float32),
+        x_low=_numpy(checkpoint["x_low"], np.float32),
+        x_high=_numpy(checkpoint["x_high"], np.float32),
+        seed=int(checkpoint["seed"]),
+        step=int(checkpoint["step"]),
+        metrics=checkpoint["metrics"],
+        checkpoint_path=path,
+        model_state=checkpoint["model"],
+    )
+
+
+# ---------------------------------------------------------------- training
+
+
+def planning_fingerprint(data: PlanningData) -> str:
+    """sha256 of what training reads from ``data``, to tell whether a
+    checkpoint saw this data."""
+    digest = hashlib.sha256()
+    digest.update(json.dumps([data.env, list(data.attributes), data.horizon]).encode())
+    for array in (
+        data.observations,
+        data.actions,
+        data.starts,
+        data.strengths,
+        data.labelled,
+        data.obs_mean,
+        data.obs_std,
+        data.action_low,
+        data.action_high,
+    ):
+        array = np.ascontiguousarray(array)
+        digest.update(f"{array.dtype.str}:{array.shape}".encode())
+        digest.update(array.data)
+    return digest.hexdigest()
+
+
+def _complete_config(config: DiffusionConfig, data: PlanningData) -> DiffusionConfig:
+    sizes = {
+        "obs_dim": data.obs_dim,
+        "act_dim": data.act_dim,
+        "n_attributes": data.n_attributes,
+        "horizon": data.horizon,
+    }
+    for name, value in sizes.items():
+        stored = getattr(config, name)
+        if stored is not None and stored != value:
+            raise ValueError(
+                f"DiffusionConfig.{name} is {stored} but the data has {value}"
+            )
+    return dataclasses.replace(config, **sizes)
+
+
+def _action_scale(data: PlanningData) -> np.ndarray:
+    """max(|low|, |high|) per action dimension: [-1, 1] stays as it is."""
+    scale = np.maximum(np.abs(data.action_low), np.abs(data.action_high))
+    return np.maximum(scale, _ACTION_SCALE_FLOOR).astype(np.float32)
+
+
+def _check_data(data: PlanningData) -> None:
+    if not isinstance(data, PlanningData):
+        raise TypeError(f"data must be a PlanningData, got {type(data).__name__}")
+    if data.n_windows == 0:
+        raise ValueError("the planning data holds no window")
+    if data.strengths.shape != (data.n_windows, data.n_attributes):
+        raise ValueError(
+            f"PlanningData.strengths must be ({data.n_windows}, {data.n_attributes}), "
+            f"got {data.strengths.shape}"
+        )
+    if data.starts.max() + data.horizon > len(data.observations):
+        raise ValueError("PlanningData windows run past the end of the dataset")
+    for name in ("observations", "actions", "strengths"):
+        if not np.isfinite(getattr(data, name)).all():
+            raise ValueError(f"PlanningData.{name} contains NaN or inf")
+
+
+class _Trajectories:
+    """The dataset in network units on the training device, and batch drawing.
+
+    A step's batch is a pure function of (seed, step), so resuming at any step
+    continues exactly the same sequence of windows, masks, times and noise.
+    """
+
+    def __init__(
+        self,
+        data: PlanningData,
+        action_scale: np.ndarray,
+        config: DiffusionConfig,
+        seed: int,
+        device: torch.device,
+    ):
+        self.data, self.config, self.seed, self.device = data, config, seed, device
+        steps = np.concatenate(
+            [
+                data.normalise(data.observations),
+                (data.actions / action_scale).astype(np.float32),
+            ],
+            axis=1,
+        )  # (N, D)
+        self.steps = torch.from_numpy(steps).to(device)  # (N, D)
+        self.starts = torch.from_numpy(data.starts).to(device)  # (M,)
+        self.strengths = torch.from_numpy(data.strengths).to(device)  # (M, k)
+        self.offsets = torch.arange(data.horizon, device=device)  # (H,)
+        # Loss weights (H, D): 0 on the current state, which is never noised.
+        self.weights = torch.ones(data.horizon, steps.shape[1], device=device)
+        self.weights[0, : data.obs_dim] = 0.0
+        low, high = steps.min(axis=0), steps.max(axis=0)  # (D,)
+        margin = _X0_MARGIN * np.maximum(high - low, 1e-3)
+        self.x_low = (low - margin).astype(np.float32)
+        self.x_high = (high + margin).astype(np.float32)
+
+    def gather(self, window_ids: torch.Tensor) -> torch.Tensor:
+        steps = self.starts[window_ids][:, None] + self.offsets  # (B, H)
+        return self.steps[steps]  # (B, H, D)
+
+    def batch(
+        self, seed_words: list[int], batch_size: int, *, full_mask: bool = False
+    ) -> dict[str, torch.Tensor]:
+        rng = np.random.default_rng(np.random.SeedSequence(seed_words))
+        window_ids = self.data.sample_windows(rng, batch_size)  # (B,)
+        if full_mask:
+            masks = np.repeat(
+                self.data.labelled[None].astype(np.float32), batch_size, 0
+            )
+        else:
+            masks = self.data.sample_masks(rng, batch_size, p_keep=self.config.p_keep)
+        generator = torch.Generator(device=self.device)
+        generator.manual_seed(int(rng.integers(2**62)))
+        ids = torch.from_numpy(window_ids).to(self.device)
+        x0 = self.gather(ids)  # (B, H, D)
+        t = torch.randint(
+            0,
+            self.config.n_diffusion_steps,
+            (batch_size,),
+            generator=generator,
+            device=self.device,
+        )  # (B,)
+        noise = torch.randn(
+            x0.shape, generator=generator, device=self.device
+        )  # (B, H, D)
+        return {
+            "x0": x0,
+            "t": t,
+            "noise": noise,
+            "strengths": self.strengths[ids],  # (B, k)
+            "mask": torch.from_numpy(masks).to(self.device),  # (B, k)
+        }
+
+
+def diffusion_loss(
+    network: TrajectoryDiT,
+    schedule: NoiseSchedule,
+    batch: dict[str, torch.Tensor],
+    weights: torch.Tensor,
+    obs_dim: int,
+) -> torch.Tensor:
+    """Eq. (2): masked noise-prediction MSE, the current state kept clean.
+
+    ``weights`` (H, D) is 0 on x[0, :obs_dim] and 1 elsewhere; the mean is over
+    the weighted elements.
+    """
+    x0, t, noise = batch["x0"], batch["t"], batch["noise"]  # (B, H, D), (B,), (B, H, D)
+    x_t = schedule.add_noise(x0, t, noise)  # (B, H, D)
+    x_t[:, 0, :obs_dim] = x0[:, 0, :obs_dim]  # the known state is never noised
+    predicted = network(x_t, t, batch["strengths"], batch["mask"])  # (B, H, D)
+    squared = (predicted - noise) ** 2 * weights  # (B, H, D)
+    return squared.sum() / (weights.sum() * len(x0))
+
+
+@torch.no_grad()
+def _ema_update(ema: nn.Module, model: nn.Module, decay: float) -> None:
+    for ema_p, p in zip(ema.parameters(), model.parameters(), strict=True):
+        ema_p.lerp_(p.detach(), 1.0 - decay)
+
+
+def train_diffuser(
+    data: PlanningData,
+    config: DiffusionConfig,
+    *,
+    seed: int,
+    device: str | torch.device | None = None,
+    progress: bool = True,
+    on_step: Callable[[int, dict[str, Any]], bool | None] | None = None,
+    checkpoint_path: str | os.PathLike | None = None,
+    checkpoint_every: int = 500,
+    resume: bool = True,
+) -> TrainedDiffuser:
+    """Train the noise predictor on ``data`` for ``config.steps`` gradient steps.
+
+    Each step draws ``config.batch_size`` windows uniformly, masks per
+    attribute from Bernoulli(``config.p_keep``) (`PlanningData.sample_masks`),
+    t uniform over the T steps and Gaussian noise, and takes one Adam step on
+    loss (2); the EMA of the weights follows. ``metrics["loss"]`` holds
+    ``[step, mean loss]`` every ``config.log_every`` steps;
+    ``metrics["eval_loss"]`` the EMA network's loss on one fixed batch
+    (fixed windows, times and noise, every labelled attribute unmasked)
+    every ``config.eval_every`` steps and at the end.
+
+    ``on_step(step, metrics)`` is called after every step with the step count
+    done so far and ``{"loss", "steps", "eval_loss"?}``; returning False stops
+    training after that step (a checkpoint is written when ``checkpoint_path``
+    is set, so a later call resumes) and the result has
+    ``metrics["stopped"] = True``.
+
+    With ``checkpoint_path`` a checkpoint is written (atomically) every
+    ``checkpoint_every`` steps and at the end; with ``resume`` an existing one
+    is continued from its step (same config but ``steps``, same seed, same
+    data, else ``ValueError``) and gives the same weights as an uninterrupted
+    run. A finished checkpoint with as many steps as asked for is returned as
+    it is.
+    """
+    if not isinstance(config, DiffusionConfig):
+        raise TypeError(
+            f"config must be a DiffusionConfig, got {type(config).__name__}"
+        )
+    _check_data(data)
+    if checkpoint_every < 1:
+        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    config = _complete_config(config, data)
+    device = pick_device(device)
+    data_sha256 = planning_fingerprint(data)
+    action_scale = _action_scale(data)
+    schedule = NoiseSchedule.from_config(config)
+    trajectories = _Trajectories(data, action_scale, config, seed, device)
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = TrajectoryDiT(config)
+    model.to(device)
+    ema = copy.deepcopy(model).requires_grad_(False).eval()
+    optimizer = torch.optim.Adam(
+        model.parameters(), lr=config.lr, weight_decay=config.weight_decay
+    )
+    metrics: dict[str, Any] = {
+        "loss": [],  # [step, mean training loss over the last log_every steps]
+        "eval_loss": [],  # [step, EMA loss on the fixed batch]
+        "train_seconds": 0.0,
+        "steps_per_second": None,
+        "windows": data.n_windows,
+        "device": str(device),
+    }
+    step = 0
+    rng_state: dict[str, Any] | None = None
+
+    checkpoint_path = None if checkpoint_path is None else Path(checkpoint_path)
+    if checkpoint_path is not None and resume and checkpoint_path.exists():
+        checkpoint = _read_checkpoint(checkpoint_path)
+        stored = DiffusionConfig.from_dict(checkpoint["config"])
+        if dataclasses.replace(stored, steps=config.steps) != config:
+            raise ValueError(
+                f"{checkpoint_path}: stored config {stored} differs from {config}; "
+                "pass resume=False to start again"
+            )
+        if int(checkpoint["seed"]) != seed:
+            raise ValueError(
+                f"{checkpoint_path}: trained with seed {checkpoint['seed']}, not {seed}"
+            )
+        if checkpoint.get("data_sha256") != data_sha256:
+            raise ValueError(
+                f"{checkpoint_path}: trained on different planning data; "
+                "pass resume=False to start again"
+            )
+        model.load_state_dict(checkpoint["model"])
+        ema.load_state_dict(checkpoint["ema"])
+        if checkpoint["optimizer"] is not None:
+            optimizer.load_state_dict(checkpoint["optimizer"])
+        step = int(checkpoint["step"])
+        metrics = checkpoint["metrics"]
+        metrics.pop("stopped", None)
+        rng_state = checkpoint.get("rng")
+
+    trained = TrainedDiffuser(
+        network=ema,
+        config=config,
+        env=data.env,
+        attributes=tuple(data.attributes),
+        labelled=np.asarray(data.labelled, dtype=bool).copy(),
+        obs_mean=np.asarray(data.obs_mean, dtype=np.float32).copy(),
+        obs_std=np.asarray(data.obs_std, dtype=np.float32).copy(),
+        action_scale=action_scale,
+        action_low=np.asarray(data.action_low, dtype=np.float32).copy(),
+        action_high=np.asarray(data.action_high, dtype=np.float32).copy(),
+        x_low=trajectories.x_low,
+        x_high=trajectories.x_high,
+        seed=seed,
+        step=step,
+        metrics=metrics,
+        checkpoint_path=checkpoint_path,
+        model_state=model.state_dict(),
+    )
+    if step >= config.steps:
+        return trained
+
+    eval_batch = trajectories.batch(
+        [seed, 1], min(_EVAL_WINDOWS, max(data.n_windows, 1)), full_mask=True
+    )
+    # Evaluation times spread evenly over the T steps, not drawn.
+    n_eval = len(eval_batch["t"])
+    eval_batch["t"] = torch.linspace(
+        0, config.n_diffusion_steps - 1, n_eval, device=device
+    ).long()
+
+    fork_devices = [device] if device.type == "cuda" else []
+
+    def current_rng() -> dict[str, Any]:
+        state = {"torch": torch.get_rng_state()}
+        if device.type == "cuda":
+            state["cuda"] = torch.cuda.get_rng_state(device)
+        return state
+
+    def write_checkpoint() -> None:
+        if checkpoint_path is not None:
+            trained.step = step
+            save_diffuser(
+                trained,
+                checkpoint_path,
+                optimizer=optimizer,
+                rng=current_rng(),
+                data_sha256=data_sha256,
+            )
+
+    @torch.no_grad()
+    def evaluate() -> float:
+        return float(
+            diffusion_loss(
+                ema, schedule, eval_batch, trajectories.weights, data.obs_dim
+            )
+        )
+
+    bar = tqdm(
+        total=config.steps,
+        initial=step,
+        desc="AlignDiff diffuser",
+        unit="step",
+        disable=not progress,
+    )
+    stopped = False
+    interval: list[float] = []
+    with torch.random.fork_rng(devices=fork_devices), bar:
+        # Dropout draws from torch's global generator, seeded here (and
+        # restored on resume) without touching the caller's generator.
+        if rng_state is not None:
+            torch.set_rng_state(rng_state["torch"])
+            if device.type == "cuda" and "cuda" in rng_state:
+                torch.cuda.set_rng_state(rng_state["cuda"], device)
+        else:
+            torch.manual_seed(seed)
+        clock = time.perf_counter()
+        while step < config.steps:
+            model.train()
+            batch = trajectories.batch([seed, 0, step], config.batch_size)
+            if config.warmup_steps:
+                for group in optimizer.param_groups:
+                    group["lr"] = config.lr * min(1.0, (step + 1) / config.warmup_steps)
+            loss = diffusion_loss(
+                model, schedule, batch, trajectories.weights, data.obs_dim
+            )
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if config.grad_clip is not None:
+                nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+            optimizer.step()
+            _ema_update(ema, model, min(config.ema_decay, (1 + step) / (10 + step)))
+            step += 1
+
+            loss_value = float(loss.detach())
+            interval.append(loss_value)
+            last = step == config.steps
+            if step % config.log_every == 0 or last:
+                metrics["loss"].append([step, float(np.mean(interval))])
+                interval = []
+            report: dict[str, Any] = {"loss": loss_value, "steps": config.steps}
+            if step % config.eval_every == 0 or last:
+                value = evaluate()
+                metrics["eval_loss"].append([step, value])
+                report["eval_loss"] = value
+                bar.set_postfix(eval=f"{value:.4f}", refresh=False)
+            bar.update(1)
+            if on_step is not None and on_step(step, report) is False:
+                stopped = True
+            now = time.perf_counter()
+            metrics["train_seconds"] += now - clock
+            clock = now
+            if step % checkpoint_every == 0 or last or stopped:
+                metrics["steps_per_second"] = step / max(metrics["train_seconds"], 1e-9)
+                write_checkpoint()
+                clock = time.perf_counter()  # writing is not training time
+            if stopped:
+                break
+
+    trained.step = step
+    metrics["steps_per_second"] = step / max(metrics["train_seconds"], 1e-9)
+    if stopped:
+        metrics["stopped"] = True
+    return trained

@@ -1,0 +1,705 @@
+"""One evaluation run end to end: labels, attribute model, planners, trials, plots.
+
+`run_experiment` takes a behaviour dataset and an `ExperimentSpec` and writes
+everything into one run folder, resuming whatever an interrupted run left:
+
+============================  ===============================================
+``asm/asm.pt``                the attribute strength model (synthetic labels,
+                              or the one given)
+``strengths.h5``              the dataset's windows relabelled by it
+``models/<name>/``            one checkpoint folder per algorithm
+``results.json``              every figure: areas per judge and seed, curves,
+                              decisions per second, switching and covering data
+``table.md``                  the areas as algorithms x judges, mean ± std
+``mae_curves.png``, ``switching.png``, ``covering_<attribute>.png``,
+``robustness.png``
+============================  ===============================================
+
+Progress goes to tqdm (``progress=True``) and to ``on_progress(share, text)``
+(share in [0, 1]); returning False from it stops the run at the next step
+boundary with `ExperimentStopped` (checkpoints are kept, so a second call
+resumes).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from learning.atomic import atomic_path
+from learning.datasets import BehaviourData, load_dataset
+from learning.policy import ASMScorer, PlanningData
+from learning.relabel import StrengthLabels
+
+ALGORITHM_NAMES = ("AlignDiff", "GC", "SM", "TDL")
+JUDGES = ("asm", "script")
+HELD_OUT_SHARE = 0.2
+
+
+class ExperimentStopped(Exception):
+    """``on_progress`` asked the run to stop; its checkpoints are kept."""
+
+
+@dataclass(frozen=True)
+class ExperimentSpec:
+    """What one run trains and measures; every default is the cpu-demo scale."""
+
+    algorithms: tuple[str, ...] = ALGORITHM_NAMES
+    preset: str = "cpu-demo"  # preset of every learner ("paper" for the tables)
+    train_steps: dict[str, int] = field(default_factory=dict)  # per-name override
+    # Per-name overrides of other config fields, e.g. {"TDL": {"reward_steps": 50}}.
+    train_options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    asm_preset: str = "cpu-demo"
+    asm_steps: int | None = None  # None: the ASM preset's steps
+    labels: int = 3200  # synthetic training labels for the attribute model
+    segment_length: int = 100  # states per labelled segment, the 100-step clips
+    train_seed: int = 0
+    seeds: tuple[int, ...] = (0, 1, 2)  # evaluation seeds (trial sets)
+    n_trials: int = 64  # matching trials per seed
+    trial_steps: int | None = None  # T; None: DEFAULT_TRIAL_STEPS
+    planner: dict[str, Any] = field(default_factory=dict)  # PlannerSettings fields
+    switching: bool = True
+    switching_steps: int = 800  # the paper's run; targets change every quarter
+    covering: tuple[str, ...] = ("speed", "torso_height")
+    covering_trials: int = 48
+
+    def __post_init__(self) -> None:
+        unknown = [name for name in self.algorithms if name not in ALGORITHM_NAMES]
+        if unknown or not self.algorithms:
+            raise ValueError(
+                f"unknown algorithms {unknown}; choose from {list(ALGORITHM_NAMES)}"
+            )
+        if self.labels < 20:
+            raise ValueError(f"labels must be >= 20, got {self.labels}")
+        if self.n_trials < 1 or not self.seeds:
+            raise ValueError("n_trials must be >= 1 and seeds must not be empty")
+        for kind, per_name in (
+            ("train_steps", self.train_steps),
+            ("train_options", self.train_options),
+        ):
+            stray = [name for name in per_name if name not in ALGORITHM_NAMES]
+            if stray:
+                raise ValueError(
+                    f"{kind} names unknown algorithms {stray}; "
+                    f"choose from {list(ALGORITHM_NAMES)}"
+                )
+        if self.asm_steps is not None and self.asm_steps < 1:
+            raise ValueError(f"asm_steps must be >= 1, got {self.asm_steps}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> ExperimentSpec:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown ExperimentSpec fields {unknown}")
+        values = dict(values)
+        for name in ("algorithms", "seeds", "covering"):
+            if name in values:
+                values[name] = tuple(values[name])
+        return cls(**values)
+
+
+Progress = Callable[[float, str], bool | None]
+
+
+class _Stages:
+    """Maps each stage's own progress onto the run's [0, 1] and checks for stop."""
+
+    def __init__(self, weights: dict[str, float], on_progress: Progress | None):
+        total = sum(weights.values())
+        self.offsets: dict[str, float] = {}
+        offset = 0.0
+        for name, weight in weights.items():
+            self.offsets[name] = offset
+            offset += weight / total
+        self.weights = {name: w / total for name, w in weights.items()}
+        self.on_progress = on_progress
+
+    def report(self, stage: str, share: float, text: str) -> None:
+        if self.on_progress is None:
+            return
+        overall = self.offsets[stage] + self.weights[stage] * min(max(share, 0.0), 1.0)
+        if self.on_progress(min(overall, 1.0), text) is False:
+            raise ExperimentStopped(f"stopped during {stage}")
+
+
+def _write_json(path: Path, value: Any) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(value, indent=2, default=_json_default))
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+# ---------------------------------------------------------------- labels
+
+
+def prepare_strengths(
+    data: BehaviourData,
+    out_dir: str | os.PathLike,
+    *,
+    spec: ExperimentSpec,
+    asm=None,
+    progress: bool = True,
+    report: Callable[[float, str], None] | None = None,
+) -> tuple[Any, StrengthLabels]:
+    """The attribute model (trained on synthetic labels unless given) and labels.
+
+    Both are kept in ``out_dir`` (``asm/asm.pt``, ``strengths.h5``) and reused
+    by a later call.
+    """
+    from learning.asm import ASM_PRESETS, load_asm, observation_stats, train_asm
+    from learning.relabel import load_strengths, relabel_dataset, save_strengths
+    from learning.synthetic_labels import split_feedback, synthetic_feedback
+
+    out_dir = Path(out_dir)
+    strengths_file = out_dir / "strengths.h5"
+    asm_file = out_dir / "asm" / "asm.pt"
+    if asm is None:
+        if asm_file.exists() and strengths_file.exists():
+            asm = load_asm(asm_file)
+        else:
+            if spec.asm_preset not in ASM_PRESETS:
+                raise ValueError(
+                    f"unknown ASM preset {spec.asm_preset!r}; "
+                    f"choose one of {sorted(ASM_PRESETS)}"
+                )
+            config = ASM_PRESETS[spec.asm_preset]
+            if spec.asm_steps:
+                config = dataclasses.replace(config, steps=int(spec.asm_steps))
+            held = max(1, int(spec.labels * HELD_OUT_SHARE / (1 - HELD_OUT_SHARE)))
+            if report:
+                report(0.0, f"labelling {spec.labels + held} pairs with the scripts")
+            pairs = synthetic_feedback(
+                data,
+                spec.labels + held,
+                length=spec.segment_length,
+                seed=spec.train_seed,
+                progress=progress,
+            )
+            train, held_out = split_feedback(pairs, held, seed=spec.train_seed)
+            mean, std = observation_stats(data.observations)
+            asm_file.parent.mkdir(parents=True, exist_ok=True)
+
+            def on_step(step: int, _metrics: dict) -> None:
+                if report and step % 20 == 0:
+                    report(
+                        0.2 + 0.6 * step / config.steps,
+                        f"attribute model step {step} of {config.steps}",
+                    )
+
+            asm = train_asm(
+                config,
+                obs_mean=mean,
+                obs_std=std,
+                pairs=train,
+                held_out=held_out,
+                seed=spec.train_seed,
+                progress=progress,
+                on_step=on_step,
+                checkpoint_path=asm_file,
+                checkpoint_every=max(config.steps // 5, 10),
+            )
+    if strengths_file.exists():
+        labels = load_strengths(strengths_file)
+        if labels.model_version == asm.version:
+            return asm, labels
+    if report:
+        report(0.85, "relabelling the dataset's windows")
+    labels = relabel_dataset(asm, data, progress=progress)
+    save_strengths(strengths_file, labels)
+    return asm, labels
+
+
+def load_run_inputs(
+    dataset_path: str | os.PathLike, out_dir: str | os.PathLike
+) -> tuple[BehaviourData, PlanningData, ASMScorer]:
+    """The dataset, planning data and scorer of a prepared run folder."""
+    from learning.asm import load_asm
+    from learning.relabel import load_strengths
+
+    out_dir = Path(out_dir)
+    data = load_dataset(dataset_path)
+    labels = load_strengths(out_dir / "strengths.h5")
+    asm = load_asm(out_dir / "asm" / "asm.pt")
+    return data, PlanningData.from_labels(data, labels), ASMScorer(asm, labels)
+
+
+def summarise(values: Sequence[float]) -> tuple[float, float]:
+    """(mean, std) over seeds; std 0 for a single seed."""
+    array = np.asarray(values, dtype=np.float64)
+    return float(array.mean()), float(array.std()) if len(array) > 1 else 0.0
+
+
+def elapsed(started: float) -> float:
+    return round(time.perf_counter() - started, 1)
+
+
+# ---------------------------------------------------------------- algorithms
+
+TRAIN_WEIGHTS = {"AlignDiff": 40.0, "GC": 4.0, "SM": 10.0, "TDL": 14.0}
+EVAL_WEIGHTS = {"AlignDiff": 20.0, "GC": 2.0, "SM": 4.0, "TDL": 2.0}
+
+
+def model_checkpoint(out_dir: str | os.PathLike, name: str) -> Path:
+    """Where algorithm ``name``'s checkpoint lives in a run folder."""
+    return Path(out_dir) / "models" / name / "checkpoint.pt"
+
+
+def _with_overrides(config, name: str, spec: ExperimentSpec):
+    """``config`` with the spec's ``train_steps`` and ``train_options`` for ``name``."""
+    options = dict(spec.train_options.get(name, {}))
+    if spec.train_steps.get(name):
+        options["steps"] = int(spec.train_steps[name])
+    known = {f.name for f in dataclasses.fields(config)}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise ValueError(
+            f"{name} has no settings {unknown}; its {type(config).__name__} has "
+            f"{sorted(known)}"
+        )
+    return dataclasses.replace(config, **options)
+
+
+def _train_algorithm(
+    name: str,
+    planning: PlanningData,
+    scorer: ASMScorer,
+    spec: ExperimentSpec,
+    out_dir: Path,
+    *,
+    progress: bool,
+    report: Callable[[float, str], None],
+):
+    """Train (or finish, or load) algorithm ``name``; returns the trained model."""
+    checkpoint = model_checkpoint(out_dir, name)
+    checkpoint.parent.mkdir(parents=True, exist_ok=True)
+
+    def on_step(step: int, _metrics: dict) -> None:
+        total = total_steps
+        if step % 25 == 0:
+            report(step / max(total, 1), f"training {name}: step {step} of {total}")
+
+    if name == "AlignDiff":
+        from learning.diffusion import preset_for, train_diffuser
+
+        config = _with_overrides(preset_for(spec.preset, planning.env), name, spec)
+        total_steps = config.steps
+        return train_diffuser(
+            planning,
+            config,
+            seed=spec.train_seed,
+            progress=progress,
+            on_step=on_step,
+            checkpoint_path=checkpoint,
+            checkpoint_every=max(config.steps // 10, 50),
+        )
+    from learning.baselines import preset_for as baseline_preset
+    from learning.baselines import train_baseline
+
+    config = _with_overrides(
+        baseline_preset(name, spec.preset, planning.env), name, spec
+    )
+    total_steps = getattr(config, "total_steps", config.steps)
+    extra = {"scorer": scorer} if name == "TDL" else {}
+    return train_baseline(
+        name,
+        planning,
+        config,
+        seed=spec.train_seed,
+        progress=progress,
+        on_step=on_step,
+        checkpoint_path=checkpoint,
+        checkpoint_every=max(config.steps // 10, 50),
+        **extra,
+    )
+
+
+def planner_settings(spec: ExperimentSpec, env: str):
+    """AlignDiff's `PlannerSettings` for this run (the spec's overrides)."""
+    from learning.planner import PlannerSettings
+
+    known = {f.name for f in dataclasses.fields(PlannerSettings)}
+    unknown = sorted(set(spec.planner) - known)
+    if unknown:
+        raise ValueError(
+            f"unknown planner settings {unknown}; valid ones: {sorted(known)}"
+        )
+    return PlannerSettings.for_env(env, **spec.planner)
+
+
+def _policy(name: str, trained, scorer: ASMScorer, spec: ExperimentSpec, env: str):
+    if name == "AlignDiff":
+        from learning.planner import AlignDiffPlanner
+
+        return AlignDiffPlanner(trained, scorer, planner_settings(spec, env))
+    from learning.baselines import baseline_policy
+
+    return baseline_policy(trained)
+
+
+def load_planner_bundle(folder: str | os.PathLike, options: dict | None = None):
+    """(policy, dataset, planning data) of a published planner folder.
+
+    The folder holds ``diffusion.pt``, ``asm.pt``, ``strengths.h5`` and
+    ``bundle.json`` (with the dataset path); ``options`` are planner settings.
+    """
+    from learning.asm import load_asm
+    from learning.diffusion import load_diffuser
+    from learning.planner import AlignDiffPlanner, PlannerSettings
+    from learning.relabel import load_strengths
+
+    folder = Path(folder)
+    meta = json.loads((folder / "bundle.json").read_text())
+    data = load_dataset(meta["dataset"])
+    labels = load_strengths(folder / "strengths.h5")
+    planning = PlanningData.from_labels(data, labels)
+    scorer = ASMScorer(load_asm(folder / "asm.pt"), labels)
+    trained = load_diffuser(folder / "diffusion.pt")
+    settings = PlannerSettings.for_env(planning.env, **(options or {}))
+    return AlignDiffPlanner(trained, scorer, settings), data, planning
+
+
+# ---------------------------------------------------------------- the run
+
+
+def _matching_cached(
+    path: Path,
+    run: Callable[[], Any],
+) -> dict[str, Any]:
+    """A seed's matching result, computed once and kept as JSON."""
+    if path.exists():
+        return json.loads(path.read_text())
+    result = run()
+    stored = {
+        "seed": result.seed,
+        "targets": result.targets,
+        "masks": result.masks,
+        "exhibited": result.exhibited,
+        "maes": result.maes,
+        "areas": result.areas,
+        "decisions_per_second": result.decisions_per_second,
+        "diverged_share": result.diverged_share,
+        "seconds": result.seconds,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _write_json(path, stored)
+    return json.loads(path.read_text())
+
+
+def _table_markdown(rows: list[dict], spec: ExperimentSpec, env: str) -> str:
+    lines = [
+        f"MAE area on {env} ({spec.preset}; mean ± std over {len(spec.seeds)} "
+        f"seed(s) x {spec.n_trials} trials)",
+        "",
+        "| Algorithm | Area (attribute model) | Area (scripts) | Decisions/s |",
+        "|---|---|---|---|",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row['algorithm']} | {row['asm_mean']:.3f} ± {row['asm_std']:.3f} "
+            f"| {row['script_mean']:.3f} ± {row['script_std']:.3f} "
+            f"| {row['decisions_per_second']:.1f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def run_experiment(
+    dataset_path: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    spec: ExperimentSpec = ExperimentSpec(),
+    *,
+    asm=None,
+    progress: bool = True,
+    on_progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Train and evaluate ``spec.algorithms``; see the module docstring."""
+    from learning.datasets import dataset_hash
+    from learning.eval_plots import (
+        plot_covering,
+        plot_mae_curves,
+        plot_switching,
+    )
+    from learning.evaluation import (
+        ASMJudge,
+        MatchingSettings,
+        ScriptJudge,
+        covering_histogram,
+        covering_run,
+        mae_curve,
+        mae_thresholds,
+        matching_trials,
+        switching_run,
+    )
+
+    started = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _write_json(out_dir / "spec.json", spec.to_dict())
+    weights = {"labels": 5.0}
+    for name in spec.algorithms:
+        weights[f"train {name}"] = TRAIN_WEIGHTS[name]
+    for name in spec.algorithms:
+        weights[f"evaluate {name}"] = EVAL_WEIGHTS[name]
+    if spec.switching or spec.covering:
+        weights["switching and covering"] = 4.0 * len(spec.algorithms)
+    weights["plots"] = 1.0
+    stages = _Stages(weights, on_progress)
+
+    data = load_dataset(dataset_path)
+    asm, labels = prepare_strengths(
+        data,
+        out_dir,
+        spec=spec,
+        asm=asm,
+        progress=progress,
+        report=lambda share, text: stages.report("labels", share, text),
+    )
+    planning = PlanningData.from_labels(data, labels)
+    scorer = ASMScorer(asm, labels)
+    if not (out_dir / "asm" / "asm.pt").exists():  # a given model: keep a copy
+        from learning.asm import save_asm
+
+        save_asm(asm, out_dir / "asm" / "asm.pt")
+
+    trained: dict[str, Any] = {}
+    train_seconds: dict[str, float] = {}
+    for name in spec.algorithms:
+        stage = f"train {name}"
+        stages.report(stage, 0.0, f"training {name}")
+        timing_file = model_checkpoint(out_dir, name).parent / "train.json"
+        tick = time.perf_counter()
+        trained[name] = _train_algorithm(
+            name,
+            planning,
+            scorer,
+            spec,
+            out_dir,
+            progress=progress,
+            report=lambda share, text, stage=stage: stages.report(stage, share, text),
+        )
+        if timing_file.exists():
+            train_seconds[name] = json.loads(timing_file.read_text())["seconds"]
+        else:
+            train_seconds[name] = round(time.perf_counter() - tick, 1)
+            _write_json(timing_file, {"seconds": train_seconds[name]})
+
+    judges = [
+        ASMJudge(scorer, planning.labelled),
+        ScriptJudge(data, planning, seed=spec.train_seed),
+    ]
+    script_judge = judges[1]
+    settings = MatchingSettings(n_trials=spec.n_trials, steps=spec.trial_steps)
+    from learning.evaluation import DEFAULT_TRIAL_STEPS
+
+    trial_steps = spec.trial_steps or DEFAULT_TRIAL_STEPS.get(
+        planning.env, 5 * planning.horizon
+    )
+    matching: dict[str, list[dict]] = {}
+    policies = {
+        name: _policy(name, model, scorer, spec, planning.env)
+        for name, model in trained.items()
+    }
+    for name, policy in policies.items():
+        stage = f"evaluate {name}"
+        matching[name] = []
+        for index, seed in enumerate(spec.seeds):
+
+            def on_step(done, total, index=index, stage=stage, name=name):
+                if done % 64 == 0:
+                    stages.report(
+                        stage,
+                        (index + done / total) / len(spec.seeds),
+                        f"{name} trials, seed {index + 1} of {len(spec.seeds)}",
+                    )
+
+            matching[name].append(
+                _matching_cached(
+                    out_dir / "trials" / f"{name}-seed{seed}.json",
+                    lambda policy=policy, seed=seed, on_step=on_step: matching_trials(
+                        policy,
+                        data,
+                        planning,
+                        judges,
+                        settings,
+                        seed=seed,
+                        progress=progress,
+                        on_step=on_step,
+                    ),
+                )
+            )
+
+    thresholds = mae_thresholds()
+    curves: dict[str, dict[str, list[float]]] = {judge.name: {} for judge in judges}
+    areas: dict[str, dict[str, list[float]]] = {judge.name: {} for judge in judges}
+    summary: dict[str, dict[str, tuple[float, float]]] = {j.name: {} for j in judges}
+    rows = []
+    for name, seeds in matching.items():
+        for judge in judges:
+            per_seed = [run["areas"][judge.name] for run in seeds]
+            areas[judge.name][name] = per_seed
+            summary[judge.name][name] = summarise(per_seed)
+            all_maes = np.concatenate(
+                [np.asarray(run["maes"][judge.name], dtype=np.float64) for run in seeds]
+            )
+            curves[judge.name][name] = mae_curve(all_maes, thresholds).tolist()
+        rows.append(
+            {
+                "algorithm": name,
+                "asm_mean": summary["asm"][name][0],
+                "asm_std": summary["asm"][name][1],
+                "script_mean": summary["script"][name][0],
+                "script_std": summary["script"][name][1],
+                "decisions_per_second": float(
+                    np.mean([run["decisions_per_second"] for run in seeds])
+                ),
+                "diverged_share": float(
+                    np.mean([run["diverged_share"] for run in seeds])
+                ),
+                "train_seconds": train_seconds[name],
+            }
+        )
+
+    switching: dict[str, dict] = {}
+    covering: dict[str, dict[str, dict]] = {}
+    extra_stage = "switching and covering"
+    if spec.switching or spec.covering:
+        units = len(policies) * (int(spec.switching) + len(spec.covering))
+        done_units = 0
+        for name, policy in policies.items():
+            cache = out_dir / "trials" / f"{name}-extra.json"
+            if cache.exists():
+                stored = json.loads(cache.read_text())
+            else:
+                stored = {"switching": None, "covering": {}}
+                if spec.switching and all(
+                    a in planning.attributes for a in ("speed", "torso_height")
+                ):
+                    stages.report(
+                        extra_stage, done_units / units, f"{name}: switching run"
+                    )
+                    result = switching_run(
+                        policy,
+                        data,
+                        planning,
+                        script_judge,
+                        steps=spec.switching_steps,
+                        change_every=max(spec.switching_steps // 4, 1),
+                        progress=progress,
+                    )
+                    stored["switching"] = dataclasses.asdict(result)
+                done_units += int(spec.switching)
+                for attribute in spec.covering:
+                    if attribute not in planning.attributes:
+                        continue
+                    stages.report(
+                        extra_stage,
+                        done_units / units,
+                        f"{name}: covering {attribute}",
+                    )
+                    result = covering_run(
+                        policy,
+                        data,
+                        planning,
+                        script_judge,
+                        attribute=attribute,
+                        n_trials=spec.covering_trials,
+                        steps=spec.trial_steps,
+                        progress=progress,
+                    )
+                    stored["covering"][attribute] = dataclasses.asdict(result)
+                    done_units += 1
+                _write_json(cache, stored)
+                stored = json.loads(cache.read_text())
+            if stored["switching"]:
+                switching[name] = stored["switching"]
+            for attribute, result in stored["covering"].items():
+                covering.setdefault(attribute, {})[name] = result
+
+    stages.report("plots", 0.0, "drawing the plots")
+    plot_mae_curves(
+        thresholds,
+        {j: {n: np.asarray(c) for n, c in cs.items()} for j, cs in curves.items()},
+        summary,
+        out_dir / "mae_curves.png",
+        title=f"MAE curves, {planning.env} ({spec.preset})",
+    )
+    if switching:
+        plot_switching(switching, out_dir / "switching.png", control_dt=script_judge.dt)
+    for attribute, per_algorithm in covering.items():
+        first = next(iter(per_algorithm.values()))
+        everything = np.concatenate(
+            [np.asarray(r["actual"], dtype=np.float64) for r in per_algorithm.values()]
+            + [np.asarray(first["dataset_actual"], dtype=np.float64)]
+        )
+        finite = everything[np.isfinite(everything)]
+        value_range = (float(finite.min()), float(finite.max()))
+        histograms = {
+            name: covering_histogram(
+                np.asarray(r["targets"]),
+                np.asarray(r["actual"], dtype=np.float64),
+                actual_range=value_range,
+            )
+            for name, r in per_algorithm.items()
+        }
+        histograms["dataset"] = covering_histogram(
+            np.asarray(first["dataset_strengths"]),
+            np.asarray(first["dataset_actual"], dtype=np.float64),
+            actual_range=value_range,
+        )
+        plot_covering(
+            histograms,
+            out_dir / f"covering_{attribute}.png",
+            attribute=attribute,
+            unit=first["unit"],
+        )
+
+    results = {
+        "env": planning.env,
+        "spec": spec.to_dict(),
+        "attributes": list(planning.attributes),
+        "labelled": planning.labelled.tolist(),
+        "trial_steps": trial_steps,
+        "thresholds": thresholds.tolist(),
+        "curves": curves,
+        "areas": areas,
+        "table": rows,
+        "switching": switching,
+        "covering": {
+            attribute: {
+                name: {"targets": r["targets"], "actual": r["actual"]}
+                for name, r in per.items()
+            }
+            for attribute, per in covering.items()
+        },
+        "planner_settings": (
+            dataclasses.asdict(planner_settings(spec, planning.env))
+            if "AlignDiff" in spec.algorithms
+            else {}
+        ),
+        "asm_version": asm.version,
+        "asm_held_out_accuracy": asm.metrics.get("best_held_out_accuracy"),
+        "dataset_sha256": dataset_hash(dataset_path),
+        "seconds": elapsed(started),
+    }
+    _write_json(out_dir / "results.json", results)
+    with atomic_path(out_dir / "table.md") as tmp:
+        tmp.write_text(_table_markdown(rows, spec, planning.env))
+    stages.report("plots", 1.0, "finished")
+    return json.loads((out_dir / "results.json").read_text())

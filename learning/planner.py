@@ -1,0 +1,423 @@
+"""AlignDiff planning (section 4.4, algorithm "AlignDiff planning").
+
+At every decision the planner samples N candidate plans of H steps from the
+state it is in, conditioned on the preference (v, m) with classifier-free
+guidance, scores each candidate's states with the attribute strength model
+zeta and keeps the one closest to what was asked:
+
+    tau* = argmin_tau || (v - zeta(tau)) * m ||^2                          (6)
+
+and executes its first action (actions are read off the plan; there is no
+inverse dynamics model). B independent trials are planned together: their
+B * N candidates go through the sampler as one batch, so one network forward
+pass handles B * N * 2 sequences (conditional and unconditional halves).
+
+Beyond the paper:
+
+* ``actions_per_plan = k > 1`` executes the chosen plan's next k actions
+  open loop before planning again (k times fewer sampler calls). A trial
+  whose target or mask changes replans at once.
+* ``warm_start`` (SDEdit, Meng et al. 2022): the next plan starts from the
+  previous chosen plan shifted by the steps executed since (the last step
+  repeated to fill the end), noised to step ``t_w = round(warm_start_noise *
+  (T - 1))`` by q(x_t | x_0), and denoised from there with
+  ``warm_start_steps`` sampler steps (default ``ceil(steps *
+  warm_start_noise)``). It keeps consecutive plans coherent for fewer
+  network calls; it is skipped for a trial whose preference changed (the old
+  plan shows the old behaviour) and for the first plan of a trial.
+* A trial whose mask is all zero asks for nothing: its candidates are
+  unconditional samples and the first one is taken, unscored.
+
+    planner = AlignDiffPlanner(trained, scorer, PlannerSettings(seed=0))
+    planner.reset(n_trials=16)
+    actions = planner.act(observations, target, mask)   # (16, act_dim)
+    plans = planner.last_plans()                          # for drawing
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from learning.diffusion import TrainedDiffuser
+from learning.policy import StrengthScorer
+from learning.samplers import (
+    SAMPLERS,
+    ClassifierFreeGuidance,
+    Inpaint,
+    default_guidance,
+    make_sampler,
+)
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """How the planner samples and chooses; defaults follow the paper (Walker)."""
+
+    n_candidates: int = 256  # N plans sampled per trial and decision
+    sampler: str = "ddim"  # "ddim" (the paper) or "dpm" (DPM-Solver++(2M))
+    steps: int = 10  # S network calls per plan (paper: 10 DDIM, 20 on Humanoid)
+    spacing: str = "uniform"  # "uniform", "quadratic" or "logsnr" steps
+    guidance: float | None = None  # w in eps_u + w (eps_c - eps_u); None: per env
+    eta: float = 0.0  # DDIM stochasticity (0: deterministic given the noise)
+    actions_per_plan: int = 1  # k actions executed open loop per plan
+    warm_start: bool = False  # SDEdit from the previous plan (module docstring)
+    warm_start_noise: float = 0.5  # t_w / (T - 1) of the warm start
+    warm_start_steps: int | None = None  # None: ceil(steps * warm_start_noise)
+    clip_x0: bool = True  # clip x_0 predictions to the data's range
+    max_batch: int | None = None  # sequences per network forward (None: all)
+    seed: int = 0  # seeds the planner's noise generator
+
+    @classmethod
+    def for_env(cls, env: str, **overrides) -> PlannerSettings:
+        """The paper's settings for ``env`` (20 DDIM steps on Humanoid, 10
+        elsewhere; guidance per env), with ``overrides`` applied."""
+        defaults: dict = {"steps": 20} if env == "humanoid" else {}
+        return cls(**{**defaults, **overrides})
+
+    def __post_init__(self) -> None:
+        if self.sampler not in SAMPLERS:
+            raise ValueError(
+                f"unknown sampler {self.sampler!r}; valid: {', '.join(sorted(SAMPLERS))}"
+            )
+        for name in ("n_candidates", "steps", "actions_per_plan"):
+            if getattr(self, name) < 1:
+                raise ValueError(
+                    f"PlannerSettings.{name} must be >= 1, got {getattr(self, name)}"
+                )
+        if self.warm_start_steps is not None and self.warm_start_steps < 1:
+            raise ValueError(
+                "PlannerSettings.warm_start_steps must be >= 1 or None, "
+                f"got {self.warm_start_steps}"
+            )
+        if not 0.0 < self.warm_start_noise <= 1.0:
+            raise ValueError(
+                "PlannerSettings.warm_start_noise must be in (0, 1], "
+                f"got {self.warm_start_noise}"
+            )
+        if self.guidance is not None and not math.isfinite(self.guidance):
+            raise ValueError(
+                f"PlannerSettings.guidance must be finite, got {self.guidance}"
+            )
+        if self.sampler != "ddim" and self.eta != 0.0:
+            raise ValueError(
+                f"eta is a DDIM setting; the {self.sampler} sampler has none"
+            )
+        # Builds the sampler once to check steps, eta and spacing.
+        make_sampler(self.sampler, steps=self.steps, eta=self.eta, spacing=self.spacing)
+
+
+@dataclass
+class ChosenPlans:
+    """The plan each trial is following, in raw units (for drawing and logs)."""
+
+    observations: np.ndarray  # (B, H, obs_dim) planned states, from where planned
+    actions: np.ndarray  # (B, H, act_dim) planned actions
+    strengths: np.ndarray  # (B, k) the scorer's strengths of the plan
+    error: np.ndarray  # (B,) masked squared error (6) of the plan
+    executed: np.ndarray  # (B,) actions of the plan executed so far
+
+
+@dataclass
+class PlannerTimings:
+    """Counters since the last `reset_timings` (seconds are wall-clock)."""
+
+    act_calls: int = 0  # calls of `act`
+    sampler_calls: int = 0  # batched sampler runs
+    plans: int = 0  # trial plans made (a sampler run plans several trials)
+    network_forwards: int = 0  # forward passes of the network
+    sequences: int = 0  # sequences those passes processed
+    act_seconds: float = 0.0
+    sampler_seconds: float = 0.0
+    scorer_seconds: float = 0.0
+    history: list[float] = field(default_factory=list)  # seconds of each act call
+
+
+class AlignDiffPlanner:
+    """The AlignDiff planning `Policy` (module docstring)."""
+
+    name = "AlignDiff"
+
+    def __init__(
+        self,
+        trained: TrainedDiffuser,
+        scorer: StrengthScorer,
+        settings: PlannerSettings | None = None,
+    ):
+        settings = PlannerSettings() if settings is None else settings
+        if not isinstance(settings, PlannerSettings):
+            raise TypeError(
+                f"settings must be PlannerSettings, got {type(settings).__name__}"
+            )
+        if tuple(scorer.attributes) != tuple(trained.attributes):
+            raise ValueError(
+                f"the scorer has attributes {tuple(scorer.attributes)}, the "
+                f"diffusion model {tuple(trained.attributes)}"
+            )
+        if settings.actions_per_plan > trained.horizon:
+            raise ValueError(
+                f"actions_per_plan ({settings.actions_per_plan}) exceeds the plan "
+                f"horizon H = {trained.horizon}"
+            )
+        self.trained, self.scorer, self.settings = trained, scorer, settings
+        self.env = trained.env
+        self.attributes = tuple(trained.attributes)
+        self.guidance = (
+            default_guidance(trained.env)
+            if settings.guidance is None
+            else settings.guidance
+        )
+        self.device = trained.device
+        self.sampler = make_sampler(
+            settings.sampler,
+            steps=settings.steps,
+            eta=settings.eta,
+            spacing=settings.spacing,
+        )
+        warm_steps = settings.warm_start_steps or math.ceil(
+            settings.steps * settings.warm_start_noise
+        )
+        self.warm_sampler = make_sampler(
+            settings.sampler,
+            steps=warm_steps,
+            eta=settings.eta,
+            spacing=settings.spacing,
+        )
+        self.warm_t = round(settings.warm_start_noise * (trained.schedule.n_steps - 1))
+        self.x0_bounds = trained.x0_bounds() if settings.clip_x0 else None
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(settings.seed)
+        self.timings = PlannerTimings()
+        self._labelled = np.asarray(trained.labelled, dtype=bool)
+        self._warned_unlabelled = False
+        self.reset(0)
+
+    # ------------------------------------------------------------ policy
+
+    def reset(self, n_trials: int) -> None:
+        """Start ``n_trials`` trials: forget every plan and preference."""
+        if n_trials < 0:
+            raise ValueError(f"n_trials must be >= 0, got {n_trials}")
+        self.n_trials = int(n_trials)
+        h, d = self.trained.horizon, self.trained.config.transition_dim
+        k = self.trained.n_attributes
+        self._plans = np.zeros((n_trials, h, d), np.float32)  # network units
+        self._have_plan = np.zeros(n_trials, bool)
+        self._executed = np.zeros(n_trials, np.int64)
+        self._target = np.zeros((n_trials, k), np.float32)
+        self._mask = np.zeros((n_trials, k), np.float32)
+        self._strengths = np.full((n_trials, k), np.nan, np.float32)
+        self._error = np.full(n_trials, np.nan, np.float32)
+
+    def act(
+        self, observations: np.ndarray, target: np.ndarray, mask: np.ndarray
+    ) -> np.ndarray:
+        """Actions (B, act_dim) for observations (B, obs_dim), target and mask (B, k)."""
+        clock = time.perf_counter()
+        observations, target, mask = self._validate(observations, target, mask)
+        if len(observations) != self.n_trials:
+            if self.n_trials == 0:
+                self.reset(len(observations))
+            else:
+                raise ValueError(
+                    f"act got {len(observations)} rows but {self.n_trials} trials "
+                    "are running; call reset(n_trials) first"
+                )
+        k = self.settings.actions_per_plan
+        changed = (target != self._target).any(axis=1) | (mask != self._mask).any(
+            axis=1
+        )
+        replan = ~self._have_plan | (self._executed >= k) | changed
+        rows = np.flatnonzero(replan)
+        if len(rows):
+            warm = (
+                self._have_plan[rows] & ~changed[rows]
+                if self.settings.warm_start
+                else np.zeros(len(rows), bool)
+            )
+            for group, is_warm in ((rows[~warm], False), (rows[warm], True)):
+                if len(group):
+                    self._plan(group, observations, target, mask, warm=is_warm)
+        obs_dim = self.trained.obs_dim
+        steps = self._executed  # (B,) index of the action to execute in each plan
+        actions = self._plans[np.arange(self.n_trials), steps, obs_dim:]  # (B, act_dim)
+        actions = np.clip(
+            actions * self.trained.action_scale,
+            self.trained.action_low,
+            self.trained.action_high,
+        )
+        self._executed = self._executed + 1
+        elapsed = time.perf_counter() - clock
+        self.timings.act_calls += 1
+        self.timings.act_seconds += elapsed
+        self.timings.history.append(elapsed)
+        return actions.astype(np.float32)
+
+    # ------------------------------------------------------------ inspection
+
+    def last_plans(self) -> ChosenPlans:
+        """The plans being followed (raw units; rows without a plan are NaN)."""
+        observations, actions = self.trained.from_network(self._plans)
+        observations[~self._have_plan] = np.nan
+        actions[~self._have_plan] = np.nan
+        return ChosenPlans(
+            observations=observations,
+            actions=actions,
+            strengths=self._strengths.copy(),
+            error=self._error.copy(),
+            executed=self._executed.copy(),
+        )
+
+    def reset_timings(self) -> None:
+        self.timings = PlannerTimings()
+
+    # ------------------------------------------------------------ internals
+
+    def _validate(
+        self, observations: np.ndarray, target: np.ndarray, mask: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        obs_dim, k = self.trained.obs_dim, self.trained.n_attributes
+        observations = np.asarray(observations, dtype=np.float32)
+        target = np.asarray(target, dtype=np.float32)
+        mask = np.asarray(mask)
+        if observations.ndim != 2:
+            raise ValueError(
+                f"observations must be (B, obs_dim), got shape {observations.shape}"
+            )
+        if observations.shape[1] != obs_dim:
+            raise ValueError(
+                f"observations have {observations.shape[1]} dimensions, the diffusion "
+                f"model was trained on {obs_dim} ({self.env})"
+            )
+        b = len(observations)
+        if b == 0:
+            raise ValueError("act needs at least one trial (B >= 1)")
+        for name, value in (("target", target), ("mask", mask)):
+            if value.shape != (b, k):
+                raise ValueError(
+                    f"{name} must be (B, k) = ({b}, {k}) for attributes "
+                    f"{self.attributes}, got {value.shape}"
+                )
+        if not np.isfinite(observations).all():
+            raise ValueError("observations contain NaN or inf")
+        if not np.isfinite(target).all() or (target < 0).any() or (target > 1).any():
+            raise ValueError(
+                f"target strengths must lie in [0, 1], got values in "
+                f"[{np.nanmin(target):.3g}, {np.nanmax(target):.3g}]"
+            )
+        if not np.isin(mask, (0, 1)).all():
+            raise ValueError("mask must hold only 0 and 1 (or False and True)")
+        mask = mask.astype(np.float32)
+        unlabelled = (mask[:, ~self._labelled] > 0).any()
+        if unlabelled:
+            if not self._warned_unlabelled:
+                names = [
+                    a
+                    for a, ok in zip(self.attributes, self._labelled, strict=True)
+                    if not ok
+                ]
+                warnings.warn(
+                    f"attributes {names} had no labels in training; they are "
+                    "masked out",
+                    stacklevel=3,
+                )
+                self._warned_unlabelled = True
+            mask = mask * self._labelled[None, :]
+        return observations, target, mask
+
+    @torch.inference_mode()
+    def _plan(
+        self,
+        rows: np.ndarray,
+        observations: np.ndarray,
+        target: np.ndarray,
+        mask: np.ndarray,
+        *,
+        warm: bool,
+    ) -> None:
+        """New plans for trials ``rows``: N candidates each, one sampler call."""
+        trained, device = self.trained, self.device
+        n, b = self.settings.n_candidates, len(rows)
+        h, d, obs_dim = trained.horizon, trained.config.transition_dim, trained.obs_dim
+        state = (observations[rows] - trained.obs_mean) / trained.obs_std  # (b, obs)
+        state_t = torch.as_tensor(state, device=device).repeat_interleave(
+            n, 0
+        )  # (bN, obs)
+        v = torch.as_tensor(target[rows], device=device).repeat_interleave(
+            n, 0
+        )  # (bN, k)
+        m = torch.as_tensor(mask[rows], device=device).repeat_interleave(
+            n, 0
+        )  # (bN, k)
+        noise = torch.randn(
+            (b * n, h, d), generator=self.generator, device=device
+        )  # (bN, H, D)
+        t_start = None
+        sampler = self.sampler
+        if warm:
+            shifted = self._shifted_plans(rows)  # (b, H, D)
+            x0 = torch.as_tensor(shifted, device=device).repeat_interleave(n, 0)
+            t_start = self.warm_t
+            t = torch.full((b * n,), t_start, dtype=torch.long, device=device)
+            noise = trained.schedule.add_noise(x0, t, noise)  # (bN, H, D) at t_w
+            sampler = self.warm_sampler
+        guided = ClassifierFreeGuidance(
+            trained.network, v, m, self.guidance, max_batch=self.settings.max_batch
+        )
+        clock = time.perf_counter()
+        x = sampler.sample(
+            guided,
+            trained.schedule,
+            noise,
+            t_start=t_start,
+            inpaint=Inpaint(state_t),
+            x0_bounds=self.x0_bounds,
+            generator=self.generator,
+        )  # (bN, H, D)
+        candidates = x.float().cpu().numpy().reshape(b, n, h, d)
+        sampled = time.perf_counter()
+
+        plan_obs = trained.denormalise(candidates[..., :obs_dim])  # (b, N, H, obs)
+        scores = self._score(plan_obs.reshape(b * n, h, obs_dim)).reshape(b, n, -1)
+        error = (((target[rows, None, :] - scores) * mask[rows, None, :]) ** 2).sum(-1)
+        choice = error.argmin(axis=1)  # (b,)
+        choice[mask[rows].sum(axis=1) == 0] = 0  # "any": the first unconditional sample
+        picked = np.arange(b)
+        self._plans[rows] = candidates[picked, choice]
+        self._strengths[rows] = scores[picked, choice]
+        self._error[rows] = error[picked, choice]
+        self._have_plan[rows] = True
+        self._executed[rows] = 0
+        self._target[rows] = target[rows]
+        self._mask[rows] = mask[rows]
+
+        timings = self.timings
+        timings.sampler_calls += 1
+        timings.plans += b
+        timings.network_forwards += guided.forwards
+        timings.sequences += guided.sequences
+        timings.sampler_seconds += sampled - clock
+        timings.scorer_seconds += time.perf_counter() - sampled
+
+    def _shifted_plans(self, rows: np.ndarray) -> np.ndarray:
+        """Previous plans (b, H, D) advanced by their executed steps, the last
+        step repeated to fill the horizon."""
+        h = self.trained.horizon
+        index = np.minimum(
+            self._executed[rows, None] + np.arange(h)[None, :], h - 1
+        )  # (b, H)
+        return self._plans[rows[:, None], index]  # (b, H, D)
+
+    def _score(self, plan_observations: np.ndarray) -> np.ndarray:
+        scores = np.asarray(self.scorer(plan_observations), dtype=np.float32)
+        expected = (len(plan_observations), self.trained.n_attributes)
+        if scores.shape != expected:
+            raise ValueError(
+                f"the scorer returned strengths of shape {scores.shape}, expected {expected}"
+            )
+        return scores

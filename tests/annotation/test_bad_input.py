@@ -1,0 +1,891 @@
+"""Bad input to every form and JSON endpoint: a 4xx that says what was wrong,
+and the database exactly as it was.
+
+Each case sends one bad request as one role of ``make_world``: wrong types,
+missing fields, huge values, unknown ids, other users' ids, HTML in text
+fields, NUL bytes, path-like values. The snapshot compares every table's row
+count and every row of the app's tables (and of users) before and after.
+The last tests check that HTML given as a study name, attribute definition
+or exclusion reason is shown escaped on every page that shows it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from urllib.parse import urlsplit
+
+import pytest
+from django.apps import apps
+from django.contrib.auth.models import User
+from django.db import connection
+from django.test import Client
+from django.urls import Resolver404, resolve, reverse
+
+from annotation import services
+from annotation.models import Participation, Study
+from tests.annotation.factories import labels_for, make_world
+
+SCRIPT = "<script>alert(1)</script>"
+MEGABYTE = "x" * 1_000_000
+HUGE = str(10**12)
+PATH = "../../etc/passwd"
+
+
+# --- the database snapshot -------------------------------------------------------
+
+# Rows whose content a refused request may still touch: sessions (a login
+# cookie is refreshed) and the last-login stamp.
+_VOLATILE_MODELS = {"sessions.session", "admin.logentry"}
+_VOLATILE_FIELDS = {"last_login"}
+
+
+def db_snapshot() -> dict:
+    tables = set(connection.introspection.table_names())
+    snapshot = {}
+    for model in apps.get_models():
+        if model._meta.db_table not in tables:
+            continue  # a model whose migration is not written yet
+        label = model._meta.label_lower
+        if label in _VOLATILE_MODELS or not (
+            model._meta.app_label == "annotation" or model is User
+        ):
+            snapshot[label] = model._default_manager.count()
+            continue
+        fields = [
+            f.attname
+            for f in model._meta.concrete_fields
+            if f.name not in _VOLATILE_FIELDS
+        ]
+        snapshot[label] = list(
+            model._default_manager.order_by("pk").values_list(*fields)
+        )
+    return snapshot
+
+
+def assert_unchanged(before: dict, after: dict) -> None:
+    changed = [label for label in before if before[label] != after.get(label)]
+    assert not changed, f"a refused request changed {changed}"
+
+
+# --- the cases -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Bad:
+    id: str
+    role: str
+    url: object  # world -> URL
+    data: object = None  # world -> POST data (form fields, or a JSON value)
+    method: str = "post"
+    json: bool = False
+    raw: bytes | None = None  # a request body sent as it is
+    status: int = 400
+    says: str = ""  # what the answer must mention (the field, the problem)
+
+
+def _study_url(name, **extra):
+    return lambda w: reverse(name, kwargs={"study_id": w["study"].pk, **extra})
+
+
+def _job_url(name, job="job"):
+    return lambda w: reverse(name, kwargs={"job_id": w[job].pk})
+
+
+def _session_url(name):
+    return lambda w: reverse(name, kwargs={"session_id": w["playground"].pk})
+
+
+def _code_url(name):
+    return lambda w: reverse(name, kwargs={"code": w["study"].code})
+
+
+def _study_form(w, **changes):
+    data = {
+        "name": "A study",
+        "dataset": str(w["study"].dataset_id),
+        "segment_length": "100",
+        "n_pairs": "6",
+        "labels_per_worker": "120",
+        "overlap_percent": "10",
+        "gold_percent": "0",
+        "assignment_expiry_minutes": "30",
+        "completion_redirect_url": "",
+        "seed": "0",
+        "pair_selection": "uniform",
+        "use_speed": "on",
+        "definition_speed": "How fast it goes.",
+    }
+    data.update(changes)
+    return {k: v for k, v in data.items() if v is not None}
+
+
+def _new_study(says, **changes):
+    return {
+        "role": "owner",
+        "url": lambda w: reverse("study_new"),
+        "data": lambda w: _study_form(w, **changes),
+        "says": says,
+    }
+
+
+def _submit(w, **changes):
+    body = {
+        "assignment": w["assignment"].pk,
+        "labels": labels_for(w["study"]),
+        "submit_token": "battery-token-1",
+        "time_on_task_ms": 5000,
+    }
+    body.update(changes)
+    return {k: v for k, v in body.items() if v is not None}
+
+
+def _api_submit(says, status=400, **changes):
+    return {
+        "role": "annotator",
+        "url": _code_url("api_submit"),
+        "data": lambda w: _submit(w, **changes),
+        "json": True,
+        "status": status,
+        "says": says,
+    }
+
+
+def _field(name):
+    return f'data-field="{name}"'
+
+
+BATTERY: list[Bad] = [
+    # Study creation.
+    Bad("study-name-missing", **_new_study(_field("name"), name=None)),
+    Bad("study-name-megabyte", **_new_study(_field("name"), name=MEGABYTE)),
+    Bad("study-name-nul", **_new_study(_field("name"), name="a\x00b")),
+    Bad(
+        "study-name-script-with-bad-pairs",
+        **_new_study("&lt;script&gt;alert(1)&lt;/script&gt;", name=SCRIPT, n_pairs="0"),
+    ),
+    Bad("study-n-pairs-text", **_new_study(_field("n_pairs"), n_pairs="many")),
+    Bad("study-n-pairs-huge", **_new_study(_field("n_pairs"), n_pairs=HUGE)),
+    Bad("study-n-pairs-float", **_new_study(_field("n_pairs"), n_pairs="2.5")),
+    Bad(
+        "study-segment-negative",
+        **_new_study(_field("segment_length"), segment_length="-5"),
+    ),
+    Bad(
+        "study-overlap-nan",
+        **_new_study(_field("overlap_percent"), overlap_percent="nan"),
+    ),
+    Bad(
+        "study-overlap-infinite",
+        **_new_study(_field("overlap_percent"), overlap_percent="inf"),
+    ),
+    Bad("study-gold-huge", **_new_study(_field("gold_percent"), gold_percent=HUGE)),
+    Bad("study-seed-huge", **_new_study(_field("seed"), seed=str(2**40))),
+    Bad("study-dataset-unknown", **_new_study(_field("dataset"), dataset="999999")),
+    Bad("study-dataset-path", **_new_study(_field("dataset"), dataset=PATH)),
+    Bad(
+        "study-pair-selection-unknown",
+        **_new_study(_field("pair_selection"), pair_selection="evil"),
+    ),
+    Bad(
+        "study-redirect-javascript",
+        **_new_study(
+            _field("completion_redirect_url"),
+            completion_redirect_url="javascript:alert(1)",
+        ),
+    ),
+    Bad(
+        "study-definition-megabyte",
+        **_new_study(_field("definition_speed"), definition_speed=MEGABYTE),
+    ),
+    Bad(
+        "study-no-attribute",
+        **_new_study("Choose at least one attribute", use_speed=None),
+    ),
+    Bad(
+        "study-not-an-admin",
+        role="annotator",
+        url=lambda w: reverse("study_new"),
+        data=lambda w: _study_form(w),
+        status=403,
+    ),
+    # Invitations.
+    *[
+        Bad(
+            f"invitation-max-uses-{label}",
+            "owner",
+            _study_url("study_invitation_create"),
+            data=lambda w, value=value: {} if value is None else {"max_uses": value},
+            says="max_uses",
+        )
+        for label, value in (
+            ("missing", None),
+            ("text", "lots"),
+            ("huge", HUGE),
+            ("zero", "0"),
+            ("negative", "-1"),
+            ("float", "1.5"),
+        )
+    ],
+    Bad(
+        "invitation-back-elsewhere",
+        "owner",
+        _study_url("study_invitation_create"),
+        data=lambda w: {"max_uses": "5", "back": "https://evil.example/"},
+        says="back",
+    ),
+    Bad(
+        "invitation-unknown-study",
+        "owner",
+        lambda w: reverse("study_invitation_create", args=[999999]),
+        data=lambda w: {"max_uses": "5"},
+        status=404,
+    ),
+    Bad(
+        "invitation-other-admins-study",
+        "owner",
+        lambda w: reverse("study_invitation_create", args=[w["other_study"].pk]),
+        data=lambda w: {"max_uses": "5"},
+        status=404,
+    ),
+    # Excluding workers.
+    Bad(
+        "exclusion-value-unknown",
+        "owner",
+        lambda w: reverse(
+            "worker_exclusion", args=[w["study"].pk, w["participation"].pk]
+        ),
+        data=lambda w: {"excluded": "maybe"},
+        says="excluded",
+    ),
+    Bad(
+        "exclusion-value-missing",
+        "owner",
+        lambda w: reverse(
+            "worker_exclusion", args=[w["study"].pk, w["participation"].pk]
+        ),
+        data=lambda w: {"reason": "no value"},
+        says="excluded",
+    ),
+    Bad(
+        "exclusion-reason-megabyte",
+        "owner",
+        lambda w: reverse(
+            "worker_exclusion", args=[w["study"].pk, w["participation"].pk]
+        ),
+        data=lambda w: {"excluded": "1", "reason": MEGABYTE},
+        says="reason",
+    ),
+    Bad(
+        "exclusion-other-studys-worker",
+        "owner",
+        lambda w: reverse(
+            "worker_exclusion", args=[w["study"].pk, w["other_worker"].pk]
+        ),
+        data=lambda w: {"excluded": "1"},
+        status=404,
+    ),
+    Bad(
+        "exclusion-unknown-worker",
+        "owner",
+        lambda w: reverse("worker_exclusion", args=[w["study"].pk, 10**18]),
+        data=lambda w: {"excluded": "1"},
+        status=404,
+    ),
+    Bad(
+        "exclusion-by-other-admin",
+        "other_admin",
+        lambda w: reverse(
+            "worker_exclusion", args=[w["study"].pk, w["participation"].pk]
+        ),
+        data=lambda w: {"excluded": "1"},
+        status=404,
+    ),
+    *[
+        Bad(
+            f"exclude-below-{label}",
+            "owner",
+            _study_url("study_exclude_below"),
+            data=lambda w, data=data: data,
+            says=_field(field),
+        )
+        for label, data, field in (
+            (
+                "accuracy-text",
+                {"min_gold_accuracy_percent": "high", "min_gold_labels": "1"},
+                "min_gold_accuracy_percent",
+            ),
+            (
+                "accuracy-huge",
+                {"min_gold_accuracy_percent": HUGE, "min_gold_labels": "1"},
+                "min_gold_accuracy_percent",
+            ),
+            (
+                "accuracy-nan",
+                {"min_gold_accuracy_percent": "nan", "min_gold_labels": "1"},
+                "min_gold_accuracy_percent",
+            ),
+            (
+                "labels-missing",
+                {"min_gold_accuracy_percent": "50"},
+                "min_gold_labels",
+            ),
+            (
+                "labels-huge",
+                {"min_gold_accuracy_percent": "50", "min_gold_labels": HUGE},
+                "min_gold_labels",
+            ),
+        )
+    ],
+    # Jobs.
+    *[
+        Bad(
+            f"train-{label}",
+            "owner",
+            _study_url("job_train_asm"),
+            data=lambda w, changes=changes: {
+                "source": "synthetic",
+                "preset": "cpu-demo",
+                "seed": "0",
+                **changes,
+            },
+            says=_field(field),
+        )
+        for label, changes, field in (
+            ("source-unknown", {"source": "nope"}, "source"),
+            ("preset-path", {"preset": PATH}, "preset"),
+            ("steps-huge", {"steps": HUGE}, "steps"),
+            ("seed-text", {"seed": "x"}, "seed"),
+            ("labels-negative", {"synthetic_labels": "-1"}, "synthetic_labels"),
+        )
+    ],
+    *[
+        Bad(
+            f"relabel-model-{label}",
+            "owner",
+            _study_url("job_relabel"),
+            data=lambda w, value=value: {} if value is None else {"model": value(w)},
+            says=_field("model"),
+        )
+        for label, value in (
+            ("missing", None),
+            ("text", lambda w: "abc"),
+            ("unknown", lambda w: "999999"),
+            ("of-another-study", lambda w: str(w["other_artifact"].pk)),
+            ("a-planner", lambda w: str(w["planner"].pk)),
+        )
+    ],
+    Bad(
+        "train-other-admins-study",
+        "other_admin",
+        _study_url("job_train_asm"),
+        data=lambda w: {"source": "synthetic", "preset": "cpu-demo", "seed": "0"},
+        status=404,
+    ),
+    Bad(
+        "cancel-finished-job",
+        "owner",
+        _job_url("job_cancel", "finished_job"),
+        status=409,
+        says="Cannot cancel",
+    ),
+    Bad(
+        "resume-finished-job",
+        "owner",
+        _job_url("job_resume", "finished_job"),
+        status=409,
+        says="Cannot resume",
+    ),
+    Bad(
+        "cancel-other-studys-job",
+        "owner",
+        _job_url("job_cancel", "other_job"),
+        status=404,
+    ),
+    # Exports.
+    Bad(
+        "export-format-unknown",
+        "owner",
+        _study_url("study_export", fmt="xlsx"),
+        method="get",
+        status=404,
+    ),
+    Bad(
+        "export-format-path",
+        "owner",
+        lambda w: f"/studies/{w['study'].pk}/export.%2e%2e%2f%2e%2e%2fetc%2fpasswd",
+        method="get",
+        status=404,
+    ),
+    Bad(
+        "media-path",
+        "owner",
+        lambda w: "/media/videos/%2e%2e/%2e%2e/%2e%2e/etc/passwd",
+        method="get",
+        status=404,
+    ),
+    # Evaluation and the playground.
+    Bad(
+        "evaluate-algorithm-unknown",
+        "owner",
+        _study_url("job_evaluate"),
+        data=lambda w: {
+            "algorithms": ["rm -rf"],
+            "preset": "cpu-demo",
+            "labels": "100",
+            "seeds": "1",
+            "trials": "4",
+        },
+        says="algorithms",
+    ),
+    Bad(
+        "evaluate-seeds-huge",
+        "owner",
+        _study_url("job_evaluate"),
+        data=lambda w: {
+            "algorithms": ["AlignDiff"],
+            "preset": "cpu-demo",
+            "labels": "100",
+            "seeds": HUGE,
+            "trials": "4",
+        },
+        says="seeds",
+    ),
+    Bad(
+        "playground-planner-text",
+        "owner",
+        _study_url("playground_start"),
+        data=lambda w: {"planner": "abc"},
+        json=True,
+        says="planner",
+    ),
+    Bad(
+        "playground-planner-unknown",
+        "owner",
+        _study_url("playground_start"),
+        data=lambda w: {"planner": 10**30},
+        json=True,
+        status=404,
+        says="planner",
+    ),
+    Bad(
+        "playground-planner-is-an-asm",
+        "owner",
+        _study_url("playground_start"),
+        data=lambda w: {"planner": w["artifact"].pk},
+        json=True,
+        status=404,
+        says="planner",
+    ),
+    Bad(
+        "playground-body-deeply-nested",
+        "owner",
+        _study_url("playground_start"),
+        raw=b"[" * 3000,
+        says="JSON",
+    ),
+    Bad(
+        "playground-target-text",
+        "owner",
+        _session_url("playground_target"),
+        data=lambda w: {"target": {"speed": "fast"}, "mask": ["speed"]},
+        json=True,
+        says="speed",
+    ),
+    Bad(
+        "playground-target-huge",
+        "owner",
+        _session_url("playground_target"),
+        data=lambda w: {"target": {"speed": 10**12}, "mask": ["speed"]},
+        json=True,
+        says="speed",
+    ),
+    Bad(
+        "playground-target-unknown-attribute",
+        "owner",
+        _session_url("playground_target"),
+        data=lambda w: {"target": {SCRIPT: 0.5}, "mask": []},
+        json=True,
+        says="unknown attributes",
+    ),
+    Bad(
+        "playground-target-wrong-types",
+        "owner",
+        _session_url("playground_target"),
+        data=lambda w: {"target": [0.5], "mask": "speed"},
+        json=True,
+        says="target",
+    ),
+    Bad(
+        "playground-instruct-megabyte",
+        "owner",
+        _session_url("playground_instruct"),
+        raw=json.dumps({"text": MEGABYTE}).encode(),
+        says="bytes",
+    ),
+    Bad(
+        "playground-instruct-not-text",
+        "owner",
+        _session_url("playground_instruct"),
+        data=lambda w: {"text": 12},
+        json=True,
+        says="instruction",
+    ),
+    # Joining, consent and resuming.
+    Bad(
+        "join-code-unknown",
+        "anonymous",
+        lambda w: "/join/?code=NOPE1234",
+        method="get",
+        status=404,
+        says="No study has that code",
+    ),
+    Bad(
+        "join-code-script",
+        "anonymous",
+        lambda w: "/join/",
+        data=lambda w: {"code": SCRIPT},
+        status=404,
+        says="&lt;SCRIPT&gt;",
+    ),
+    Bad(
+        "join-code-nul",
+        "anonymous",
+        lambda w: "/join/?code=AB%00CD",
+        method="get",
+        status=404,
+    ),
+    Bad(
+        "join-code-megabyte",
+        "anonymous",
+        lambda w: "/join/",
+        data=lambda w: {"code": MEGABYTE},
+        status=404,
+    ),
+    *[
+        Bad(
+            f"join-platform-id-{label}",
+            "anonymous",
+            lambda w, value=value: (
+                f"/join/?code={w['study'].code}&PROLIFIC_PID={value}"
+            ),
+            method="get",
+            says="PROLIFIC_PID",
+        )
+        for label, value in (
+            ("path", "..%2F..%2Fetc%2Fpasswd"),
+            ("script", "%3Cscript%3E"),
+            ("long", "a" * 65),
+            ("nul", "ab%00"),
+        )
+    ],
+    Bad(
+        "invitation-platform-id-path",
+        "anonymous",
+        lambda w: (
+            reverse("join_invitation", args=[w["invitation"].token])
+            + "?PROLIFIC_PID=..%2F..%2Fetc"
+        ),
+        method="get",
+        says="PROLIFIC_PID",
+    ),
+    Bad(
+        "invitation-token-unknown",
+        "anonymous",
+        lambda w: reverse("join_invitation", args=["not-a-real-token"]),
+        method="get",
+        status=404,
+        says="not valid",
+    ),
+    Bad(
+        "invitation-token-path",
+        "anonymous",
+        lambda w: "/join/..%2F..%2Fetc%2Fpasswd/",
+        method="get",
+        status=404,
+    ),
+    Bad(
+        "invitation-token-nul",
+        "anonymous",
+        lambda w: "/join/ab%00cd/",
+        method="get",
+        status=404,
+    ),
+    Bad(
+        "resume-token-unknown",
+        "anonymous",
+        lambda w: reverse("resume", args=["nope"]),
+        method="get",
+        status=404,
+        says="not valid",
+    ),
+    Bad(
+        "resume-token-nul",
+        "anonymous",
+        lambda w: "/r/ab%00cd/",
+        method="get",
+        status=404,
+    ),
+    Bad(
+        "consent-not-agreed",
+        "annotator",
+        _code_url("consent"),
+        data=lambda w: {"agree": "no"},
+        says="Tick the box",
+    ),
+    Bad(
+        "consent-unknown-code",
+        "annotator",
+        lambda w: reverse("consent", args=["ZZZZ9999"]),
+        data=lambda w: {"agree": "yes"},
+        status=404,
+    ),
+    Bad(
+        "consent-code-nul",
+        "annotator",
+        lambda w: "/s/AB%00CD/consent/",
+        data=lambda w: {"agree": "yes"},
+        status=404,
+    ),
+    Bad(
+        "consent-study-not-joined",
+        "annotator",
+        lambda w: reverse("consent", args=[w["other_study"].code]),
+        data=lambda w: {"agree": "yes"},
+        status=404,
+    ),
+    # Submitting labels.
+    Bad(
+        "submit-not-json",
+        "annotator",
+        _code_url("api_submit"),
+        raw=b"labels=left",
+        says="not valid JSON",
+    ),
+    Bad(
+        "submit-deeply-nested",
+        "annotator",
+        _code_url("api_submit"),
+        raw=b"[" * 5000,
+        says="not valid JSON",
+    ),
+    Bad(
+        "submit-not-utf8",
+        "annotator",
+        _code_url("api_submit"),
+        raw=b"\xff\xfe{}",
+        says="not valid JSON",
+    ),
+    Bad(
+        "submit-a-list",
+        "annotator",
+        _code_url("api_submit"),
+        data=lambda w: [1, 2],
+        json=True,
+        says="JSON object",
+    ),
+    Bad(
+        "submit-too-large",
+        "annotator",
+        _code_url("api_submit"),
+        raw=json.dumps({"assignment": 1, "pad": MEGABYTE}).encode(),
+        status=413,
+        says="larger than",
+    ),
+    Bad("submit-assignment-missing", **_api_submit("assignment", assignment=None)),
+    Bad("submit-assignment-text", **_api_submit("assignment", assignment="1")),
+    Bad("submit-assignment-bool", **_api_submit("assignment", assignment=True)),
+    Bad(
+        "submit-assignment-huge",
+        **_api_submit("not one of yours", status=403, assignment=10**30),
+    ),
+    Bad(
+        "submit-someone-elses-assignment",
+        role="annotator",
+        url=_code_url("api_submit"),
+        data=lambda w: _submit(w, assignment=w["other_assignment"].pk),
+        json=True,
+        status=403,
+        says="not one of yours",
+    ),
+    Bad("submit-labels-missing", **_api_submit("labels", labels=None)),
+    Bad("submit-labels-a-list", **_api_submit("labels", labels=["left"])),
+    Bad(
+        "submit-label-script",
+        **_api_submit(
+            "one of left, equal, right",
+            labels={"speed": SCRIPT, "torso_height": "left"},
+        ),
+    ),
+    Bad(
+        "submit-label-unknown-attribute",
+        **_api_submit(
+            "not in this study",
+            labels={"speed": "left", "torso_height": "left", "x\ny": "left"},
+        ),
+    ),
+    Bad(
+        "submit-label-missing-attribute",
+        **_api_submit("missing labels", labels={"speed": "left"}),
+    ),
+    Bad("submit-token-missing", **_api_submit("submit_token", submit_token=None)),
+    Bad("submit-token-short", **_api_submit("submit_token", submit_token="abc")),
+    Bad(
+        "submit-token-nul",
+        **_api_submit("submit_token", submit_token="abcdefgh\x00ijk"),
+    ),
+    Bad("submit-token-path", **_api_submit("submit_token", submit_token=PATH)),
+    Bad(
+        "submit-time-huge",
+        **_api_submit("time_on_task_ms", time_on_task_ms=10**12),
+    ),
+    Bad(
+        "submit-time-text",
+        **_api_submit("time_on_task_ms", time_on_task_ms="fast"),
+    ),
+    Bad(
+        "submit-time-negative",
+        **_api_submit("time_on_task_ms", time_on_task_ms=-1),
+    ),
+    Bad(
+        "submit-study-not-joined",
+        role="annotator",
+        url=lambda w: reverse("api_submit", args=[w["other_study"].code]),
+        data=lambda w: _submit(w),
+        json=True,
+        status=404,
+        says="not joined",
+    ),
+    Bad(
+        "submit-anonymous",
+        role="anonymous",
+        url=_code_url("api_submit"),
+        data=lambda w: _submit(w),
+        json=True,
+        status=401,
+        says="log in",
+    ),
+    Bad(
+        "next-by-post",
+        "annotator",
+        _code_url("api_next"),
+        data=lambda w: {},
+        status=405,
+        says="GET",
+    ),
+]
+
+
+def _client(world, role: str) -> Client:
+    client = Client()
+    if role != "anonymous":
+        client.force_login(world["users"][role])
+    return client
+
+
+@pytest.mark.parametrize("case", BATTERY, ids=lambda case: case.id)
+def test_bad_input_is_refused_and_changes_nothing(db, case: Bad):
+    world = make_world()
+    client = _client(world, case.role)
+    url = case.url(world)
+    before = db_snapshot()
+    if case.raw is not None:
+        response = client.post(url, case.raw, content_type="application/json")
+    elif case.json:
+        response = client.post(
+            url, json.dumps(case.data(world)), content_type="application/json"
+        )
+    elif case.method == "get":
+        response = client.get(url)
+    else:
+        response = client.post(url, case.data(world) if case.data else {})
+    body = b"".join(response) if response.streaming else response.content
+    text = body.decode(errors="replace")
+    assert response.status_code == case.status, (
+        f"{case.id}: expected {case.status}, got {response.status_code}: {text[:300]}"
+    )
+    if case.says:
+        assert case.says in text, f"{case.id}: the answer does not say {case.says!r}"
+    if response["Content-Type"].startswith("text/html"):
+        assert SCRIPT not in text and SCRIPT.upper() not in text, "unescaped HTML"
+    else:  # JSON and plain text are data: the pages insert them as text
+        assert response["Content-Type"].startswith(("application/json", "text/plain"))
+    assert_unchanged(before, db_snapshot())
+
+
+@pytest.mark.django_db
+def test_every_form_and_json_endpoint_has_bad_input_cases():
+    """A new form or JSON endpoint gets its cases here, as a new URL gets its
+    row in the access matrix."""
+    from tests.annotation.test_access_matrix import MATRIX
+
+    # Django's own login and logout, and POSTs that carry no input.
+    no_input = {"logout", "instructions", "playground_stop"}
+    expected = {case.name for case in MATRIX if case.method == "post"} - no_input
+    expected |= {"study_new", "join", "join_invitation", "resume", "study_export"}
+    expected |= {"media"}
+    world = make_world()
+    covered = set()
+    for case in BATTERY:
+        try:
+            covered.add(resolve(urlsplit(case.url(world)).path).url_name)
+        except Resolver404:
+            pass  # a path-like value that matches no URL at all
+    missing = sorted(expected - covered)
+    assert not missing, (
+        f"no bad-input case for {missing}; add cases to BATTERY in "
+        "tests/annotation/test_bad_input.py"
+    )
+
+
+# --- HTML given as text is shown escaped -----------------------------------------
+
+
+@pytest.mark.django_db
+def test_html_in_names_definitions_and_reasons_is_shown_escaped():
+    world = make_world()
+    study = world["study"]
+    Study.objects.filter(pk=study.pk).update(
+        name=SCRIPT,
+        attributes=[
+            {"name": "speed", "label": SCRIPT, "definition": SCRIPT},
+            {"name": "torso_height", "label": "Torso", "definition": SCRIPT},
+        ],
+        instructions=SCRIPT,
+        consent_text=SCRIPT,
+    )
+    owner = _client(world, "owner")
+    response = owner.post(
+        reverse("worker_exclusion", args=[study.pk, world["participation"].pk]),
+        {"excluded": "1", "reason": SCRIPT},
+    )
+    assert response.status_code == 302
+    assert Participation.objects.get(pk=world["participation"].pk).excluded_reason == (
+        SCRIPT
+    )
+    escaped = "&lt;script&gt;alert(1)&lt;/script&gt;"
+    admin_pages = [
+        reverse("home"),
+        reverse("study_detail", args=[study.pk]),
+        reverse("study_quality", args=[study.pk]),
+        reverse("study_results", args=[study.pk]),
+        reverse("job_detail", args=[world["job"].pk]),
+    ]
+    for url in admin_pages:
+        page = owner.get(url)
+        text = page.content.decode()
+        assert page.status_code == 200, url
+        assert SCRIPT not in text, f"{url} shows the study name unescaped"
+        assert escaped in text, f"{url} does not show the study name"
+
+    services.worker_set_excluded(participation=world["participation"], excluded=False)
+    worker = _client(world, "annotator")
+    for name in ("consent", "instructions", "annotate", "paused"):
+        page = worker.get(reverse(name, args=[study.code]))
+        text = page.content.decode()
+        assert page.status_code == 200, name
+        assert SCRIPT not in text, f"{name} shows HTML unescaped"
+        assert escaped in text, f"{name} does not show the study's text"
+    payload = worker.get(reverse("api_next", args=[study.code])).json()
+    # JSON is data, not markup: the page puts it in with textContent.
+    assert payload["assignment"]["attributes"][0]["label"] == SCRIPT

@@ -1,0 +1,182 @@
+"""The evaluation job end to end on the tiny dataset, the results page and the
+playground's service loop (a real planner, a real simulator, real frames)."""
+
+import json
+import threading
+import time
+
+import pytest
+from django.urls import reverse
+
+from annotation import services
+from annotation.models import Job, ModelArtifact, PlaygroundSession, Role
+
+# Tiny: a few training steps each, two trials, short runs. The figures mean
+# nothing; every stage runs and writes what the page shows.
+TINY_SPEC = {
+    "algorithms": ["AlignDiff", "GC", "SM", "TDL"],
+    "labels": 60,
+    "segment_length": 32,
+    "train_steps": {"AlignDiff": 20, "GC": 20, "SM": 20, "TDL": 20},
+    "train_options": {"TDL": {"reward_steps": 20}},
+    "asm_steps": 40,
+    "seeds": [0],
+    "n_trials": 2,
+    "trial_steps": 64,
+    "planner": {"n_candidates": 4, "steps": 2, "actions_per_plan": 4},
+    "switching_steps": 24,
+    "covering": ["speed"],
+    "covering_trials": 2,
+}
+
+
+@pytest.fixture
+def owner(db):
+    return services.user_create_with_role(
+        username="boss", password="pw-boss-123", role=Role.ADMIN
+    )
+
+
+@pytest.fixture
+def evaluated(tiny_dataset, owner):
+    study = services.study_create(
+        name="evaluated", dataset=tiny_dataset, n_pairs=4, gold_rate=0, owner=owner
+    )
+    job = Job.objects.create(
+        kind=Job.Kind.EVALUATE,
+        study=study,
+        config={"spec": TINY_SPEC, "model": None},
+        created_by=owner,
+    )
+    job = services.job_run(job=job)
+    assert job.status == Job.Status.DONE, job.error + job.log
+    return study, job
+
+
+def test_one_evaluation_job_trains_and_evaluates_every_algorithm(evaluated):
+    study, job = evaluated
+    results = json.loads((job.work_dir / "results.json").read_text())
+    names = [row["algorithm"] for row in results["table"]]
+    assert names == ["AlignDiff", "GC", "SM", "TDL"]
+    for row in results["table"]:
+        for judge in ("asm", "script"):
+            assert 0.0 <= row[f"{judge}_mean"] <= 1.0
+        assert row["decisions_per_second"] > 0
+    for name in ("mae_curves.png", "switching.png", "covering_speed.png"):
+        assert (job.work_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| AlignDiff |" in (job.work_dir / "table.md").read_text()
+    planner = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
+    assert planner.study == study and job.artifact == planner
+    assert job.metrics["table"] == results["table"]
+
+
+def test_results_page_shows_the_table_and_plots(client, evaluated, owner):
+    study, job = evaluated
+    client.force_login(owner)
+    page = client.get(reverse("study_results", args=[study.pk]))
+    assert page.status_code == 200
+    html = page.content.decode()
+    for name in ("AlignDiff", "GC", "SM", "TDL"):
+        assert f'data-algorithm="{name}"' in html
+    assert 'data-plot="mae_curves.png"' in html
+    assert 'id="pg-start"' in html  # a planner exists, so the playground shows
+    # The plot files are served to the study's admin.
+    src = html.split('data-plot="mae_curves.png"')[0].rsplit('src="', 1)[1]
+    image = client.get(src.split('"')[0].replace("&amp;", "&"))
+    assert image.status_code == 200
+
+
+def _run_in_thread(session_id: int) -> None:
+    from django.db import connection
+
+    try:
+        services.playground_run(session_id=session_id)
+    finally:
+        connection.close()
+
+
+@pytest.mark.django_db(transaction=True)
+def test_the_playground_loop_follows_target_changes_and_stops(evaluated, owner):
+    """The loop runs in another thread (its own database connection), as in a
+    worker: the rows it reads must be committed, hence transaction=True."""
+    study, _ = evaluated
+    planner = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
+    assert planner.config["labelled"] == [
+        "speed",
+        "torso_height",
+        "stride",
+        "leg_preference",
+    ]
+    session = services.playground_start(study=study, artifact=planner, user=owner)
+    services.playground_set_target(
+        session=session, target={"speed": 0.9}, mask=["speed"]
+    )
+    worker = threading.Thread(target=_run_in_thread, args=(session.pk,))
+    worker.start()
+    try:
+        deadline = time.monotonic() + 120
+        state = {}
+        while time.monotonic() < deadline:
+            state = services.playground_state(session=session)
+            if state.get("step", 0) >= 8:
+                break
+            time.sleep(0.2)
+        assert state.get("step", 0) >= 8, state
+        assert (session.media_dir / "frame.jpg").read_bytes()[:2] == b"\xff\xd8"
+        assert state["history"][-1]["target"]["speed"] == pytest.approx(0.9)
+        services.playground_set_target(
+            session=session, target={"speed": 0.1}, mask=["speed"]
+        )
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            state = services.playground_state(session=session)
+            if state["history"][-1]["target"]["speed"] == pytest.approx(0.1):
+                break
+            time.sleep(0.2)
+        assert state["history"][-1]["target"]["speed"] == pytest.approx(0.1)
+    finally:
+        services.playground_stop(session=session)
+        worker.join(timeout=60)
+    session.refresh_from_db()
+    assert session.status == PlaygroundSession.Status.STOPPED
+    assert not worker.is_alive()
+
+
+def test_playground_rejects_bad_targets(evaluated, owner):
+    study, _ = evaluated
+    planner = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
+    session = services.playground_start(study=study, artifact=planner, user=owner)
+    with pytest.raises(services.ServiceError, match="unknown attributes"):
+        services.playground_set_target(session=session, target={"flight": 0.5}, mask=[])
+    with pytest.raises(services.ServiceError, match=r"lie in \[0, 1\]"):
+        services.playground_set_target(
+            session=session, target={"speed": 1.5}, mask=["speed"]
+        )
+    with pytest.raises(services.ServiceError, match="must be a number"):
+        services.playground_set_target(
+            session=session, target={"speed": "fast"}, mask=["speed"]
+        )
+    session.refresh_from_db()
+    assert session.target == {}
+
+
+def test_playground_instructions_change_the_target_or_are_refused(evaluated, owner):
+    study, _ = evaluated
+    planner = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
+    session = services.playground_start(study=study, artifact=planner, user=owner)
+    answer = services.playground_instruct(session=session, text="Please go faster")
+    assert answer["understood"], answer
+    assert (answer["attribute"], answer["direction"]) == ("speed", "increase")
+    session.refresh_from_db()
+    assert session.target["speed"] == pytest.approx(0.75)  # (0.5 + 1) / 2
+    assert session.mask == ["speed"]
+    services.playground_instruct(session=session, text="Go faster still")
+    session.refresh_from_db()
+    assert session.target["speed"] == pytest.approx(0.875)
+    refused = services.playground_instruct(session=session, text="What time is it?")
+    assert not refused["understood"] and "close enough" in refused["detail"]
+    session.refresh_from_db()
+    assert session.target["speed"] == pytest.approx(0.875)
+    # humanness had no labels in this run: the planner cannot control it.
+    cannot = services.playground_instruct(session=session, text="Be more human-like")
+    assert not cannot["understood"] and "cannot control" in cannot["detail"]

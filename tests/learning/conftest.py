@@ -1,0 +1,59 @@
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope="session")
+def tiny_behaviour(tiny_shards, tmp_path_factory):
+    """The two-episode Walker dataset merged into memory (BehaviourData)."""
+    from learning.generate import merge_shards
+
+    out = tmp_path_factory.mktemp("tiny-merged") / "tiny.h5"
+    return merge_shards(tiny_shards, out)
+
+
+@pytest.fixture(scope="session")
+def tiny_planning(tiny_behaviour):
+    """`PlanningData` over the tiny dataset, strengths from the attribute scripts.
+
+    Every 32-step window (stride 2) gets its scripted values min-max mapped to
+    [0, 1]; humanness has no script, so it is unlabelled. No attribute model is
+    trained: learners' tests only need consistent labels.
+    """
+    from learning.attributes import attribute_names
+    from learning.datasets import segment_starts
+    from learning.policy import PlanningData
+    from learning.relabel import StrengthLabels
+    from learning.synthetic_labels import script_values
+
+    horizon = 32
+    starts = np.asarray(segment_starts(tiny_behaviour, horizon, stride=2))
+    values = script_values(tiny_behaviour, starts, horizon)
+    names = tuple(attribute_names("walker"))
+    columns, labelled = [], []
+    for name in names:
+        if name in values:
+            column = values[name]
+            span = max(column.max() - column.min(), 1e-6)
+            columns.append((column - column.min()) / span)
+            labelled.append(True)
+        else:
+            columns.append(np.full(len(starts), 0.5))
+            labelled.append(False)
+    normalised = np.stack(columns, axis=1).astype(np.float32)
+    k = len(names)
+    labels = StrengthLabels(
+        window_starts=starts.astype(np.int64),
+        raw=normalised,
+        normalised=normalised,
+        std=np.zeros_like(normalised),
+        raw_min=np.zeros(k, np.float32),
+        raw_max=np.ones(k, np.float32),
+        labelled=np.array(labelled),
+        attributes=names,
+        horizon=horizon,
+        stride=2,
+        model_version="scripts",
+        dataset_sha256="",
+        env="walker",
+    )
+    return PlanningData.from_labels(tiny_behaviour, labels)
