@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import posixpath
+from pathlib import Path
 
 from django.contrib.auth.models import User
 from django.db.models import Count, Q
@@ -170,12 +171,25 @@ def participation_done_count(*, participation: Participation) -> int:
     return participation.assignments.filter(status=Assignment.Status.SUBMITTED).count()
 
 
+def _job_curves(job) -> Path:
+    """The picture a job's page shows: an evaluation's MAE curves once drawn,
+    before that the loss curves of the learner training now (newest file)."""
+    if job.kind == job.Kind.EVALUATE:
+        final = job.work_dir / "mae_curves.png"
+        if final.is_file():
+            return final
+        drawn = [p for p in job.work_dir.rglob("*.curves.png") if p.is_file()]
+        if drawn:
+            return max(drawn, key=lambda p: p.stat().st_mtime)
+    return next(iter(sorted(job.work_dir.glob("*.curves.png"))), job.work_dir / "-")
+
+
 def job_status(*, job) -> dict:
     from django.conf import settings
 
     from .services.jobs import job_is_stale
 
-    curves = next(iter(sorted(job.work_dir.glob("*.curves.png"))), job.work_dir / "-")
+    curves = _job_curves(job)
     return {
         "id": job.pk,
         "kind": job.kind,
@@ -201,3 +215,159 @@ def job_status(*, job) -> dict:
 
 def study_jobs(*, study):
     return study.jobs.select_related("artifact").order_by("-created_at")[:20]
+
+
+# --- evaluator questionnaires ------------------------------------------------
+#
+# A questionnaire follows its study: its owner and superusers manage it. The
+# statistics themselves are `learning.human_evaluation`'s; these read the
+# stored answers into its inputs.
+
+
+def questionnaires_manageable_by(*, user: User):
+    from .models import Questionnaire
+
+    return Questionnaire.objects.filter(study__in=studies_manageable_by(user=user))
+
+
+def questionnaire_answer_rows(*, questionnaire) -> list[dict]:
+    """One dict per answered question: who, the video set, the truth, the answer."""
+    from .models import Question
+
+    questions = (
+        Question.objects.filter(
+            respondent__questionnaire=questionnaire, answered_at__isnull=False
+        )
+        .select_related("respondent__user", "video_set__planner")
+        .order_by("respondent__created_at", "respondent_id", "position")
+    )
+    rows = []
+    for q in questions:
+        r, s = q.respondent, q.video_set
+        rows.append(
+            {
+                "questionnaire": questionnaire.code,
+                "respondent_id": r.pk,
+                "evaluator": r.user.username,
+                "prolific_pid": r.prolific_pid,
+                "gender": r.gender,
+                "age_band": r.age_band,
+                "education": r.education,
+                "ai_experience": r.ai_experience,
+                "question_id": q.pk,
+                "position": q.position + 1,
+                "video_set_id": s.pk,
+                "planner": str(s.planner) if s.planner_id else "",
+                "algorithm": s.algorithm,
+                "env": s.env,
+                "attribute": s.attribute,
+                "label_type": s.label_type,
+                "start_step": s.start_step,
+                "levels": s.levels,
+                "shown_levels": [s.levels[clip] for clip in q.order],
+                "answer": q.answer,
+                "ranks_by_level": q.ranks,
+                "correct": q.correct,
+                "served_at": q.served_at.isoformat(),
+                "answered_at": q.answered_at.isoformat(),
+                "time_on_task_ms": q.time_on_task_ms,
+                "server_time_ms": q.server_time_ms,
+            }
+        )
+    return rows
+
+
+def questionnaire_accuracy_table(*, questionnaire) -> dict:
+    """The sorting-accuracy table (`learning.human_evaluation.sorting_table`)."""
+    from learning.human_evaluation import sorting_table, table_block
+
+    from .models import Question
+
+    answers = Question.objects.filter(
+        respondent__questionnaire=questionnaire, answered_at__isnull=False
+    ).values_list(
+        "video_set__label_type",
+        "video_set__env",
+        "video_set__attribute",
+        "video_set__algorithm",
+        "correct",
+    )
+    return sorting_table(
+        (table_block(label, attribute), env, attribute, algorithm, correct)
+        for label, env, attribute, algorithm, correct in answers
+    )
+
+
+def respondent_accuracies(*, questionnaire) -> list[dict]:
+    """Each evaluator with an answer: their demographics and their accuracy."""
+    from django.db.models import Count, Q
+
+    from .services.questionnaires import DEMOGRAPHICS
+
+    respondents = (
+        questionnaire.respondents.annotate(
+            answered=Count("questions", filter=Q(questions__answered_at__isnull=False)),
+            correct=Count("questions", filter=Q(questions__correct=True)),
+        )
+        .filter(answered__gt=0)
+        .order_by("pk")
+    )
+    return [
+        {
+            "respondent": r.pk,
+            **{field: getattr(r, field) for field in DEMOGRAPHICS},
+            "answered": r.answered,
+            "correct": r.correct,
+            "accuracy": r.correct / r.answered,
+        }
+        for r in respondents
+    ]
+
+
+def _values_label(field: str, values) -> str:
+    from .services.questionnaires import DEMOGRAPHICS
+
+    labels = dict(DEMOGRAPHICS[field].choices)
+    return " or ".join(labels[v] for v in values)
+
+
+# The paper's two splits (its t-test table): gender, and experience with AI.
+DEFAULT_SPLITS = (
+    {"field": "gender", "a": ("male",), "b": ("female",), "label": "Male/Female"},
+    {
+        "field": "ai_experience",
+        "a": ("none",),
+        "b": ("studied", "work"),
+        "label": "No experience/Experienced",
+    },
+)
+
+
+def questionnaire_t_tests(*, questionnaire, splits=DEFAULT_SPLITS) -> list[dict]:
+    """Welch's t-test of evaluator accuracy per split of the evaluators.
+
+    A split is ``{"field", "a", "b"}`` (demographic field, the values of group
+    A and of group B; an optional "label"). Evaluators in neither group, as
+    those who preferred not to say, are left out.
+    """
+    from learning.human_evaluation import welch_t_test
+
+    people = respondent_accuracies(questionnaire=questionnaire)
+    rows = []
+    for split in splits:
+        field = split["field"]
+        a = [p["accuracy"] for p in people if p[field] in split["a"]]
+        b = [p["accuracy"] for p in people if p[field] in split["b"]]
+        test = welch_t_test(a, b)
+        rows.append(
+            {
+                "label": split.get("label")
+                or f"{_values_label(field, split['a'])}/"
+                f"{_values_label(field, split['b'])}",
+                "field": field,
+                "a": _values_label(field, split["a"]),
+                "b": _values_label(field, split["b"]),
+                "test": test,
+            }
+        )
+    return rows

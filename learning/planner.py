@@ -90,6 +90,10 @@ class PlannerSettings:
                 raise ValueError(
                     f"PlannerSettings.{name} must be >= 1, got {getattr(self, name)}"
                 )
+        if self.max_batch is not None and self.max_batch < 1:
+            raise ValueError(
+                f"PlannerSettings.max_batch must be >= 1 or None, got {self.max_batch}"
+            )
         if self.warm_start_steps is not None and self.warm_start_steps < 1:
             raise ValueError(
                 "PlannerSettings.warm_start_steps must be >= 1 or None, "

@@ -45,6 +45,9 @@ from learning.diffusion import NoiseSchedule, TrajectoryDiT
 EpsModel = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 """eps(x_t (B, H, D), t (B,) int64) -> predicted noise (B, H, D)."""
 
+# The step spacings `NoiseSchedule.timesteps` knows.
+SPACINGS = ("uniform", "quadratic", "logsnr")
+
 # eps_u + w (eps_c - eps_u); the authors' eval.py: w = 2 on Hopper, 3 otherwise.
 DEFAULT_GUIDANCE: dict[str, float] = {"hopper": 2.0, "walker": 3.0, "humanoid": 3.0}
 
@@ -189,6 +192,13 @@ def _identity(x: torch.Tensor) -> torch.Tensor:
     return x
 
 
+def _check_spacing(spacing: str) -> None:
+    if spacing not in SPACINGS:
+        raise ValueError(
+            f"unknown spacing {spacing!r}; valid: {', '.join(map(repr, SPACINGS))}"
+        )
+
+
 class DDIMSampler:
     """DDIM (Song et al. 2021) over S steps kappa_S > ... > kappa_1, the paper's eq. (5).
 
@@ -214,6 +224,7 @@ class DDIMSampler:
             raise ValueError(f"DDIM needs >= 1 step, got {steps}")
         if not 0.0 <= eta <= 1.0:
             raise ValueError(f"DDIM eta must be in [0, 1], got {eta}")
+        _check_spacing(spacing)
         self.steps, self.eta, self.spacing = int(steps), float(eta), spacing
 
     def sample(
@@ -276,6 +287,7 @@ class DPMSolverSampler:
     def __init__(self, steps: int = 3, *, spacing: str = "uniform"):
         if steps < 1:
             raise ValueError(f"DPM-Solver needs >= 1 step, got {steps}")
+        _check_spacing(spacing)
         self.steps, self.spacing = int(steps), spacing
 
     def sample(

@@ -84,6 +84,15 @@ def test_results_page_shows_the_table_and_plots(client, evaluated, owner):
     src = html.split('data-plot="mae_curves.png"')[0].rsplit('src="', 1)[1]
     image = client.get(src.split('"')[0].replace("&amp;", "&"))
     assert image.status_code == 200
+    # The job's own page shows the MAE curves and links to the results.
+    status = client.get(reverse("job_status", args=[job.pk])).json()
+    assert (
+        status["curves_url"]
+        .split("?")[0]
+        .endswith(f"{job.work_dir.name}/mae_curves.png")
+    )
+    detail = client.get(job.get_absolute_url()).content.decode()
+    assert 'id="job-results"' in detail
 
 
 def _run_in_thread(session_id: int) -> None:

@@ -1,0 +1,322 @@
+"""The AlignDiff planner (`learning.planner`) on a tiny diffusion model of the
+tiny Walker dataset, scored by a deterministic stand-in for the attribute
+strength model."""
+
+import dataclasses
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from learning.diffusion import DIFFUSION_PRESETS, train_diffuser
+from learning.planner import AlignDiffPlanner, PlannerSettings
+from learning.policy import Policy
+
+TINY = dataclasses.replace(
+    DIFFUSION_PRESETS["cpu-demo"],
+    width=32,
+    depth=1,
+    n_heads=2,
+    attr_width=16,
+    attr_heads=2,
+    batch_size=16,
+    lr=3e-3,
+    warmup_steps=0,
+    steps=10,
+    eval_every=10,
+)
+# Few candidates and sampler steps: every act call is a handful of forwards.
+FAST = PlannerSettings(n_candidates=6, steps=3, seed=0)
+
+
+class ColumnScorer:
+    """A `StrengthScorer` whose attribute j is the sigmoid of the window's mean
+    of observation column j; it keeps the windows of its last call."""
+
+    def __init__(self, attributes):
+        self.attributes = tuple(attributes)
+        self.last = None
+
+    def __call__(self, observations):
+        observations = np.asarray(observations, dtype=np.float32)  # (N, H, obs_dim)
+        self.last = observations.copy()
+        means = observations[:, :, : len(self.attributes)].mean(axis=1)  # (N, k)
+        return (1.0 / (1.0 + np.exp(-means))).astype(np.float32)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_planning):
+    return train_diffuser(tiny_planning, TINY, seed=0, progress=False)
+
+
+@pytest.fixture
+def scorer(trained):
+    return ColumnScorer(trained.attributes)
+
+
+def _planner(trained, scorer, **settings):
+    return AlignDiffPlanner(trained, scorer, dataclasses.replace(FAST, **settings))
+
+
+def _situation(data, n=2, seed=0):
+    """Dataset observations (n, obs_dim), targets in [0, 1] and masks over the
+    labelled attributes (n, k)."""
+    rng = np.random.default_rng(seed)
+    observations = data.observations[rng.choice(len(data.observations), n)]
+    target, mask = data.random_preferences(rng, n)
+    return observations, target, mask
+
+
+def test_act_returns_bounded_actions_from_plans_that_start_here(
+    trained, scorer, tiny_planning
+):
+    planner = _planner(trained, scorer)
+    assert isinstance(planner, Policy) and planner.guidance == 3.0  # Walker's w
+    observations, target, mask = _situation(tiny_planning, n=3)
+    actions = planner.act(observations, target, mask)
+    assert actions.shape == (3, trained.act_dim) and actions.dtype == np.float32
+    assert np.isfinite(actions).all()
+    assert (actions >= trained.action_low).all()
+    assert (actions <= trained.action_high).all()
+    plans = planner.last_plans()
+    h = trained.horizon
+    assert plans.observations.shape == (3, h, trained.obs_dim)
+    assert plans.actions.shape == (3, h, trained.act_dim)
+    np.testing.assert_allclose(plans.observations[:, 0], observations, atol=1e-4)
+    # The action executed is the plan's first, clipped to the bounds.
+    first = np.clip(plans.actions[:, 0], trained.action_low, trained.action_high)
+    np.testing.assert_allclose(actions, first, rtol=1e-6)
+    assert plans.executed.tolist() == [1, 1, 1]
+    assert np.isfinite(plans.error).all() and np.isfinite(plans.strengths).all()
+    timings = planner.timings
+    assert (timings.act_calls, timings.sampler_calls, timings.plans) == (1, 1, 3)
+    assert timings.network_forwards == 3  # one guided pass per DDIM step
+    assert timings.sequences == 3 * 3 * 6 * 2  # steps x B x N x both halves
+    # reset forgets the plans.
+    planner.reset(3)
+    assert np.isnan(planner.last_plans().observations).all()
+
+
+def test_bad_inputs_are_refused(trained, scorer, tiny_planning):
+    planner = _planner(trained, scorer)
+    observations, target, mask = _situation(tiny_planning, n=2)
+    k = trained.n_attributes
+    low = target.copy()
+    low[0, 0] = -0.2
+    bad = {
+        "dimensions": (observations[:, :-1], target, mask),
+        "observations must be": (observations[0], target, mask),
+        "NaN or inf": (np.where(observations > 0, np.nan, observations), target, mask),
+        r"target strengths must lie in \[0, 1\]": (observations, target + 1.5, mask),
+        r"must lie in \[0, 1\], got values in \[-0.2,": (observations, low, mask),
+        "mask must hold only 0 and 1": (observations, target, mask * 0.5),
+        r"target must be \(B, k\)": (observations, target[:, :-1], mask),
+        r"mask must be \(B, k\)": (observations, target, np.ones((3, k))),
+        "at least one trial": (observations[:0], target[:0], mask[:0]),
+    }
+    for message, arguments in bad.items():
+        with pytest.raises(ValueError, match=message):
+            planner.act(*arguments)
+    assert planner.timings.act_calls == 0
+    planner.act(observations, target, mask.astype(bool))  # bool masks are fine
+    three = _situation(tiny_planning, n=3, seed=1)
+    with pytest.raises(ValueError, match=r"2 trials are running; call reset"):
+        planner.act(*three)
+    planner.reset(4)
+    with pytest.raises(ValueError, match=r"act got 3 rows but 4 trials"):
+        planner.act(*three)
+    planner.reset(3)
+    planner.act(*three)
+
+
+def test_planner_refuses_a_mismatched_scorer_or_horizon(trained, scorer):
+    wrong = ColumnScorer(trained.attributes[::-1])
+    with pytest.raises(ValueError, match="the scorer has attributes"):
+        AlignDiffPlanner(trained, wrong, FAST)
+    with pytest.raises(ValueError, match="exceeds the plan horizon"):
+        _planner(trained, scorer, actions_per_plan=trained.horizon + 1)
+    with pytest.raises(TypeError, match="PlannerSettings"):
+        AlignDiffPlanner(trained, scorer, {"steps": 3})
+
+
+def test_actions_per_plan_runs_the_sampler_once_per_k_calls(
+    trained, scorer, tiny_planning
+):
+    planner = _planner(trained, scorer, actions_per_plan=3)
+    observations, target, mask = _situation(tiny_planning, n=2)
+    calls = []
+    for i in range(7):
+        actions = planner.act(observations, target, mask)
+        calls.append(planner.timings.sampler_calls)
+        plans = planner.last_plans()
+        assert plans.executed.tolist() == [i % 3 + 1] * 2
+        step = plans.actions[:, i % 3]  # open loop: the plan's next action
+        np.testing.assert_allclose(
+            actions, np.clip(step, trained.action_low, trained.action_high)
+        )
+    assert calls == [1, 1, 1, 2, 2, 2, 3]
+    assert planner.timings.act_calls == 7 and planner.timings.plans == 6
+
+
+def test_a_new_preference_replans_at_once(trained, scorer, tiny_planning):
+    planner = _planner(trained, scorer, actions_per_plan=4)
+    observations, target, mask = _situation(tiny_planning, n=2)
+    planner.act(observations, target, mask)
+    planner.act(observations, target, mask)
+    assert planner.timings.sampler_calls == 1
+    target = target.copy()
+    target[1] = 1.0 - target[1]
+    planner.act(observations, target, mask)  # trial 1 only
+    assert (planner.timings.sampler_calls, planner.timings.plans) == (2, 3)
+    assert planner.last_plans().executed.tolist() == [3, 1]
+    mask = mask.copy()
+    labelled = np.flatnonzero(trained.labelled)
+    mask[0, labelled] = 1.0 - mask[0, labelled]
+    planner.act(observations, target, mask)  # trial 0 asks for something else
+    assert (planner.timings.sampler_calls, planner.timings.plans) == (3, 4)
+    assert planner.last_plans().executed.tolist() == [1, 2]
+
+
+def test_warm_start_denoises_from_the_previous_plan(trained, scorer, tiny_planning):
+    observations, target, mask = _situation(tiny_planning, n=2)
+    cold = _planner(trained, scorer, steps=4)
+    warm = _planner(trained, scorer, steps=4, warm_start=True, warm_start_noise=0.5)
+    assert warm.warm_t == round(0.5 * (trained.schedule.n_steps - 1))
+    for _ in range(3):
+        cold.act(observations, target, mask)
+        actions = warm.act(observations, target, mask)
+        assert np.isfinite(actions).all()
+        assert (actions >= trained.action_low).all()
+        assert (actions <= trained.action_high).all()
+        np.testing.assert_allclose(
+            warm.last_plans().observations[:, 0], observations, atol=1e-4
+        )
+    assert cold.timings.network_forwards == 3 * 4
+    # One cold plan (4 steps), then ceil(4 * 0.5) = 2 steps from t_w.
+    assert warm.timings.network_forwards == 4 + 2 + 2
+    assert warm.timings.sampler_calls == 3
+    # A changed preference starts from noise again.
+    warm.act(observations, 1.0 - target, mask)
+    assert warm.timings.network_forwards == 8 + 4
+    # So does the first plan after a reset.
+    warm.reset(2)
+    warm.act(observations, target, mask)
+    assert warm.timings.network_forwards == 12 + 4
+
+
+def test_same_seed_same_actions(trained, scorer, tiny_planning):
+    observations, target, mask = _situation(tiny_planning, n=2)
+
+    def run(seed, **settings):
+        planner = _planner(trained, scorer, seed=seed, **settings)
+        return [planner.act(observations, target, mask) for _ in range(2)]
+
+    for settings in ({}, {"eta": 0.5}, {"sampler": "dpm"}):
+        first, again = run(0, **settings), run(0, **settings)
+        for a, b in zip(first, again, strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(run(0)[0], run(1)[0])
+
+
+def _candidates(scorer, b, n, planner):
+    """The last sampler run's candidate states (b, N, H, obs_dim), as scored."""
+    return scorer.last.reshape(b, n, planner.trained.horizon, -1)
+
+
+def test_the_chosen_plan_minimises_the_masked_error(trained, scorer, tiny_planning):
+    planner = _planner(trained, scorer)
+    observations, target, mask = _situation(tiny_planning, n=2, seed=3)
+    labelled = np.flatnonzero(trained.labelled)
+    mask[0] = 0.0  # trial 0 asks for nothing
+    mask[1] = 0.0
+    mask[1, labelled[:2]] = 1.0
+    target[1, labelled[:2]] = [0.9, 0.1]
+    planner.act(observations, target, mask)
+    candidates = _candidates(scorer, 2, FAST.n_candidates, planner)
+    plans = planner.last_plans()
+    # Trial 0: the first unconditional candidate, error 0.
+    np.testing.assert_array_equal(plans.observations[0], candidates[0, 0])
+    assert plans.error[0] == 0.0
+    # Trial 1: argmin over candidates of || (v - zeta(tau)) * m ||^2, eq. (6).
+    scores = scorer(candidates[1])  # (N, k)
+    errors = (((target[1] - scores) * mask[1]) ** 2).sum(axis=1)  # (N,)
+    assert errors.max() > errors.min()
+    best = int(errors.argmin())
+    np.testing.assert_array_equal(plans.observations[1], candidates[1, best])
+    np.testing.assert_allclose(plans.strengths[1], scores[best])
+    np.testing.assert_allclose(plans.error[1], errors[best], rtol=1e-5)
+    np.testing.assert_allclose(plans.strengths[0], scorer(candidates[0])[0])
+
+
+def test_unlabelled_attributes_are_masked_out_with_a_warning(
+    trained, scorer, tiny_planning
+):
+    unlabelled = np.flatnonzero(~trained.labelled)
+    assert len(unlabelled), "the tiny data should leave humanness unlabelled"
+    observations, target, mask = _situation(tiny_planning, n=2)
+    asking = mask.copy()
+    asking[:, unlabelled] = 1.0
+    target[:, unlabelled] = 1.0
+    plain = _planner(trained, scorer)
+    masked = _planner(trained, scorer)
+    with pytest.warns(UserWarning, match=r"no labels in training.*masked out") as w:
+        first = masked.act(observations, target, asking)
+    messages = " ".join(str(warning.message) for warning in w)
+    assert repr(trained.attributes[unlabelled[0]]) in messages
+    np.testing.assert_array_equal(first, plain.act(observations, target, mask))
+    np.testing.assert_array_equal(masked.last_plans().error, plain.last_plans().error)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*no labels")  # warned once
+        masked.act(observations, target, asking)
+    # Asking for an unlabelled attribute alone is asking for nothing.
+    only = np.zeros_like(mask)
+    only[:, unlabelled] = 1.0
+    masked.reset(2)
+    masked.act(observations, target, only)
+    candidates = _candidates(scorer, 2, FAST.n_candidates, masked)
+    np.testing.assert_array_equal(masked.last_plans().error, [0.0, 0.0])
+    np.testing.assert_array_equal(masked.last_plans().observations, candidates[:, 0])
+
+
+def test_settings_are_validated():
+    bad = {
+        "unknown sampler": {"sampler": "euler"},
+        "steps must be >= 1": {"steps": 0},
+        "n_candidates must be >= 1": {"n_candidates": 0},
+        "actions_per_plan must be >= 1": {"actions_per_plan": 0},
+        "eta is a DDIM setting": {"sampler": "dpm", "eta": 0.5},
+        r"eta must be in \[0, 1\]": {"eta": 2.0},
+        r"warm_start_noise must be in \(0, 1\]": {"warm_start_noise": 0.0},
+        "warm_start_steps must be >= 1": {"warm_start_steps": 0},
+        "guidance must be finite": {"guidance": float("inf")},
+        "unknown spacing": {"spacing": "cubic"},
+    }
+    for message, values in bad.items():
+        with pytest.raises(ValueError, match=message):
+            PlannerSettings(**values)
+    PlannerSettings(sampler="dpm", steps=3, spacing="logsnr")
+
+
+def test_settings_for_env():
+    assert PlannerSettings.for_env("humanoid").steps == 20
+    assert PlannerSettings.for_env("walker").steps == 10
+    assert PlannerSettings.for_env("hopper") == PlannerSettings()
+    tuned = PlannerSettings.for_env("humanoid", steps=5, n_candidates=8, sampler="dpm")
+    assert (tuned.steps, tuned.n_candidates, tuned.sampler) == (5, 8, "dpm")
+    assert PlannerSettings.for_env("walker", guidance=1.5).guidance == 1.5
+    with pytest.raises(ValueError, match="eta is a DDIM setting"):
+        PlannerSettings.for_env("humanoid", sampler="dpm", eta=0.1)
+
+
+def test_guidance_setting_overrides_the_env_default(trained, scorer):
+    assert _planner(trained, scorer, guidance=1.0).guidance == 1.0
+    assert _planner(trained, scorer).guidance == 3.0
