@@ -220,10 +220,21 @@ class Rollouts:
 def initial_states(
     data: BehaviourData, rng: np.random.Generator, n: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(qpos, qvel) of ``n`` random dataset steps: the trials' start states."""
+    """(qpos, qvel) of ``n`` random dataset steps: the trials' start states.
+
+    A dataset mixed with random-action episodes (`learning.robustness`)
+    names the first of them in ``metadata["random_episodes_from"]``; trials
+    start only in the episodes before it, so every variant of a robustness
+    run is tested from the same kind of states.
+    """
     if not data.renderable:
         raise ValueError("the dataset stores no joint states; trials cannot start")
-    steps = rng.integers(0, data.n_steps, size=n)
+    first_random = data.metadata.get("random_episodes_from")
+    if first_random is None:
+        steps = rng.integers(0, data.n_steps, size=n)
+    else:
+        eligible = np.flatnonzero(data.episode_ids < int(first_random))
+        steps = eligible[rng.integers(0, len(eligible), size=n)]
     return data.qpos[steps].copy(), data.qvel[steps].copy()
 
 

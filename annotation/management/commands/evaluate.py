@@ -52,6 +52,12 @@ class Command(BaseCommand):
         parser.add_argument("--no-switching", action="store_true")
         parser.add_argument("--no-covering", action="store_true")
         parser.add_argument("--celery", action="store_true", help="queue it instead")
+        parser.add_argument(
+            "--robustness",
+            action="store_true",
+            help="then train and evaluate AlignDiff on the robustness variants "
+            "(20%%/50%% random trajectories; 500/2,000/10,000 labels)",
+        )
 
     def handle(self, *args, **options):
         from annotation import services
@@ -92,6 +98,8 @@ class Command(BaseCommand):
             except (TypeError, ValueError) as error:
                 raise CommandError(str(error)) from error
             config = {"spec": spec, "model": options["model"]}
+            if options["celery"] and options["robustness"]:
+                raise CommandError("--robustness runs here; leave out --celery")
             if options["celery"]:
                 job = services.job_create(
                     kind=Job.Kind.EVALUATE, study=study, config=config, created_by=None
@@ -118,6 +126,37 @@ class Command(BaseCommand):
         table = job.work_dir / "table.md"
         if table.exists():
             self.stdout.write(table.read_text())
+        if options["robustness"]:
+            self._robustness(job)
+
+    def _robustness(self, job):
+        import json
+        import shutil
+
+        from learning.experiment import ExperimentSpec
+        from learning.robustness import run_robustness
+
+        results = json.loads((job.work_dir / "results.json").read_text())
+        spec = ExperimentSpec.from_dict(job.config.get("spec", {}))
+        rows = run_robustness(
+            job.study.dataset.file_path,
+            job.work_dir / "robustness",
+            spec,
+            base_results=results,
+            progress=True,
+        )
+        # The results page shows the plot from the run folder.
+        shutil.copy2(
+            job.work_dir / "robustness" / "robustness.png",
+            job.work_dir / "robustness.png",
+        )
+        self.stdout.write("| Setting | Area (attribute model) | Area (scripts) |")
+        self.stdout.write("|---|---|---|")
+        for row in rows:
+            self.stdout.write(
+                f"| {row['setting']} | {row['asm']:.3f} ± {row['asm_std']:.3f} "
+                f"| {row['script']:.3f} ± {row['script_std']:.3f} |"
+            )
 
 
 def _number(text: str):
