@@ -43,6 +43,19 @@ class Command(BaseCommand):
             help="training steps per algorithm, e.g. AlignDiff=20000 GC=5000",
         )
         parser.add_argument(
+            "--option",
+            nargs="*",
+            default=[],
+            metavar="NAME.FIELD=VALUE",
+            help="other training settings per algorithm, e.g. TDL.reward_steps=500",
+        )
+        parser.add_argument(
+            "--asm-steps", type=int, help="training steps of a new attribute model"
+        )
+        parser.add_argument(
+            "--trial-steps", type=int, help="steps per trial (default: per env)"
+        )
+        parser.add_argument(
             "--planner",
             nargs="*",
             default=[],
@@ -90,6 +103,9 @@ class Command(BaseCommand):
                 "train_steps": _pairs(options["steps"], int, "--steps"),
                 "planner": _pairs(options["planner"], _number, "--planner"),
                 "switching": not options["no_switching"],
+                "train_options": _options(options["option"]),
+                "asm_steps": options["asm_steps"],
+                "trial_steps": options["trial_steps"],
             }
             if options["no_covering"]:
                 spec["covering"] = []
@@ -168,6 +184,17 @@ def _number(text: str):
     if text in ("true", "false"):
         return text == "true"
     return text
+
+
+def _options(items):
+    """``["TDL.reward_steps=500"]`` -> ``{"TDL": {"reward_steps": 500}}``."""
+    values: dict[str, dict] = {}
+    for key, value in _pairs(items, _number, "--option").items():
+        name, sep, field = key.partition(".")
+        if not sep or not field:
+            raise CommandError(f"--option takes NAME.FIELD=VALUE, got {key!r}")
+        values.setdefault(name, {})[field] = value
+    return values
 
 
 def _pairs(items, convert, option):
