@@ -879,3 +879,30 @@ class ConditionedPolicy:
         )  # (B, 2k)
         unit = self.unit_actions(obs, condition)  # (B, act_dim)
         return self.spec.from_unit(unit.cpu().numpy())
+
+
+def load_trained(
+    path: str | os.PathLike,
+    *,
+    baseline: str,
+    config_cls: type,
+    network_cls: type,
+    trained_cls: type,
+    device: str | torch.device | None = None,
+):
+    """Rebuild a trained baseline from its checkpoint's stored config and weights."""
+    path = Path(path)
+    checkpoint = read_checkpoint(path, baseline)
+    config = config_cls.from_dict(checkpoint["config"])
+    model = network_cls(config)
+    model.load_state_dict(checkpoint["model"])
+    model.to(pick_device(device)).eval()
+    return trained_cls(
+        model=model,
+        config=config,
+        spec=DataSpec.from_checkpoint(checkpoint["data"]),
+        seed=int(checkpoint["seed"]),
+        step=int(checkpoint["step"]),
+        metrics=checkpoint["metrics"],
+        checkpoint_path=path,
+    )

@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import ClassVar
 
 import torch
@@ -45,9 +44,9 @@ from learning.baselines.common import (
     check_planning_data,
     condition_features,
     fit,
+    load_trained,
     mlp,
     pick_device,
-    read_checkpoint,
     resolve_config,
     sample_steps,
     step_rng,
@@ -242,20 +241,13 @@ def load_gc(
     path: str | os.PathLike, *, device: str | torch.device | None = None
 ) -> TrainedGC:
     """Rebuild a trained GC from its checkpoint's stored config and weights."""
-    path = Path(path)
-    checkpoint = read_checkpoint(path, "GC")
-    config = GCConfig.from_dict(checkpoint["config"])
-    model = GCNetwork(config)
-    model.load_state_dict(checkpoint["model"])
-    model.to(pick_device(device)).eval()
-    return TrainedGC(
-        model=model,
-        config=config,
-        spec=DataSpec.from_checkpoint(checkpoint["data"]),
-        seed=int(checkpoint["seed"]),
-        step=int(checkpoint["step"]),
-        metrics=checkpoint["metrics"],
-        checkpoint_path=path,
+    return load_trained(
+        path,
+        baseline="GC",
+        config_cls=GCConfig,
+        network_cls=GCNetwork,
+        trained_cls=TrainedGC,
+        device=device,
     )
 
 

@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -45,8 +44,8 @@ from learning.baselines.common import (
     check_planning_data,
     condition_features,
     fit,
+    load_trained,
     pick_device,
-    read_checkpoint,
     resolve_config,
     sample_steps,
     step_rng,
@@ -351,20 +350,13 @@ def load_sm(
     path: str | os.PathLike, *, device: str | torch.device | None = None
 ) -> TrainedSM:
     """Rebuild a trained SM from its checkpoint's stored config and weights."""
-    path = Path(path)
-    checkpoint = read_checkpoint(path, "SM")
-    config = SMConfig.from_dict(checkpoint["config"])
-    model = SMTransformer(config)
-    model.load_state_dict(checkpoint["model"])
-    model.to(pick_device(device)).eval()
-    return TrainedSM(
-        model=model,
-        config=config,
-        spec=DataSpec.from_checkpoint(checkpoint["data"]),
-        seed=int(checkpoint["seed"]),
-        step=int(checkpoint["step"]),
-        metrics=checkpoint["metrics"],
-        checkpoint_path=path,
+    return load_trained(
+        path,
+        baseline="SM",
+        config_cls=SMConfig,
+        network_cls=SMTransformer,
+        trained_cls=TrainedSM,
+        device=device,
     )
 
 

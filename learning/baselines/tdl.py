@@ -44,7 +44,6 @@ from __future__ import annotations
 import copy
 import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -64,9 +63,9 @@ from learning.baselines.common import (
     check_planning_data,
     condition_features,
     fit,
+    load_trained,
     mlp,
     pick_device,
-    read_checkpoint,
     resolve_config,
     sample_steps,
     step_rng,
@@ -502,20 +501,13 @@ def load_tdl(
     path: str | os.PathLike, *, device: str | torch.device | None = None
 ) -> TrainedTDL:
     """Rebuild a trained TDL from its checkpoint's stored config and weights."""
-    path = Path(path)
-    checkpoint = read_checkpoint(path, "TDL")
-    config = TDLConfig.from_dict(checkpoint["config"])
-    model = TDLNetworks(config)
-    model.load_state_dict(checkpoint["model"])
-    model.to(pick_device(device)).eval()
-    return TrainedTDL(
-        model=model,
-        config=config,
-        spec=DataSpec.from_checkpoint(checkpoint["data"]),
-        seed=int(checkpoint["seed"]),
-        step=int(checkpoint["step"]),
-        metrics=checkpoint["metrics"],
-        checkpoint_path=path,
+    return load_trained(
+        path,
+        baseline="TDL",
+        config_cls=TDLConfig,
+        network_cls=TDLNetworks,
+        trained_cls=TrainedTDL,
+        device=device,
     )
 
 
