@@ -437,6 +437,7 @@ class Job(models.Model):
         TRAIN_ASM = "train_asm", "Train attribute model"
         RELABEL = "relabel", "Relabel dataset"
         EVALUATE = "evaluate", "Train and evaluate planners"
+        VIDEO_SETS = "video_sets", "Render questionnaire video sets"
 
     class Status(models.TextChoices):
         QUEUED = "queued", "Queued"
@@ -564,3 +565,268 @@ class PlaygroundSession(models.Model):
     @property
     def media_dir(self) -> Path:
         return Path(settings.MEDIA_ROOT) / "playground" / str(self.pk)
+
+
+# --- evaluator questionnaires (the paper's "Evaluation by humans") -----------
+
+
+class Questionnaire(models.Model):
+    """Video sets to sort, handed out to evaluators a few at a time.
+
+    A questionnaire is built from trained planners (and their baselines) by a
+    job that renders its video sets; it opens when they are all rendered.
+    """
+
+    class Status(models.TextChoices):
+        BUILDING = "building", "Rendering video sets"
+        OPEN = "open", "Open"
+        FAILED = "failed", "Failed"
+
+    study = models.ForeignKey(
+        Study, on_delete=models.CASCADE, related_name="questionnaires"
+    )
+    name = models.CharField(max_length=120)
+    code = models.CharField(max_length=16, unique=True)
+    status = models.CharField(
+        max_length=16, choices=Status.choices, default=Status.BUILDING
+    )
+    sets_per_evaluator = models.PositiveIntegerField()
+    # What the build job renders: planner ids, algorithms, attributes, sets per
+    # (planner, algorithm, attribute), video settings, seed.
+    config = models.JSONField(default=dict)
+    consent_text = models.TextField(
+        blank=True,
+        default=(
+            "This questionnaire asks you to sort short videos of simulated robots "
+            "by how strongly they show a behaviour. We store your answers, the "
+            "time you take per question, your answers to four questions about "
+            "yourself (each of which you may decline) and the platform "
+            "identifiers in your link; nothing else about you. Taking part is "
+            "voluntary and you may stop at any time. There are no known risks."
+        ),
+    )
+    completion_redirect_url = models.URLField(blank=True)
+    build_job = models.ForeignKey(
+        Job, null=True, blank=True, on_delete=models.SET_NULL, related_name="+"
+    )
+    created_by = models.ForeignKey(
+        settings.AUTH_USER_MODEL, null=True, blank=True, on_delete=models.SET_NULL
+    )
+    created_at = models.DateTimeField(auto_now_add=True)
+
+    class Meta:
+        ordering = ["-created_at"]
+        constraints = [
+            models.CheckConstraint(
+                condition=models.Q(sets_per_evaluator__gte=1),
+                name="questionnaire_asks_something",
+            )
+        ]
+
+    def __str__(self) -> str:
+        return self.name
+
+    def save(self, *args, **kwargs):
+        if not self.code:
+            self.code = secrets.token_hex(4).upper()
+        super().save(*args, **kwargs)
+
+    def get_absolute_url(self) -> str:
+        from django.urls import reverse
+
+        return reverse("questionnaire_detail", args=[self.pk])
+
+
+class VideoSet(models.Model):
+    """One attribute at three strengths from one start state, by one algorithm.
+
+    ``clips`` are the videos in level order (``levels[i]`` made ``clips[i]``);
+    the file names are random, so nothing an evaluator can see tells the level
+    or the algorithm.
+    """
+
+    class LabelType(models.TextChoices):
+        SYNTHETIC = "synthetic", "Synthetic"
+        HUMAN = "human", "Human"
+
+    questionnaire = models.ForeignKey(
+        Questionnaire, on_delete=models.CASCADE, related_name="video_sets"
+    )
+    planner = models.ForeignKey(
+        ModelArtifact, null=True, on_delete=models.SET_NULL, related_name="+"
+    )
+    algorithm = models.CharField(max_length=16)
+    env = models.CharField(max_length=32)
+    attribute = models.CharField(max_length=32)
+    # The labels the planner's attribute model learnt from.
+    label_type = models.CharField(max_length=16, choices=LabelType.choices)
+    # Which of the cell's sets this is; sets of one index share a start state.
+    index = models.PositiveIntegerField()
+    start_step = models.PositiveIntegerField()
+    levels = models.JSONField(default=list)
+    clips = models.JSONField(default=list)  # relative to MEDIA_ROOT, level order
+    before_clip = models.CharField(max_length=255, blank=True)
+    # The attribute's strength over the motion before the change (Walker).
+    current_strength = models.FloatField(null=True, blank=True)
+    seconds = models.FloatField()  # of motion per level
+    before_seconds = models.FloatField(default=0.0)  # of motion before the change
+    diverged = models.JSONField(default=list)  # per level
+    created_at = models.DateTimeField(auto_now_add=True)
+
+    class Meta:
+        ordering = ["questionnaire", "pk"]
+        constraints = [
+            models.UniqueConstraint(
+                fields=["questionnaire", "planner", "algorithm", "attribute", "index"],
+                name="video_set_once_per_cell_and_index",
+            )
+        ]
+
+    def __str__(self) -> str:
+        return f"{self.algorithm} {self.env} {self.attribute} #{self.index}"
+
+    @property
+    def urls(self) -> list[str]:
+        return [settings.MEDIA_URL + clip for clip in self.clips]
+
+    @property
+    def before_url(self) -> str:
+        return settings.MEDIA_URL + self.before_clip if self.before_clip else ""
+
+    @property
+    def level_urls(self) -> list[tuple[float, str]]:
+        """(level, video URL) in level order, for admins."""
+        return list(zip(self.levels, self.urls, strict=True))
+
+
+class Respondent(models.Model):
+    """An evaluator in one questionnaire: how they entered, who they are, where
+    they got to."""
+
+    class Gender(models.TextChoices):
+        MALE = "male", "Male"
+        FEMALE = "female", "Female"
+        OTHER = "other", "Another gender"
+        UNSAID = "unsaid", "Prefer not to say"
+
+    class AgeBand(models.TextChoices):
+        UNDER_25 = "18-24", "18 to 24"
+        UNDER_35 = "25-34", "25 to 34"
+        UNDER_45 = "35-44", "35 to 44"
+        UNDER_55 = "45-54", "45 to 54"
+        OLDER = "55+", "55 or older"
+        UNSAID = "unsaid", "Prefer not to say"
+
+    class Education(models.TextChoices):
+        SCHOOL = "school", "Secondary school or less"
+        BACHELOR = "bachelor", "Bachelor's degree or equivalent"
+        MASTER = "master", "Master's degree or equivalent"
+        DOCTORATE = "doctorate", "Doctorate"
+        UNSAID = "unsaid", "Prefer not to say"
+
+    class AIExperience(models.TextChoices):
+        NONE = "none", "No experience with AI"
+        STUDIED = "studied", "I have studied AI or machine learning"
+        WORK = "work", "I work with AI or machine learning"
+        UNSAID = "unsaid", "Prefer not to say"
+
+    questionnaire = models.ForeignKey(
+        Questionnaire, on_delete=models.CASCADE, related_name="respondents"
+    )
+    user = models.ForeignKey(
+        settings.AUTH_USER_MODEL, on_delete=models.CASCADE, related_name="+"
+    )
+    prolific_pid = models.CharField(max_length=64, blank=True)
+    platform_study_id = models.CharField(max_length=64, blank=True)
+    platform_session_id = models.CharField(max_length=64, blank=True)
+    consented_at = models.DateTimeField(null=True, blank=True)
+    gender = models.CharField(max_length=16, choices=Gender.choices, blank=True)
+    age_band = models.CharField(max_length=16, choices=AgeBand.choices, blank=True)
+    education = models.CharField(max_length=16, choices=Education.choices, blank=True)
+    ai_experience = models.CharField(
+        max_length=16, choices=AIExperience.choices, blank=True
+    )
+    demographics_at = models.DateTimeField(null=True, blank=True)
+    completed_at = models.DateTimeField(null=True, blank=True)
+    completion_code = models.CharField(max_length=16, blank=True)
+    resume_token = models.CharField(max_length=43, unique=True)
+    created_at = models.DateTimeField(auto_now_add=True)
+
+    class Meta:
+        ordering = ["created_at"]
+        constraints = [
+            models.UniqueConstraint(
+                fields=["user", "questionnaire"],
+                name="respondent_one_per_user_and_questionnaire",
+            ),
+            models.CheckConstraint(
+                condition=models.Q(demographics_at__isnull=True)
+                | (
+                    ~models.Q(gender="")
+                    & ~models.Q(age_band="")
+                    & ~models.Q(education="")
+                    & ~models.Q(ai_experience="")
+                ),
+                name="respondent_demographics_whole",
+            ),
+        ]
+
+    def __str__(self) -> str:
+        return f"{self.user} in {self.questionnaire}"
+
+    def save(self, *args, **kwargs):
+        if not self.resume_token:
+            self.resume_token = secrets.token_urlsafe(24)
+        super().save(*args, **kwargs)
+
+
+class Question(models.Model):
+    """One video set put to one respondent, and their answer once given.
+
+    ``order`` is the shuffled display order: video ``j`` on the page is clip
+    ``order[j]`` of the set. ``answer`` is what the respondent gave per shown
+    video; ``ranks`` the same per level (rank given to the level-i clip).
+    """
+
+    respondent = models.ForeignKey(
+        Respondent, on_delete=models.CASCADE, related_name="questions"
+    )
+    video_set = models.ForeignKey(
+        VideoSet, on_delete=models.CASCADE, related_name="questions"
+    )
+    position = models.PositiveIntegerField()
+    order = models.JSONField()
+    served_at = models.DateTimeField(null=True, blank=True)
+    answered_at = models.DateTimeField(null=True, blank=True)
+    answer = models.JSONField(null=True, blank=True)
+    ranks = models.JSONField(null=True, blank=True)
+    correct = models.BooleanField(null=True, blank=True)
+    # Milliseconds the page was visible with this question, as the page
+    # measured, and the server's count from first serving to the answer.
+    time_on_task_ms = models.PositiveIntegerField(null=True, blank=True)
+    server_time_ms = models.PositiveIntegerField(null=True, blank=True)
+
+    class Meta:
+        ordering = ["respondent", "position"]
+        constraints = [
+            models.UniqueConstraint(
+                fields=["respondent", "position"], name="question_position_unique"
+            ),
+            models.UniqueConstraint(
+                fields=["respondent", "video_set"], name="question_set_once_each"
+            ),
+            models.CheckConstraint(
+                condition=(
+                    models.Q(answered_at__isnull=True, correct__isnull=True)
+                    | models.Q(
+                        answered_at__isnull=False,
+                        correct__isnull=False,
+                        served_at__isnull=False,
+                    )
+                ),
+                name="question_answer_whole",
+            ),
+        ]
+
+    def __str__(self) -> str:
+        return f"{self.respondent} · question {self.position + 1}"

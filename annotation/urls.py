@@ -91,4 +91,55 @@ urlpatterns = [
     path("s/<str:code>/done/", views.done, name="done"),
     path("s/<str:code>/api/next", views.api_next, name="api_next"),
     path("s/<str:code>/api/submit", views.api_submit, name="api_submit"),
+    # Evaluator questionnaires: building and results (admins).
+    path(
+        "studies/<int:study_id>/questionnaires/new/",
+        views.questionnaire_new,
+        name="questionnaire_new",
+    ),
+    path(
+        "questionnaires/<int:questionnaire_id>/",
+        views.questionnaire_detail,
+        name="questionnaire_detail",
+    ),
+    path(
+        "questionnaires/<int:questionnaire_id>/status.json",
+        views.questionnaire_status,
+        name="questionnaire_status",
+    ),
+    path(
+        "questionnaires/<int:questionnaire_id>/results/",
+        views.questionnaire_results,
+        name="questionnaire_results",
+    ),
+    path(
+        "questionnaires/<int:questionnaire_id>/answers.<str:fmt>",
+        views.questionnaire_export,
+        name="questionnaire_export",
+    ),
+    # Evaluators.
+    path("q/<str:code>/", views.questionnaire_join, name="questionnaire_join"),
+    path("qr/<str:token>/", views.questionnaire_resume, name="questionnaire_resume"),
+    path(
+        "q/<str:code>/consent/",
+        views.questionnaire_consent,
+        name="questionnaire_consent",
+    ),
+    path(
+        "q/<str:code>/about-you/", views.questionnaire_about, name="questionnaire_about"
+    ),
+    path(
+        "q/<str:code>/question/",
+        views.questionnaire_question,
+        name="questionnaire_question",
+    ),
+    path(
+        "q/<str:code>/api/answer",
+        views.questionnaire_answer,
+        name="questionnaire_answer",
+    ),
+    path(
+        "q/<str:code>/paused/", views.questionnaire_paused, name="questionnaire_paused"
+    ),
+    path("q/<str:code>/done/", views.questionnaire_done, name="questionnaire_done"),
 ]

@@ -63,4 +63,20 @@ from .playground import (
     playground_stop,
 )
 from .quality import *  # it declares __all__
+from .questionnaires import (
+    DEMOGRAPHICS,
+    AlreadyAnswered,
+    planner_algorithms,
+    planner_attributes,
+    planner_label_type,
+    question_answer,
+    question_current,
+    questionnaire_create,
+    respondent_consent,
+    respondent_demographics_set,
+    respondent_enter,
+    run_video_sets,
+    user_opens_by_link,
+    video_set_description,
+)
 from .training import run_relabel, run_train_asm  # importing registers the runners

@@ -27,6 +27,21 @@ from .jobs import (  # noqa: F401
     job_status,
     job_train_asm,
 )
+from .questionnaires import (  # noqa: F401
+    questionnaire_about,
+    questionnaire_answer,
+    questionnaire_consent,
+    questionnaire_detail,
+    questionnaire_done,
+    questionnaire_export,
+    questionnaire_join,
+    questionnaire_new,
+    questionnaire_paused,
+    questionnaire_question,
+    questionnaire_results,
+    questionnaire_resume,
+    questionnaire_status,
+)
 from .results import (  # noqa: F401
     job_evaluate,
     playground_frame,

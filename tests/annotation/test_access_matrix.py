@@ -90,6 +90,25 @@ def _code(w):
     return {"code": w["study"].code}
 
 
+def evaluator_page(ok) -> dict:
+    """A questionnaire's page for evaluators: only those who joined it."""
+    return {**everyone(404), "anonymous": LOGIN, "evaluator": ok}
+
+
+def _questionnaires(w):
+    from tests.annotation.questionnaire_factories import questionnaire_world
+
+    return questionnaire_world(w)
+
+
+def _questionnaire_id(w):
+    return {"questionnaire_id": _questionnaires(w)["ready"].pk}
+
+
+def _questionnaire_code(w):
+    return {"code": _questionnaires(w)["ready"].code}
+
+
 MATRIX: list[Case] = [
     Case("healthz", everyone(200)),
     Case("login", everyone(200)),
@@ -279,6 +298,89 @@ MATRIX: list[Case] = [
         },
     ),
     Case("api_submit", everyone(405), kwargs=_code),
+    # Evaluator questionnaires: the admin's pages follow the study.
+    Case("questionnaire_new", admin_page(200), kwargs=_study_id),
+    Case(
+        "questionnaire_new",
+        admin_page(302),
+        method="post",
+        kwargs=_study_id,
+        data=lambda w: {
+            "name": "Matrix questionnaire",
+            "planners": [_questionnaires(w)["planner"].pk],
+            "algorithms": ["AlignDiff"],
+            "attributes": ["speed"],
+            "sets_per_cell": "1",
+            "sets_per_evaluator": "1",
+            "seconds": "5",
+            "video_size": "320x240",
+            "seed": "0",
+        },
+    ),
+    Case("questionnaire_detail", admin_page(200), kwargs=_questionnaire_id),
+    Case("questionnaire_status", admin_page(200), kwargs=_questionnaire_id),
+    Case("questionnaire_results", admin_page(200), kwargs=_questionnaire_id),
+    Case(
+        "questionnaire_export",
+        admin_page(200),
+        kwargs=lambda w: {**_questionnaire_id(w), "fmt": "csv"},
+    ),
+    # Anyone with the link joins (a platform account is made for the anonymous).
+    Case("questionnaire_join", everyone(302), kwargs=_questionnaire_code),
+    Case(
+        "questionnaire_resume",
+        {**everyone(LOGIN), "evaluator": 302},
+        kwargs=lambda w: {"token": _questionnaires(w)["respondent"].resume_token},
+        label="password-account",
+    ),
+    Case(
+        "questionnaire_resume",
+        everyone(302),
+        kwargs=lambda w: {"token": _questionnaires(w)["platform"].resume_token},
+        label="platform-evaluator",
+    ),
+    # The evaluator's pages: only evaluators who joined the questionnaire.
+    Case("questionnaire_consent", evaluator_page(200), kwargs=_questionnaire_code),
+    Case(
+        "questionnaire_consent",
+        evaluator_page(302),
+        method="post",
+        kwargs=_questionnaire_code,
+        data=lambda w: {"agree": "yes"},
+    ),
+    Case(
+        "questionnaire_about",
+        evaluator_page(200),
+        kwargs=lambda w: {"code": _questionnaires(w)["about"].code},
+    ),
+    Case(
+        "questionnaire_about",
+        evaluator_page(302),
+        method="post",
+        kwargs=lambda w: {"code": _questionnaires(w)["about"].code},
+        data=lambda w: {
+            "gender": "female",
+            "age_band": "25-34",
+            "education": "master",
+            "ai_experience": "none",
+        },
+    ),
+    Case("questionnaire_question", evaluator_page(200), kwargs=_questionnaire_code),
+    Case(
+        "questionnaire_answer",
+        evaluator_page(201) | {"anonymous": 401},
+        method="post",
+        kwargs=_questionnaire_code,
+        json=True,
+        data=lambda w: {
+            "question": _questionnaires(w)["current"].pk,
+            "answer": [0, 1, 2],
+            "time_on_task_ms": 5000,
+        },
+    ),
+    Case("questionnaire_answer", everyone(405), kwargs=_questionnaire_code),
+    Case("questionnaire_paused", evaluator_page(200), kwargs=_questionnaire_code),
+    Case("questionnaire_done", evaluator_page(302), kwargs=_questionnaire_code),
 ]
 
 

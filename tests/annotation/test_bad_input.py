@@ -155,6 +155,83 @@ def _field(name):
     return f'data-field="{name}"'
 
 
+def _questionnaires(w):
+    from tests.annotation.questionnaire_factories import questionnaire_world
+
+    return questionnaire_world(w)
+
+
+def _questionnaire_url(name, *, which="ready", query=""):
+    """A questionnaire URL; the questionnaires are made before the snapshot."""
+
+    def url(w):
+        questionnaire = _questionnaires(w)[which]
+        if name in ("questionnaire_results", "questionnaire_detail"):
+            return reverse(name, args=[questionnaire.pk]) + query
+        return reverse(name, args=[questionnaire.code]) + query
+
+    return url
+
+
+def _build(says, **changes):
+    def data(w):
+        form = {
+            "name": "A questionnaire",
+            "planners": [str(_questionnaires(w)["planner"].pk)],
+            "algorithms": ["AlignDiff"],
+            "attributes": ["speed"],
+            "sets_per_cell": "1",
+            "sets_per_evaluator": "1",
+            "seconds": "5",
+            "before_seconds": "",
+            "video_size": "320x240",
+            "seed": "0",
+            "completion_redirect_url": "",
+        }
+        form.update(changes)
+        return {k: v for k, v in form.items() if v is not None}
+
+    def url(w):
+        _questionnaires(w)
+        return reverse("questionnaire_new", args=[w["study"].pk])
+
+    return {"role": "owner", "url": url, "data": data, "says": says}
+
+
+def _about(**changes):
+    answers = {
+        "gender": "female",
+        "age_band": "25-34",
+        "education": "master",
+        "ai_experience": "none",
+    }
+    answers.update(changes)
+    return {k: v for k, v in answers.items() if v is not None}
+
+
+def _answer_body(w, **changes):
+    questions = _questionnaires(w)
+    body = {
+        "question": questions["current"].pk,
+        "answer": [0, 1, 2],
+        "time_on_task_ms": 5000,
+    }
+    for key, value in changes.items():
+        body[key] = value(questions) if callable(value) else value
+    return {k: v for k, v in body.items() if v is not None}
+
+
+def _api_answer(says, status=400, **changes):
+    return {
+        "role": "evaluator",
+        "url": _questionnaire_url("questionnaire_answer"),
+        "data": lambda w: _answer_body(w, **changes),
+        "json": True,
+        "status": status,
+        "says": says,
+    }
+
+
 BATTERY: list[Bad] = [
     # Study creation.
     Bad("study-name-missing", **_new_study(_field("name"), name=None)),
@@ -772,6 +849,252 @@ BATTERY: list[Bad] = [
         data=lambda w: {},
         status=405,
         says="GET",
+    ),
+    # Building a questionnaire.
+    *[
+        Bad(f"questionnaire-{label}", **_build(says, **changes))
+        for label, says, changes in (
+            ("name-missing", _field("name"), {"name": None}),
+            ("name-nul", _field("name"), {"name": "a\x00b"}),
+            ("planner-unknown", _field("planners"), {"planners": ["999999"]}),
+            ("planner-path", _field("planners"), {"planners": [PATH]}),
+            ("planner-missing", _field("planners"), {"planners": None}),
+            ("algorithm-unknown", _field("algorithms"), {"algorithms": ["Oracle"]}),
+            ("attribute-unknown", _field("attributes"), {"attributes": ["flight"]}),
+            ("sets-huge", _field("sets_per_cell"), {"sets_per_cell": HUGE}),
+            ("sets-zero", _field("sets_per_cell"), {"sets_per_cell": "0"}),
+            ("seconds-nan", _field("seconds"), {"seconds": "nan"}),
+            ("seconds-text", _field("seconds"), {"seconds": "long"}),
+            ("before-negative", _field("before_seconds"), {"before_seconds": "-1"}),
+            ("size-unknown", _field("video_size"), {"video_size": "9999x9999"}),
+            ("seed-huge", _field("seed"), {"seed": str(2**40)}),
+            (
+                "redirect-javascript",
+                _field("completion_redirect_url"),
+                {"completion_redirect_url": "javascript:alert(1)"},
+            ),
+            (
+                "more-per-evaluator-than-sets",
+                "sets per evaluator must be from 1 to the 1 video sets",
+                {"sets_per_evaluator": "2"},
+            ),
+            (
+                "baseline-the-run-lacks",
+                "has no GC model",
+                {"algorithms": ["AlignDiff", "GC"]},
+            ),
+            (
+                "attribute-not-learnt",
+                "learnt any of the chosen attributes",
+                {"attributes": ["stride"]},
+            ),
+            (
+                "name-script-with-bad-sets",
+                "&lt;script&gt;alert(1)&lt;/script&gt;",
+                {"name": SCRIPT, "sets_per_cell": "0"},
+            ),
+        )
+    ],
+    # Results and exports.
+    *[
+        Bad(
+            f"questionnaire-split-{label}",
+            "owner",
+            _questionnaire_url("questionnaire_results", query=query),
+            method="get",
+            says=says,
+        )
+        for label, query, says in (
+            ("overlap", "?field=gender&a=male&b=male", "male is in both groups"),
+            ("unknown-field", "?field=shoe_size&a=male&b=female", "shoe_size"),
+            ("unknown-value", "?field=gender&a=male&b=phd", "phd"),
+            ("other-field-value", "?field=gender&a=male&b=master", "not an answer"),
+            ("group-missing", "?field=gender&a=male", "b:"),
+            ("script", "?field=gender&a=male&b=%3Cscript%3E", "&lt;script&gt;"),
+        )
+    ],
+    Bad(
+        "questionnaire-export-unknown-format",
+        "owner",
+        lambda w: reverse(
+            "questionnaire_export",
+            args=[_questionnaires(w)["ready"].pk, "xlsx"],
+        ),
+        method="get",
+        status=404,
+    ),
+    # Entering and coming back.
+    Bad(
+        "questionnaire-join-unknown",
+        "anonymous",
+        lambda w: reverse("questionnaire_join", args=["ZZZZ9999"]),
+        method="get",
+        status=404,
+        says="No questionnaire",
+    ),
+    Bad(
+        "questionnaire-join-nul",
+        "anonymous",
+        lambda w: "/q/AB%00CD/",
+        method="get",
+        status=404,
+    ),
+    Bad(
+        "questionnaire-join-still-rendering",
+        "anonymous",
+        _questionnaire_url("questionnaire_join", which="building"),
+        method="get",
+        status=409,
+        says="not open yet",
+    ),
+    Bad(
+        "questionnaire-join-platform-id-script",
+        "anonymous",
+        _questionnaire_url("questionnaire_join", query="?PROLIFIC_PID=%3Cscript%3E"),
+        method="get",
+        says="PROLIFIC_PID",
+    ),
+    Bad(
+        "questionnaire-resume-unknown",
+        "anonymous",
+        lambda w: reverse("questionnaire_resume", args=["nope"]),
+        method="get",
+        status=404,
+        says="not valid",
+    ),
+    Bad(
+        "questionnaire-resume-nul",
+        "anonymous",
+        lambda w: "/qr/ab%00cd/",
+        method="get",
+        status=404,
+    ),
+    # Consent and the questions about the evaluator.
+    Bad(
+        "questionnaire-consent-not-agreed",
+        "evaluator",
+        _questionnaire_url("questionnaire_consent", which="about"),
+        data=lambda w: {"agree": "no"},
+        says="Tick the box",
+    ),
+    Bad(
+        "questionnaire-consent-not-joined",
+        "annotator",
+        _questionnaire_url("questionnaire_consent"),
+        data=lambda w: {"agree": "yes"},
+        status=404,
+    ),
+    *[
+        Bad(
+            f"questionnaire-about-{label}",
+            "evaluator",
+            _questionnaire_url("questionnaire_about", which="about"),
+            data=lambda w, changes=changes: _about(**changes),
+            says=says,
+        )
+        for label, says, changes in (
+            ("gender-missing", _field("gender"), {"gender": None}),
+            ("gender-unknown", _field("gender"), {"gender": "robot"}),
+            ("age-script", _field("age_band"), {"age_band": SCRIPT}),
+            ("education-megabyte", _field("education"), {"education": MEGABYTE}),
+            ("experience-nul", _field("ai_experience"), {"ai_experience": "no\x00ne"}),
+        )
+    ],
+    # Answers.
+    Bad(
+        "answer-not-json",
+        "evaluator",
+        _questionnaire_url("questionnaire_answer"),
+        raw=b"answer=0,1,2",
+        says="not valid JSON",
+    ),
+    Bad(
+        "answer-a-list",
+        "evaluator",
+        _questionnaire_url("questionnaire_answer"),
+        data=lambda w: [0, 1, 2],
+        json=True,
+        says="JSON object",
+    ),
+    Bad(
+        "answer-too-large",
+        "evaluator",
+        _questionnaire_url("questionnaire_answer"),
+        raw=json.dumps({"question": 1, "pad": MEGABYTE}).encode(),
+        status=413,
+        says="larger than",
+    ),
+    Bad("answer-question-missing", **_api_answer("question", question=None)),
+    Bad("answer-question-text", **_api_answer("question", question="1")),
+    Bad("answer-question-bool", **_api_answer("question", question=True)),
+    Bad(
+        "answer-question-huge",
+        **_api_answer("not one of yours", status=403, question=10**30),
+    ),
+    Bad(
+        "answer-duplicate-rank",
+        **_api_answer("1 is given to more than one video", answer=[1, 1, 0]),
+    ),
+    Bad("answer-duplicate-zero", **_api_answer("0 is given", answer=[0, None, 0])),
+    Bad("answer-unknown-value", **_api_answer("3 is not an answer", answer=[0, 1, 3])),
+    Bad("answer-negative", **_api_answer("-1 is not an answer", answer=[-1, 1, 2])),
+    Bad("answer-text", **_api_answer("not an answer", answer=["0", "1", "2"])),
+    Bad("answer-script", **_api_answer("not an answer", answer=[SCRIPT, 1, 2])),
+    Bad("answer-float", **_api_answer("not an answer", answer=[0.0, 1, 2])),
+    Bad("answer-missing", **_api_answer("exactly 3 answers", answer=None)),
+    Bad("answer-too-few", **_api_answer("exactly 3 answers", answer=[0, 1])),
+    Bad("answer-an-object", **_api_answer("exactly 3 answers", answer={"A": 0})),
+    Bad("answer-time-negative", **_api_answer("time_on_task_ms", time_on_task_ms=-1)),
+    Bad("answer-time-huge", **_api_answer("time_on_task_ms", time_on_task_ms=10**12)),
+    Bad(
+        "answer-someone-elses-question",
+        **_api_answer(
+            "not one of yours",
+            status=403,
+            question=lambda q: q["platform_question"].pk,
+        ),
+    ),
+    Bad(
+        "answer-replayed",
+        **_api_answer(
+            "answered already", status=409, question=lambda q: q["answered"].pk
+        ),
+    ),
+    Bad(
+        "answer-not-shown-yet",
+        **_api_answer(
+            "not been shown", status=409, question=lambda q: q["unserved"].pk
+        ),
+    ),
+    Bad(
+        "answer-before-the-questions-about-you",
+        "evaluator",
+        _questionnaire_url("questionnaire_answer", which="about"),
+        data=lambda w: {
+            "question": _questionnaires(w)["about_respondent"].questions.first().pk,
+            "answer": [0, 1, 2],
+        },
+        json=True,
+        status=409,
+        says="questions about yourself",
+    ),
+    Bad(
+        "answer-not-joined",
+        "annotator",
+        _questionnaire_url("questionnaire_answer"),
+        data=lambda w: _answer_body(w),
+        json=True,
+        status=404,
+        says="not joined",
+    ),
+    Bad(
+        "answer-anonymous",
+        "anonymous",
+        _questionnaire_url("questionnaire_answer"),
+        data=lambda w: _answer_body(w),
+        json=True,
+        status=401,
+        says="log in",
     ),
 ]
 

@@ -1,0 +1,659 @@
+"""Evaluator questionnaires: the admin's build and results pages, and the
+evaluator's entry, consent, questions about themselves, questions and code.
+
+The evaluator's pages mirror the annotator's (`annotate.py`): a link enters
+(making an account for a platform worker), a resume link comes back, every
+answer is stored when sent, and the completion code shows once the server has
+stored the last answer.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+
+from django import forms
+from django.contrib.auth import login
+from django.contrib.auth.decorators import login_required
+from django.contrib.auth.views import redirect_to_login
+from django.http import Http404, HttpResponse, JsonResponse
+from django.shortcuts import get_object_or_404, redirect, render
+from django.urls import reverse
+from django.views.decorators.cache import never_cache
+from django.views.decorators.http import require_GET, require_http_methods, require_POST
+
+from .. import selectors, services
+from ..models import ModelArtifact, Questionnaire, Respondent
+from ..services.questionnaires import ALGORITHMS, ATTRIBUTE_EXPLANATIONS
+from .annotate import _json_error, _platform_params, _plausible_code
+from .common import _managed_study, _require_admin
+
+logger = logging.getLogger("annotation.requests")
+
+MAX_ANSWER_BYTES = 4 * 1024
+EXPORT_FORMATS = {"csv": "text/csv", "jsonl": "application/x-ndjson"}
+VIDEO_SIZES = {"160x120": (160, 120), "320x240": (320, 240), "480x360": (480, 360)}
+LETTERS = "ABCDEFGHIJ"
+
+
+# --- admin: building -------------------------------------------------------------
+
+
+def _attribute_choices() -> list[tuple[str, str]]:
+    from learning.attributes import ATTRIBUTES
+
+    envs: dict[str, list[str]] = {}
+    for env, attributes in ATTRIBUTES.items():
+        for attribute in attributes:
+            envs.setdefault(attribute.name, []).append(env)
+    return [(name, f"{name} ({', '.join(e)})") for name, e in envs.items()]
+
+
+class BuildForm(forms.Form):
+    name = forms.CharField(max_length=120, initial="Sorting questionnaire")
+    planners = forms.ModelMultipleChoiceField(
+        queryset=ModelArtifact.objects.none(),
+        widget=forms.CheckboxSelectMultiple,
+        help_text="each planner's evaluation run also gives its baselines",
+    )
+    algorithms = forms.MultipleChoiceField(
+        choices=[(a, a) for a in ALGORITHMS],
+        initial=list(ALGORITHMS),
+        widget=forms.CheckboxSelectMultiple,
+    )
+    attributes = forms.MultipleChoiceField(
+        choices=_attribute_choices,
+        widget=forms.CheckboxSelectMultiple,
+        help_text="only attributes a planner learnt are rendered for it",
+    )
+    sets_per_cell = forms.IntegerField(
+        min_value=1,
+        max_value=services.questionnaires.MAX_SETS_PER_CELL,
+        initial=3,
+        label="Video sets per condition",
+        help_text="a condition is one planner, algorithm and attribute",
+    )
+    sets_per_evaluator = forms.IntegerField(
+        min_value=1, max_value=10_000, initial=6, label="Video sets per evaluator"
+    )
+    seconds = forms.FloatField(
+        min_value=0.5,
+        max_value=30,
+        initial=5,
+        label="Seconds per video",
+        help_text="the paper: 5 s of motion after the change",
+    )
+    before_seconds = forms.FloatField(
+        min_value=0,
+        max_value=10,
+        required=False,
+        label="Seconds before the change",
+        help_text="blank: the paper's 3 s for Walker, none elsewhere",
+    )
+    video_size = forms.ChoiceField(
+        choices=[(k, k) for k in VIDEO_SIZES], initial="320x240"
+    )
+    seed = forms.IntegerField(min_value=0, max_value=2**31 - 1, initial=0)
+    completion_redirect_url = forms.URLField(
+        required=False,
+        assume_scheme="https",
+        label="Completion redirect URL",
+        help_text="where finished evaluators go, e.g. the platform's completion URL",
+    )
+
+    def __init__(self, *args, user, **kwargs):
+        super().__init__(*args, **kwargs)
+        planners = selectors.model_artifacts_usable_by(user=user).filter(
+            kind=ModelArtifact.Kind.PLANNER
+        )
+        self.fields["planners"].queryset = planners
+        latest = planners.order_by("-created_at").first()
+        if latest is not None and not self.is_bound:
+            self.initial["planners"] = [latest.pk]
+            self.initial["attributes"] = services.planner_attributes(planner=latest)
+
+
+def _field_errors(form: forms.Form) -> dict[str, list[str]]:
+    return {name: list(errors) for name, errors in form.errors.items()}
+
+
+@login_required
+@require_http_methods(["GET", "POST"])
+def questionnaire_new(request, study_id: int):
+    study = _managed_study(request, study_id)
+    if request.method == "GET":
+        form = BuildForm(user=request.user)
+        return render(
+            request, "questionnaires/new.html", {"study": study, "form": form}
+        )
+    form = BuildForm(request.POST, user=request.user)
+    error = ""
+    if form.is_valid():
+        data = form.cleaned_data
+        width, height = VIDEO_SIZES[data["video_size"]]
+        try:
+            questionnaire = services.questionnaire_create(
+                study=study,
+                name=data["name"],
+                planners=list(data["planners"]),
+                algorithms=list(data["algorithms"]),
+                attributes=list(data["attributes"]),
+                sets_per_cell=data["sets_per_cell"],
+                sets_per_evaluator=data["sets_per_evaluator"],
+                seconds=data["seconds"],
+                before_seconds=data["before_seconds"],
+                width=width,
+                height=height,
+                seed=data["seed"],
+                completion_redirect_url=data["completion_redirect_url"],
+                created_by=request.user,
+            )
+        except services.ServiceError as exc:
+            error = str(exc)
+        else:
+            return redirect(questionnaire.get_absolute_url())
+    return render(
+        request,
+        "questionnaires/new.html",
+        {"study": study, "form": form, "error": error},
+        status=400,
+    )
+
+
+def _managed_questionnaire(request, questionnaire_id: int) -> Questionnaire:
+    _require_admin(request)
+    return get_object_or_404(
+        selectors.questionnaires_manageable_by(user=request.user).select_related(
+            "study", "build_job"
+        ),
+        pk=questionnaire_id,
+    )
+
+
+def _status(questionnaire: Questionnaire) -> dict:
+    job = questionnaire.build_job
+    return {
+        "status": questionnaire.status,
+        "status_text": questionnaire.get_status_display(),
+        "video_sets": questionnaire.video_sets.count(),
+        "total_sets": questionnaire.config.get("total_sets", 0),
+        "job": (
+            {
+                "url": job.get_absolute_url(),
+                "status": job.status,
+                "progress": job.progress,
+                "progress_text": job.progress_text,
+                "error": job.error,
+            }
+            if job
+            else None
+        ),
+    }
+
+
+@login_required
+@require_GET
+def questionnaire_detail(request, questionnaire_id: int):
+    questionnaire = _managed_questionnaire(request, questionnaire_id)
+    respondents = questionnaire.respondents
+    return render(
+        request,
+        "questionnaires/detail.html",
+        {
+            "questionnaire": questionnaire,
+            "study": questionnaire.study,
+            "state": _status(questionnaire),
+            "link": request.build_absolute_uri(
+                reverse("questionnaire_join", args=[questionnaire.code])
+            ),
+            "started": respondents.count(),
+            "completed": respondents.filter(completed_at__isnull=False).count(),
+            "video_sets": questionnaire.video_sets.select_related("planner")[:60],
+        },
+    )
+
+
+@login_required
+@require_GET
+@never_cache
+def questionnaire_status(request, questionnaire_id: int):
+    return JsonResponse(_status(_managed_questionnaire(request, questionnaire_id)))
+
+
+# --- admin: results -----------------------------------------------------------
+
+
+class SplitForm(forms.Form):
+    """Two groups of evaluators by one demographic answer."""
+
+    field = forms.ChoiceField(choices=[(name, name) for name in services.DEMOGRAPHICS])
+    a = forms.MultipleChoiceField(choices=[], label="group A")
+    b = forms.MultipleChoiceField(choices=[], label="group B")
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        every = sorted(
+            {
+                (value, label)
+                for choices in services.DEMOGRAPHICS.values()
+                for value, label in choices.choices
+            }
+        )
+        self.fields["a"].choices = every
+        self.fields["b"].choices = every
+
+    def clean(self):
+        data = super().clean()
+        field = data.get("field")
+        if not field or "a" not in data or "b" not in data:
+            return data
+        allowed = set(services.DEMOGRAPHICS[field].values)
+        for group in ("a", "b"):
+            wrong = sorted(set(data[group]) - allowed)
+            if wrong:
+                self.add_error(
+                    group,
+                    f"{', '.join(wrong)} is not an answer to {field}; its answers "
+                    f"are {', '.join(sorted(allowed))}",
+                )
+        if "a" not in data or "b" not in data:  # a group had a wrong answer
+            return data
+        both = sorted(set(data["a"]) & set(data["b"]))
+        if both:
+            raise forms.ValidationError(
+                f"{', '.join(both)} is in both groups; a split needs two groups "
+                "with no answer in common"
+            )
+        return data
+
+
+def _percent(share: float | None) -> str:
+    return f"{100 * share:.2f}%" if share is not None else ""
+
+
+def _display_table(table: dict) -> dict:
+    """The accuracy table with each cell's algorithm and percentage, for the page."""
+    algorithms = table["algorithms"]
+    blocks = []
+    for block in table["blocks"]:
+        rows = [
+            {
+                **row,
+                "cells": [
+                    {
+                        "algorithm": algorithm,
+                        "correct": cell.correct if cell else 0,
+                        "total": cell.total if cell else 0,
+                        "percent": _percent(cell.accuracy) if cell else "",
+                    }
+                    for algorithm, cell in zip(algorithms, row["cells"], strict=True)
+                ],
+            }
+            for row in block["rows"]
+        ]
+        average = [
+            {"algorithm": algorithm, "percent": _percent(value)}
+            for algorithm, value in zip(algorithms, block["average"], strict=True)
+        ]
+        blocks.append({**block, "rows": rows, "average": average})
+    return {"algorithms": algorithms, "blocks": blocks}
+
+
+def _split_choices() -> list[dict]:
+    return [
+        {"field": field, "choices": list(choices.choices)}
+        for field, choices in services.DEMOGRAPHICS.items()
+    ]
+
+
+@login_required
+@require_GET
+def questionnaire_results(request, questionnaire_id: int):
+    questionnaire = _managed_questionnaire(request, questionnaire_id)
+    splits = list(selectors.DEFAULT_SPLITS)
+    error, status = "", 200
+    if "field" in request.GET:
+        form = SplitForm(request.GET)
+        if form.is_valid():
+            data = form.cleaned_data
+            splits.append(
+                {"field": data["field"], "a": tuple(data["a"]), "b": tuple(data["b"])}
+            )
+        else:
+            error = "; ".join(
+                f"{name}: {' '.join(errors)}" if name != "__all__" else " ".join(errors)
+                for name, errors in form.errors.items()
+            )
+            status = 400
+    people = selectors.respondent_accuracies(questionnaire=questionnaire)
+    return render(
+        request,
+        "questionnaires/results.html",
+        {
+            "questionnaire": questionnaire,
+            "study": questionnaire.study,
+            "table": _display_table(
+                selectors.questionnaire_accuracy_table(questionnaire=questionnaire)
+            ),
+            "t_tests": selectors.questionnaire_t_tests(
+                questionnaire=questionnaire, splits=splits
+            ),
+            "evaluators": len(people),
+            "answers": sum(p["answered"] for p in people),
+            "split_choices": _split_choices(),
+            "split_error": error,
+        },
+        status=status,
+    )
+
+
+def _csv_value(value) -> str:
+    if isinstance(value, list | dict):
+        return json.dumps(value)
+    return "" if value is None else str(value)
+
+
+@login_required
+@require_GET
+def questionnaire_export(request, questionnaire_id: int, fmt: str):
+    questionnaire = _managed_questionnaire(request, questionnaire_id)
+    if fmt not in EXPORT_FORMATS:
+        raise Http404(f"no export format {fmt!r}; use one of {sorted(EXPORT_FORMATS)}")
+    rows = selectors.questionnaire_answer_rows(questionnaire=questionnaire)
+    if fmt == "jsonl":
+        body = "".join(json.dumps(row) + "\n" for row in rows)
+    else:
+        out = io.StringIO()
+        fields = list(rows[0]) if rows else ["questionnaire"]
+        writer = csv.DictWriter(out, fieldnames=fields)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: _csv_value(v) for k, v in row.items()})
+        body = out.getvalue()
+    response = HttpResponse(body, content_type=EXPORT_FORMATS[fmt])
+    response["Content-Disposition"] = (
+        f'attachment; filename="questionnaire-{questionnaire.code}-answers.{fmt}"'
+    )
+    return response
+
+
+# --- the evaluator ------------------------------------------------------------
+
+
+def _error_page(request, message: str, status: int):
+    return render(request, "annotate/error.html", {"message": message}, status=status)
+
+
+def _step_url(respondent: Respondent) -> str:
+    code = respondent.questionnaire.code
+    if respondent.consented_at is None:
+        return reverse("questionnaire_consent", args=[code])
+    if respondent.demographics_at is None:
+        return reverse("questionnaire_about", args=[code])
+    if respondent.completion_code:
+        return reverse("questionnaire_done", args=[code])
+    return reverse("questionnaire_question", args=[code])
+
+
+def _log_in_as(request, respondent: Respondent):
+    if not request.user.is_authenticated or request.user != respondent.user:
+        login(
+            request,
+            respondent.user,
+            backend="django.contrib.auth.backends.ModelBackend",
+        )
+    return redirect(_step_url(respondent))
+
+
+@never_cache
+@require_GET
+def questionnaire_join(request, code: str):
+    questionnaire = (
+        Questionnaire.objects.filter(code=code).first()
+        if _plausible_code(code)
+        else None
+    )
+    if questionnaire is None:
+        return _error_page(request, "No questionnaire has this link.", 404)
+    try:
+        respondent = services.respondent_enter(
+            questionnaire=questionnaire,
+            user=request.user,
+            params=_platform_params(request),
+        )
+    except services.Conflict as exc:
+        return _error_page(request, f"Sorry: {exc}.", 409)
+    except services.ServiceError as exc:
+        return _error_page(request, str(exc), 400)
+    return _log_in_as(request, respondent)
+
+
+@never_cache
+@require_GET
+def questionnaire_resume(request, token: str):
+    respondent = (
+        Respondent.objects.select_related("questionnaire", "user")
+        .filter(resume_token=token)
+        .first()
+        if services.TOKEN_PATTERN.fullmatch(token)
+        else None
+    )
+    if respondent is None:
+        return _error_page(request, "This resume link is not valid.", 404)
+    if request.user != respondent.user and not services.user_opens_by_link(
+        user=respondent.user
+    ):
+        return redirect_to_login(request.get_full_path())
+    return _log_in_as(request, respondent)
+
+
+def _respondent(request, code: str) -> Respondent:
+    if not _plausible_code(code):
+        raise Http404("no questionnaire has this code")
+    respondent = (
+        Respondent.objects.select_related("questionnaire")
+        .filter(questionnaire__code=code, user=request.user)
+        .first()
+    )
+    if respondent is not None:
+        return respondent
+    if not Questionnaire.objects.filter(code=code).exists():
+        raise Http404("no questionnaire has this code")
+    raise Http404("you have not joined this questionnaire; use its link")
+
+
+@login_required
+@never_cache
+@require_http_methods(["GET", "POST"])
+def questionnaire_consent(request, code: str):
+    respondent = _respondent(request, code)
+    context = {"questionnaire": respondent.questionnaire}
+    if request.method == "POST":
+        if request.POST.get("agree") != "yes":
+            context["error"] = "Tick the box to agree, or close this page to leave."
+            return render(request, "questionnaires/consent.html", context, status=400)
+        services.respondent_consent(respondent=respondent)
+        return redirect(_step_url(respondent))
+    return render(request, "questionnaires/consent.html", context)
+
+
+class AboutYouForm(forms.Form):
+    """The paper's four questions, each with "prefer not to say"."""
+
+    gender = forms.ChoiceField(
+        choices=Respondent.Gender.choices, widget=forms.RadioSelect, label="Gender"
+    )
+    age_band = forms.ChoiceField(
+        choices=Respondent.AgeBand.choices, widget=forms.RadioSelect, label="Age"
+    )
+    education = forms.ChoiceField(
+        choices=Respondent.Education.choices,
+        widget=forms.RadioSelect,
+        label="Highest education",
+    )
+    ai_experience = forms.ChoiceField(
+        choices=Respondent.AIExperience.choices,
+        widget=forms.RadioSelect,
+        label="Experience with AI",
+    )
+
+
+@login_required
+@never_cache
+@require_http_methods(["GET", "POST"])
+def questionnaire_about(request, code: str):
+    respondent = _respondent(request, code)
+    if respondent.consented_at is None or respondent.demographics_at is not None:
+        return redirect(_step_url(respondent))
+    if request.method == "GET":
+        form = AboutYouForm()
+        status = 200
+    else:
+        form = AboutYouForm(request.POST)
+        if form.is_valid():
+            services.respondent_demographics_set(
+                respondent=respondent, answers=form.cleaned_data
+            )
+            return redirect(_step_url(respondent))
+        status = 400
+    return render(
+        request,
+        "questionnaires/about.html",
+        {"questionnaire": respondent.questionnaire, "form": form},
+        status=status,
+    )
+
+
+def _question_context(respondent: Respondent, progress) -> dict:
+    question = progress.question
+    video_set = question.video_set
+    title, explanation = ATTRIBUTE_EXPLANATIONS.get(
+        video_set.attribute, (video_set.attribute, "")
+    )
+    return {
+        "questionnaire": respondent.questionnaire,
+        "progress": progress,
+        "number": progress.done + 1,
+        "question": question,
+        "video_set": video_set,
+        "description": services.video_set_description(video_set=video_set),
+        "attribute_title": title,
+        "explanation": explanation,
+        "videos": [
+            {"letter": LETTERS[position], "url": video_set.urls[clip]}
+            for position, clip in enumerate(question.order)
+        ],
+    }
+
+
+@login_required
+@never_cache
+@require_GET
+def questionnaire_question(request, code: str):
+    respondent = _respondent(request, code)
+    if respondent.consented_at is None or respondent.demographics_at is None:
+        return redirect(_step_url(respondent))
+    progress = services.question_current(respondent=respondent)
+    if progress.finished:
+        return redirect("questionnaire_done", code=code)
+    return render(
+        request,
+        "questionnaires/question.html",
+        _question_context(respondent, progress),
+    )
+
+
+@never_cache
+@require_POST
+def questionnaire_answer(request, code: str):
+    if not request.user.is_authenticated:
+        return _json_error(401, "log in or open the questionnaire's link first")
+    try:
+        respondent = _respondent(request, code)
+    except Http404 as exc:
+        return _json_error(404, str(exc))
+
+    def refuse(status: int, message: str, **extra) -> JsonResponse:
+        logger.warning("rejected answer from %s: %s", request.user.username, message)
+        return _json_error(status, message, **extra)
+
+    if len(request.body) > MAX_ANSWER_BYTES:
+        return refuse(413, f"the request body is larger than {MAX_ANSWER_BYTES} bytes")
+    try:
+        body = json.loads(request.body)
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        return refuse(400, "the request body is not valid JSON")
+    if not isinstance(body, dict):
+        return refuse(400, "the request body must be a JSON object")
+    question_id = body.get("question")
+    if not isinstance(question_id, int) or isinstance(question_id, bool):
+        return refuse(400, "question must be an integer id")
+    try:
+        answered = services.question_answer(
+            respondent=respondent,
+            question_id=question_id,
+            answer=body.get("answer"),
+            time_on_task_ms=body.get("time_on_task_ms"),
+        )
+    except services.NotYours as exc:
+        return refuse(403, str(exc))
+    except services.AlreadyAnswered as exc:
+        return refuse(
+            409, str(exc), already_stored=True, next_url=_step_url(respondent)
+        )
+    except services.Conflict as exc:
+        return refuse(409, str(exc), next_url=_step_url(respondent))
+    except services.ServiceError as exc:
+        return refuse(400, str(exc))
+    respondent.refresh_from_db()
+    return JsonResponse(
+        {
+            "stored": True,
+            "question": answered.question.pk,
+            "done": answered.done,
+            "total": answered.total,
+            "finished": answered.finished,
+            "next_url": _step_url(respondent),
+        },
+        status=201,
+    )
+
+
+@login_required
+@never_cache
+@require_GET
+def questionnaire_paused(request, code: str):
+    respondent = _respondent(request, code)
+    return render(
+        request,
+        "questionnaires/paused.html",
+        {
+            "questionnaire": respondent.questionnaire,
+            "resume_url": request.build_absolute_uri(
+                reverse("questionnaire_resume", args=[respondent.resume_token])
+            ),
+            "continue_url": _step_url(respondent),
+            "done": respondent.questions.filter(answered_at__isnull=False).count(),
+            "total": respondent.questions.count(),
+        },
+    )
+
+
+@login_required
+@never_cache
+@require_GET
+def questionnaire_done(request, code: str):
+    respondent = _respondent(request, code)
+    if not respondent.completion_code:
+        return redirect(_step_url(respondent))
+    return render(
+        request,
+        "questionnaires/done.html",
+        {
+            "questionnaire": respondent.questionnaire,
+            "respondent": respondent,
+            "total": respondent.questions.count(),
+        },
+    )
