@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test lint format benchmarks clean
+.PHONY: demo test serve faults lint format benchmarks clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,6 +18,15 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -p no:cacheprovider --timeout=900 tests
+
+# The production layout on this machine: PostgreSQL, Redis, gunicorn, a
+# Celery worker per queue and beat (config/serve.py). Ctrl-C stops it.
+serve: $(STAMP)
+	$(PY) -m config.serve
+
+# Labels and jobs under a web restart and killed workers (one JSON line).
+faults: $(STAMP)
+	$(PY) benchmarks/faults.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -2,6 +2,10 @@
 
 Django's static serve view answers every request with the whole file; a
 browser that seeks or loops a video asks for byte ranges and expects 206.
+
+With a remote media storage (ALIGNDIFF_MEDIA_STORAGE=s3), the pair videos are
+published to it after rendering and a request for one is redirected to a
+signed URL of the bucket, which answers the range requests itself.
 """
 
 from __future__ import annotations
@@ -12,12 +16,40 @@ import re
 from pathlib import Path
 
 from django.conf import settings
-from django.http import FileResponse, Http404, HttpResponse, StreamingHttpResponse
+from django.core.files import File
+from django.core.files.storage import FileSystemStorage, storages
+from django.http import (
+    FileResponse,
+    Http404,
+    HttpResponse,
+    HttpResponseRedirect,
+    StreamingHttpResponse,
+)
 from django.utils._os import safe_join
 from django.utils.http import http_date
 
 _RANGE = re.compile(r"^bytes=(\d*)-(\d*)$")
 _CHUNK = 64 * 1024
+# What a remote media storage holds; the rest of MEDIA_ROOT stays local.
+PUBLISHED = ("videos/",)
+
+
+def _remote_storage():
+    """The media storage when it is not MEDIA_ROOT itself, else None."""
+    storage = storages["default"]
+    return None if isinstance(storage, FileSystemStorage) else storage
+
+
+def media_publish(*, relative_path: str) -> None:
+    """Copy a file written under MEDIA_ROOT to a remote media storage (a no-op
+    when the storage is MEDIA_ROOT)."""
+    storage = _remote_storage()
+    if storage is None or not relative_path.startswith(PUBLISHED):
+        return
+    with open(Path(settings.MEDIA_ROOT) / relative_path, "rb") as handle:
+        stored = storage.save(relative_path, File(handle))
+    if stored != relative_path:
+        raise RuntimeError(f"the media storage stored {relative_path} as {stored}")
 
 
 class _RangeFile:
@@ -41,6 +73,14 @@ class _RangeFile:
 
 
 def media_response(request, relative_path: str) -> HttpResponse | StreamingHttpResponse:
+    storage = _remote_storage()
+    if storage is not None and relative_path.startswith(PUBLISHED):
+        if ".." in Path(relative_path).parts:
+            raise Http404("no such media file")
+        response = HttpResponseRedirect(storage.url(relative_path))
+        # Shorter than the signature's life, so a cached redirect still works.
+        response["Cache-Control"] = "private, max-age=300"
+        return response
     try:
         path = Path(safe_join(settings.MEDIA_ROOT, relative_path))
     except Exception as exc:  # SuspiciousFileOperation for ../ and absolute paths

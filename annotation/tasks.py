@@ -46,6 +46,14 @@ def run_job(self, job_id: int) -> str:
     return job.status
 
 
+@shared_task(acks_late=False)
+def requeue_lost_work() -> dict:
+    """Celery beat's periodic sweep (see annotation/services/jobs.py)."""
+    from .services.jobs import lost_work_requeue
+
+    return lost_work_requeue()
+
+
 @shared_task
 def run_playground(session_id: int) -> str:
     return services.playground_run(session_id=session_id)

@@ -20,16 +20,14 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
-import time
-import urllib.error
-import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+from config.servers import free_port, gunicorn, wait_for_http
 
 REPO = Path(__file__).resolve().parents[1]
 SETTINGS = "config.settings.base"
@@ -81,12 +79,15 @@ def database_vendor(env: dict[str, str]) -> str:
     return "postgresql" if scheme.startswith("postgres") else scheme
 
 
-def migrate(env: dict[str, str]) -> None:
-    _run_child(
-        [sys.executable, "manage.py", "migrate", "--noinput", "-v", "0"],
-        env=env,
-        what="manage.py migrate",
+def manage(env: dict[str, str], *args: str) -> str:
+    """Run a manage.py command in a child with `env`; its output."""
+    return _run_child(
+        [sys.executable, "manage.py", *args], env=env, what=f"manage.py {args[0]}"
     )
+
+
+def migrate(env: dict[str, str]) -> None:
+    manage(env, "migrate", "--noinput", "-v", "0")
 
 
 def django_call(path: Path, name: str, /, *, env: dict[str, str], **kwargs) -> Any:
@@ -118,97 +119,54 @@ def _run_child(
     return done.stdout
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+class WebServer:
+    """The web app under gunicorn on a fixed loopback port, so it can be
+    stopped (or killed) and started again at the same address."""
+
+    def __init__(
+        self,
+        env: dict[str, str],
+        *,
+        workers: int,
+        threads: int,
+        app: str = "config.wsgi:application",
+        keep_alive_s: int = 5,
+        log_path: Path | None = None,
+        ready_timeout_s: float = 60.0,
+        port: int | None = None,
+    ):
+        self.port = port or free_port()
+        self.base_url = f"http://127.0.0.1:{self.port}"
+        self.ready_timeout_s = ready_timeout_s
+        self.process = gunicorn(
+            env,
+            port=self.port,
+            workers=workers,
+            threads=threads,
+            app=app,
+            keep_alive_s=keep_alive_s,
+            log=log_path or Path(env["ALIGNDIFF_VAR_DIR"]) / "gunicorn.log",
+        )
+
+    def start(self) -> str:
+        self.process.start()
+        wait_for_http(
+            self.base_url + "/healthz",
+            process=self.process,
+            timeout=self.ready_timeout_s,
+        )
+        return self.base_url
+
+    def stop(self, *, kill: bool = False) -> None:
+        self.process.stop(kill=kill, timeout=15)
 
 
 @contextmanager
-def wsgi_server(
-    env: dict[str, str],
-    *,
-    workers: int,
-    threads: int,
-    app: str = "config.wsgi:application",
-    keep_alive_s: int = 5,
-    log_path: Path | None = None,
-    ready_timeout_s: float = 60.0,
-) -> Iterator[str]:
-    """Serve `app` (the production WSGI app unless told otherwise) with
-    gunicorn's threaded workers on a free loopback port; yield its base URL
-    and stop it on exit."""
-    port = free_port()
-    log_path = log_path or Path(env["ALIGNDIFF_VAR_DIR"]) / "gunicorn.log"
-    cmd = [
-        sys.executable,
-        "-m",
-        "gunicorn",
-        app,
-        "--bind",
-        f"127.0.0.1:{port}",
-        "--worker-class",
-        "gthread",
-        "--workers",
-        str(workers),
-        "--threads",
-        str(threads),
-        "--keep-alive",
-        str(keep_alive_s),
-        "--timeout",
-        "60",
-        "--graceful-timeout",
-        "10",
-        "--log-level",
-        "warning",
-        "--error-logfile",
-        str(log_path),
-    ]
-    base_url = f"http://127.0.0.1:{port}"
-    process = subprocess.Popen(
-        cmd,
-        cwd=REPO,
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+def wsgi_server(env: dict[str, str], **options) -> Iterator[str]:
+    """Serve the app (see WebServer for the options) on a free loopback port;
+    yield its base URL and stop it on exit."""
+    server = WebServer(env, **options)
     try:
-        _wait_ready(process, base_url + "/healthz", ready_timeout_s, log_path)
-        yield base_url
+        yield server.start()
     finally:
-        process.terminate()
-        try:
-            process.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(timeout=5)
-
-
-def _wait_ready(
-    process: subprocess.Popen, url: str, timeout_s: float, log_path: Path
-) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise RuntimeError(
-                f"gunicorn exited with status {process.returncode} before serving; "
-                f"its log:\n{_tail(log_path)}"
-            )
-        try:
-            with urllib.request.urlopen(url, timeout=2) as response:
-                if response.status == 200:
-                    return
-        except (urllib.error.URLError, ConnectionError, TimeoutError):
-            pass
-        time.sleep(0.2)
-    raise RuntimeError(
-        f"gunicorn did not answer {url} within {timeout_s:.0f} s; "
-        f"its log:\n{_tail(log_path)}"
-    )
-
-
-def _tail(path: Path, chars: int = 4000) -> str:
-    try:
-        return path.read_text(errors="replace")[-chars:]
-    except OSError:
-        return "(no log)"
+        server.stop()

@@ -44,6 +44,7 @@ import threading
 import time
 import urllib.parse
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from http.cookies import SimpleCookie
 from pathlib import Path
@@ -455,11 +456,13 @@ def load_run(
     seconds: float,
     double_click_rate: float,
     seed: int,
+    browser: type[Browser] | Callable[..., Browser] = Browser,
 ) -> Tally:
-    """Join `workers` annotators, then run them for `seconds`."""
+    """Join `workers` annotators, then run them for `seconds`. `browser` makes
+    each annotator's client from (host, port, tally)."""
     parsed = urllib.parse.urlsplit(base_url)
     tally = Tally()
-    browsers = [Browser(parsed.hostname, parsed.port, tally) for _ in range(workers)]
+    browsers = [browser(parsed.hostname, parsed.port, tally) for _ in range(workers)]
     joined: list[Browser] = []
 
     def join(browser: Browser) -> None:

@@ -18,6 +18,7 @@ from django.core.validators import URLValidator
 from django.db import IntegrityError, models, transaction
 from django.utils import timezone
 
+from ..media import media_publish
 from ..models import BehaviourDataset, Pair, Role, Study, Video
 
 logger = logging.getLogger(__name__)
@@ -558,7 +559,9 @@ def video_get_or_queue(
     except IntegrityError:  # a concurrent request created it first
         video, created = Video.objects.get(key=key), False
     if created or video.status == Video.Status.FAILED:
-        transaction.on_commit(lambda: tasks.render_video.delay(video.pk))
+        # Robust: with the broker away the video stays queued and the sweep
+        # (services/jobs.py, lost_work_requeue) sends it once it is back.
+        transaction.on_commit(lambda: tasks.render_video.delay(video.pk), robust=True)
     return video
 
 
@@ -590,6 +593,8 @@ def video_render(*, video: Video) -> Video:
                 f"the render cache named video {video.pk} {Path(path).stem}, "
                 f"not its key {video.key}"
             )
+        # To the bucket, when the media storage is one (annotation/media.py).
+        media_publish(relative_path=str(Path(path).relative_to(settings.MEDIA_ROOT)))
     except Exception as exc:
         Video.objects.filter(pk=video.pk).update(
             status=Video.Status.FAILED, error=f"{type(exc).__name__}: {exc}"

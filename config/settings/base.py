@@ -104,6 +104,58 @@ STATICFILES_DIRS = [BASE_DIR / "static"]
 STATIC_ROOT = VAR_DIR / "staticfiles"
 MEDIA_URL = "/media/"
 MEDIA_ROOT = Path(os.environ.get("ALIGNDIFF_MEDIA_ROOT", VAR_DIR / "media"))
+# Where the pair videos are served from. "filesystem": MEDIA_ROOT, a
+# directory every machine mounts at the same path. "s3": an S3-compatible
+# bucket through django-storages: render workers upload each video after
+# rendering and the media view redirects to a signed URL (the bucket answers
+# the range requests). Model files and job folders stay in MEDIA_ROOT either
+# way. Credentials come from boto3's own chain (AWS_ACCESS_KEY_ID and
+# AWS_SECRET_ACCESS_KEY in the environment, an instance role), never from here.
+ALIGNDIFF_MEDIA_STORAGE = os.environ.get("ALIGNDIFF_MEDIA_STORAGE", "filesystem")
+
+
+def _storages(kind: str) -> dict:
+    from django.core.exceptions import ImproperlyConfigured
+
+    if kind == "filesystem":
+        default = {"BACKEND": "django.core.files.storage.FileSystemStorage"}
+    elif kind == "s3":
+        if not os.environ.get("AWS_STORAGE_BUCKET_NAME"):
+            raise ImproperlyConfigured(
+                "ALIGNDIFF_MEDIA_STORAGE=s3 needs AWS_STORAGE_BUCKET_NAME"
+            )
+        default = {
+            "BACKEND": "storages.backends.s3.S3Storage",
+            "OPTIONS": {
+                "bucket_name": os.environ["AWS_STORAGE_BUCKET_NAME"],
+                # Another S3-compatible service (MinIO, Ceph, R2...).
+                "endpoint_url": os.environ.get("AWS_S3_ENDPOINT_URL") or None,
+                "region_name": os.environ.get("AWS_S3_REGION_NAME") or None,
+                "addressing_style": os.environ.get("AWS_S3_ADDRESSING_STYLE") or None,
+                "location": os.environ.get("AWS_LOCATION", ""),
+                # Private objects, reached through URLs signed for an hour.
+                "default_acl": None,
+                "querystring_auth": True,
+                "querystring_expire": int(
+                    os.environ.get("AWS_QUERYSTRING_EXPIRE", "3600")
+                ),
+                # A video's name is its content key: the same name, the same file.
+                "file_overwrite": True,
+            },
+        }
+    else:
+        raise ImproperlyConfigured(
+            f"ALIGNDIFF_MEDIA_STORAGE must be filesystem or s3, got {kind!r}"
+        )
+    return {
+        "default": default,
+        "staticfiles": {
+            "BACKEND": "django.contrib.staticfiles.storage.StaticFilesStorage"
+        },
+    }
+
+
+STORAGES = _storages(ALIGNDIFF_MEDIA_STORAGE)
 # Behaviour datasets (HDF5) and their generation shards.
 DATASETS_ROOT = Path(os.environ.get("ALIGNDIFF_DATASETS_ROOT", VAR_DIR / "datasets"))
 # The largest dataset file `import_dataset` reads; a larger one is refused
@@ -130,10 +182,15 @@ CELERY_BROKER_TRANSPORT_OPTIONS = (
         "store_processed": False,
     }
     if CELERY_BROKER_URL.startswith("filesystem")
-    # Redis redelivers a task whose worker died after this many seconds; it must
-    # exceed the longest task (training jobs checkpoint and resume).
+    # Redis redelivers a task whose worker died after this many seconds. It must
+    # exceed the longest render or dataset shard, or a slow one is started
+    # twice (harmless: both are idempotent); training jobs do not depend on it
+    # (their heartbeat and the sweep below bring them back).
     else {
-        "visibility_timeout": int(os.environ.get("CELERY_VISIBILITY_TIMEOUT", 6 * 3600))
+        "visibility_timeout": int(os.environ.get("CELERY_VISIBILITY_TIMEOUT", 1800)),
+        # Workers look for such messages every 10 s (kombu's default looks on
+        # every tenth of those turns only, every 100 s).
+        "unacked_restore_throttle": 1,
     }
 )
 CELERY_RESULT_BACKEND = os.environ.get(
@@ -170,6 +227,23 @@ LOGGING = {
         },
     },
 }
+
+# Jobs (annotation/services/jobs.py): a running job's process stamps its
+# heartbeat this often; one whose heartbeat is older than the stale limit has
+# lost its worker and is claimed by the next delivery or queued again by the
+# sweep, which Celery beat runs this often.
+ALIGNDIFF_JOB_HEARTBEAT_S = float(os.environ.get("ALIGNDIFF_JOB_HEARTBEAT_S", "5"))
+ALIGNDIFF_JOB_STALE_AFTER_S = float(os.environ.get("ALIGNDIFF_JOB_STALE_AFTER_S", "60"))
+ALIGNDIFF_SWEEP_EVERY_S = float(os.environ.get("ALIGNDIFF_SWEEP_EVERY_S", "30"))
+CELERY_BEAT_SCHEDULE = {
+    "requeue-lost-work": {
+        "task": "annotation.tasks.requeue_lost_work",
+        "schedule": ALIGNDIFF_SWEEP_EVERY_S,
+        # A sweep that waited longer than this is replaced by the next one.
+        "options": {"queue": "default", "expires": ALIGNDIFF_SWEEP_EVERY_S},
+    }
+}
+CELERY_BEAT_SCHEDULE_FILENAME = str(VAR_DIR / "celerybeat-schedule")
 
 # Separate queues so a long job never holds up video rendering.
 CELERY_TASK_DEFAULT_QUEUE = "default"

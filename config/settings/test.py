@@ -5,6 +5,10 @@ import tempfile
 from pathlib import Path
 
 os.environ.setdefault("ALIGNDIFF_VAR_DIR", tempfile.mkdtemp(prefix="aligndiff-test-"))
+# A worker a test kills has its job claimed again within seconds (production
+# waits a minute); the worker processes tests start read these too.
+os.environ.setdefault("ALIGNDIFF_JOB_HEARTBEAT_S", "1")
+os.environ.setdefault("ALIGNDIFF_JOB_STALE_AFTER_S", "10")
 
 from .base import *  # noqa: E402,F403
 from .base import DATABASES, VAR_DIR  # noqa: E402
