@@ -344,11 +344,42 @@ def planner_settings(spec: ExperimentSpec, env: str):
     return PlannerSettings.for_env(env, **spec.planner)
 
 
-def _policy(name: str, trained, scorer: ASMScorer, spec: ExperimentSpec, env: str):
+def inverse_dynamics_for(
+    planning: PlanningData, out_dir: str | os.PathLike, *, seed: int, progress: bool
+):
+    """The run's inverse dynamics model (models/AlignDiff/idm.pt), trained once."""
+    from learning.inverse_dynamics import load_inverse_dynamics, train_inverse_dynamics
+
+    path = model_checkpoint(out_dir, "AlignDiff").parent / IDM_NAME
+    if path.exists():
+        return load_inverse_dynamics(path)
+    return train_inverse_dynamics(
+        planning, seed=seed, progress=progress, checkpoint_path=path
+    )
+
+
+IDM_NAME = "idm.pt"
+
+
+def _policy(
+    name: str,
+    trained,
+    scorer: ASMScorer,
+    spec: ExperimentSpec,
+    planning: PlanningData,
+    out_dir: Path,
+    progress: bool = False,
+):
     if name == "AlignDiff":
         from learning.planner import AlignDiffPlanner
 
-        return AlignDiffPlanner(trained, scorer, planner_settings(spec, env))
+        settings = planner_settings(spec, planning.env)
+        idm = None
+        if settings.action_source == "inverse_dynamics":
+            idm = inverse_dynamics_for(
+                planning, out_dir, seed=spec.train_seed, progress=progress
+            )
+        return AlignDiffPlanner(trained, scorer, settings, inverse_dynamics=idm)
     from learning.baselines import baseline_policy
 
     return baseline_policy(trained)
@@ -372,8 +403,22 @@ def load_planner_bundle(folder: str | os.PathLike, options: dict | None = None):
     planning = PlanningData.from_labels(data, labels)
     scorer = ASMScorer(load_asm(folder / "asm.pt"), labels)
     trained = load_diffuser(folder / "diffusion.pt")
-    settings = PlannerSettings.for_env(planning.env, **(options or {}))
-    return AlignDiffPlanner(trained, scorer, settings), data, planning
+    options = dict(options or {})
+    if (folder / IDM_NAME).exists():
+        options.setdefault(
+            "action_source", meta.get("planner", {}).get("action_source", "plan")
+        )
+    settings = PlannerSettings.for_env(planning.env, **options)
+    idm = None
+    if settings.action_source == "inverse_dynamics":
+        from learning.inverse_dynamics import load_inverse_dynamics
+
+        idm = load_inverse_dynamics(folder / IDM_NAME)
+    return (
+        AlignDiffPlanner(trained, scorer, settings, inverse_dynamics=idm),
+        data,
+        planning,
+    )
 
 
 # ---------------------------------------------------------------- the run
@@ -513,7 +558,7 @@ def run_experiment(
     )
     matching: dict[str, list[dict]] = {}
     policies = {
-        name: _policy(name, model, scorer, spec, planning.env)
+        name: _policy(name, model, scorer, spec, planning, out_dir, progress)
         for name, model in trained.items()
     }
     for name, policy in policies.items():

@@ -54,6 +54,8 @@ from learning.samplers import (
     make_sampler,
 )
 
+ACTION_SOURCES = ("plan", "inverse_dynamics")
+
 
 @dataclass(frozen=True)
 class PlannerSettings:
@@ -72,6 +74,9 @@ class PlannerSettings:
     clip_x0: bool = True  # clip x_0 predictions to the data's range
     max_batch: int | None = None  # sequences per network forward (None: all)
     seed: int = 0  # seeds the planner's noise generator
+    # "plan": execute the plan's own action (the authors' code); "inverse_dynamics":
+    # a = f(current observation, the plan's next state) (learning.inverse_dynamics).
+    action_source: str = "plan"
 
     @classmethod
     def for_env(cls, env: str, **overrides) -> PlannerSettings:
@@ -81,6 +86,11 @@ class PlannerSettings:
         return cls(**{**defaults, **overrides})
 
     def __post_init__(self) -> None:
+        if self.action_source not in ACTION_SOURCES:
+            raise ValueError(
+                f"unknown action_source {self.action_source!r}; valid: "
+                f"{', '.join(ACTION_SOURCES)}"
+            )
         if self.sampler not in SAMPLERS:
             raise ValueError(
                 f"unknown sampler {self.sampler!r}; valid: {', '.join(sorted(SAMPLERS))}"
@@ -152,8 +162,15 @@ class AlignDiffPlanner:
         trained: TrainedDiffuser,
         scorer: StrengthScorer,
         settings: PlannerSettings | None = None,
+        inverse_dynamics=None,
     ):
         settings = PlannerSettings() if settings is None else settings
+        if settings.action_source == "inverse_dynamics" and inverse_dynamics is None:
+            raise ValueError(
+                'action_source "inverse_dynamics" needs a trained inverse dynamics '
+                "model (learning.inverse_dynamics)"
+            )
+        self.inverse_dynamics = inverse_dynamics
         if not isinstance(settings, PlannerSettings):
             raise TypeError(
                 f"settings must be PlannerSettings, got {type(settings).__name__}"
@@ -249,12 +266,20 @@ class AlignDiffPlanner:
                     self._plan(group, observations, target, mask, warm=is_warm)
         obs_dim = self.trained.obs_dim
         steps = self._executed  # (B,) index of the action to execute in each plan
-        actions = self._plans[np.arange(self.n_trials), steps, obs_dim:]  # (B, act_dim)
-        actions = np.clip(
-            actions * self.trained.action_scale,
-            self.trained.action_low,
-            self.trained.action_high,
-        )
+        rows = np.arange(self.n_trials)
+        if self.settings.action_source == "inverse_dynamics":
+            following = np.minimum(steps + 1, self.trained.horizon - 1)
+            next_states = self.trained.denormalise(
+                self._plans[rows, following, :obs_dim]
+            )  # (B, obs_dim)
+            actions = self.inverse_dynamics.predict(observations, next_states)
+        else:
+            actions = self._plans[rows, steps, obs_dim:]  # (B, act_dim)
+            actions = np.clip(
+                actions * self.trained.action_scale,
+                self.trained.action_low,
+                self.trained.action_high,
+            )
         self._executed = self._executed + 1
         elapsed = time.perf_counter() - clock
         self.timings.act_calls += 1

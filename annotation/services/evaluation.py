@@ -55,6 +55,9 @@ def _planner_bundle(job: Job, results: dict) -> Path:
     shutil.copy2(model_checkpoint(work, "AlignDiff"), bundle / "diffusion.pt")
     shutil.copy2(work / "asm" / "asm.pt", bundle / "asm.pt")
     shutil.copy2(work / "strengths.h5", bundle / "strengths.h5")
+    idm = model_checkpoint(work, "AlignDiff").parent / "idm.pt"
+    if idm.exists():  # the planner reads actions off an inverse dynamics model
+        shutil.copy2(idm, bundle / "idm.pt")
     (bundle / "bundle.json").write_text(
         json.dumps(
             {

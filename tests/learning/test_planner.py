@@ -320,3 +320,46 @@ def test_settings_for_env():
 def test_guidance_setting_overrides_the_env_default(trained, scorer):
     assert _planner(trained, scorer, guidance=1.0).guidance == 1.0
     assert _planner(trained, scorer).guidance == 3.0
+
+
+def test_inverse_dynamics_reads_the_action_off_the_next_planned_state(
+    trained, scorer, tiny_planning, tmp_path
+):
+    from learning.inverse_dynamics import (
+        InverseDynamicsConfig,
+        load_inverse_dynamics,
+        train_inverse_dynamics,
+    )
+
+    config = InverseDynamicsConfig(width=32, batch_size=64, steps=300)
+    idm = train_inverse_dynamics(
+        tiny_planning, config, seed=0, progress=False, checkpoint_path=tmp_path / "i.pt"
+    )
+    # It learns: the held-out error is well below predicting zero actions.
+    scale = idm.action_scale
+    zero_mse = float(np.mean((tiny_planning.actions / scale) ** 2))
+    assert idm.metrics["held_out_mse"] < 0.7 * zero_mse
+    loaded = load_inverse_dynamics(tmp_path / "i.pt")
+    obs = tiny_planning.observations[:5]
+    np.testing.assert_array_equal(
+        loaded.predict(obs, tiny_planning.observations[1:6]),
+        idm.predict(obs, tiny_planning.observations[1:6]),
+    )
+
+    with pytest.raises(ValueError, match="needs a trained inverse dynamics"):
+        _planner(trained, scorer, action_source="inverse_dynamics")
+    with pytest.raises(ValueError, match="unknown action_source"):
+        PlannerSettings(action_source="telepathy")
+    settings = PlannerSettings(
+        n_candidates=4, steps=2, seed=0, action_source="inverse_dynamics"
+    )
+    planner = AlignDiffPlanner(trained, scorer, settings, inverse_dynamics=idm)
+    observations, target, mask = _situation(tiny_planning)
+    actions = planner.act(observations, target, mask)
+    planned = planner.last_plans().observations[:, 1]  # the plan's next state
+    np.testing.assert_allclose(actions, idm.predict(observations, planned), atol=1e-6)
+    assert (actions >= tiny_planning.action_low - 1e-6).all()
+    assert (actions <= tiny_planning.action_high + 1e-6).all()
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable inverse dynamics"):
+        load_inverse_dynamics(tmp_path / "bad.pt")

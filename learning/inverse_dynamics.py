@@ -1,0 +1,229 @@
+"""An inverse dynamics model a = f(s_t, s_t+1) for the planner (optional).
+
+The authors' AlignDiff code diffuses states and actions together and executes
+the chosen plan's first action (the planner's default, ``action_source =
+"plan"``). With a short training run (the cpu-demo preset) the action part of
+a plan lags behind its states: the plan shows the asked-for gait, but its
+actions do not reproduce it in the simulator. Decision Diffuser (Ajay et al.
+2023) plans states only and reads the action off an inverse dynamics model;
+``PlannerSettings(action_source="inverse_dynamics")`` does the same here: the
+action is f(current observation, the plan's next state). The model is a
+supervised MLP on the dataset's consecutive steps (minutes on a CPU).
+
+    idm = train_inverse_dynamics(planning, seed=0, checkpoint_path="idm.pt")
+    idm = load_inverse_dynamics("idm.pt")
+    actions = idm.predict(observations, next_observations)   # (B, act_dim)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import pickle
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from learning.atomic import atomic_path
+from learning.policy import PlanningData
+
+CHECKPOINT_FORMAT = "aligndiff-inverse-dynamics"
+
+
+@dataclass(frozen=True)
+class InverseDynamicsConfig:
+    width: int = 256  # units per hidden layer
+    n_hidden: int = 2  # hidden layers
+    lr: float = 1e-3  # Adam
+    batch_size: int = 256  # transitions per step
+    steps: int = 4000  # gradient steps
+    held_out: float = 0.05  # share of transitions kept for the held-out error
+
+    def __post_init__(self) -> None:
+        for name in ("width", "n_hidden", "batch_size", "steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.held_out < 0.5:
+            raise ValueError(f"held_out must be in [0, 0.5), got {self.held_out}")
+
+
+class InverseDynamicsNetwork(nn.Module):
+    def __init__(self, obs_dim: int, act_dim: int, config: InverseDynamicsConfig):
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = 2 * obs_dim
+        for _ in range(config.n_hidden):
+            layers += [nn.Linear(width, config.width), nn.Mish()]
+            width = config.width
+        layers += [nn.Linear(width, act_dim), nn.Tanh()]  # actions / scale in [-1, 1]
+        self.body = nn.Sequential(*layers)
+
+    def forward(self, obs: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
+        return self.body(torch.cat([obs, next_obs], dim=-1))
+
+
+@dataclass
+class TrainedInverseDynamics:
+    network: InverseDynamicsNetwork
+    config: InverseDynamicsConfig
+    obs_mean: np.ndarray  # (obs_dim,)
+    obs_std: np.ndarray  # (obs_dim,)
+    action_scale: np.ndarray  # (act_dim,) max(|low|, |high|)
+    action_low: np.ndarray
+    action_high: np.ndarray
+    env: str
+    metrics: dict[str, Any]
+
+    @torch.inference_mode()
+    def predict(
+        self, observations: np.ndarray, next_observations: np.ndarray
+    ) -> np.ndarray:
+        """Raw observations (B, obs_dim) and next ones -> raw actions (B, act_dim)."""
+        device = next(self.network.parameters()).device
+        obs = torch.as_tensor(
+            (observations - self.obs_mean) / self.obs_std,
+            dtype=torch.float32,
+            device=device,
+        )
+        nxt = torch.as_tensor(
+            (next_observations - self.obs_mean) / self.obs_std,
+            dtype=torch.float32,
+            device=device,
+        )
+        actions = self.network(obs, nxt).cpu().numpy() * self.action_scale
+        return np.clip(actions, self.action_low, self.action_high).astype(np.float32)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(path) as tmp:
+            torch.save(
+                {
+                    "format": CHECKPOINT_FORMAT,
+                    "config": dataclasses.asdict(self.config),
+                    "state": {k: v.cpu() for k, v in self.network.state_dict().items()},
+                    "obs_mean": self.obs_mean.tolist(),
+                    "obs_std": self.obs_std.tolist(),
+                    "action_scale": self.action_scale.tolist(),
+                    "action_low": self.action_low.tolist(),
+                    "action_high": self.action_high.tolist(),
+                    "env": self.env,
+                    "metrics": self.metrics,
+                },
+                tmp,
+            )
+        return path
+
+
+def _transitions(data: PlanningData) -> np.ndarray:
+    """Steps t whose successor t+1 lies in the same episode."""
+    ids = np.asarray(data.episode_ids)
+    return np.flatnonzero(ids[:-1] == ids[1:])
+
+
+def train_inverse_dynamics(
+    data: PlanningData,
+    config: InverseDynamicsConfig = InverseDynamicsConfig(),
+    *,
+    seed: int = 0,
+    progress: bool = True,
+    checkpoint_path: str | os.PathLike | None = None,
+) -> TrainedInverseDynamics:
+    """Fit f(s_t, s_t+1) -> a_t by mean squared error on ``data``'s steps."""
+    started = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    torch.manual_seed(seed)
+    steps = _transitions(data)
+    if len(steps) < 2:
+        raise ValueError("the dataset has no consecutive steps to learn from")
+    rng.shuffle(steps)
+    n_held = int(len(steps) * config.held_out)
+    held, train = steps[:n_held], steps[n_held:]
+    obs_mean = np.asarray(data.obs_mean, np.float32)
+    obs_std = np.asarray(data.obs_std, np.float32)
+    low = np.asarray(data.action_low, np.float32)
+    high = np.asarray(data.action_high, np.float32)
+    scale = np.maximum(np.maximum(np.abs(low), np.abs(high)), 1e-3).astype(np.float32)
+    observations = torch.as_tensor((data.observations - obs_mean) / obs_std)
+    actions = torch.as_tensor(np.clip(data.actions / scale, -1.0, 1.0))
+    network = InverseDynamicsNetwork(
+        data.observations.shape[1], actions.shape[1], config
+    )
+    optimizer = torch.optim.Adam(network.parameters(), lr=config.lr)
+    losses = []
+    bar = tqdm(range(config.steps), desc="inverse dynamics", disable=not progress)
+    for _ in bar:
+        batch = torch.as_tensor(rng.choice(train, size=config.batch_size))
+        predicted = network(observations[batch], observations[batch + 1])
+        loss = ((predicted - actions[batch]) ** 2).mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    network.eval()
+    held_mse = None
+    if n_held:
+        with torch.inference_mode():
+            index = torch.as_tensor(held)
+            predicted = network(observations[index], observations[index + 1])
+            held_mse = float(((predicted - actions[index]) ** 2).mean())
+    trained = TrainedInverseDynamics(
+        network=network,
+        config=config,
+        obs_mean=obs_mean,
+        obs_std=obs_std,
+        action_scale=scale,
+        action_low=low,
+        action_high=high,
+        env=data.env,
+        metrics={
+            "train_mse_last_100": float(np.mean(losses[-100:])),
+            "held_out_mse": held_mse,
+            "transitions": int(len(steps)),
+            "seconds": round(time.perf_counter() - started, 1),
+        },
+    )
+    if checkpoint_path is not None:
+        trained.save(checkpoint_path)
+    return trained
+
+
+def load_inverse_dynamics(path: str | os.PathLike) -> TrainedInverseDynamics:
+    path = Path(path)
+    try:
+        stored = torch.load(path, map_location="cpu", weights_only=True)
+    except (
+        OSError,
+        RuntimeError,
+        ValueError,
+        EOFError,
+        pickle.UnpicklingError,
+    ) as error:
+        raise ValueError(
+            f"{path}: not a readable inverse dynamics checkpoint ({error})"
+        ) from error
+    if not isinstance(stored, dict) or stored.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not an inverse dynamics checkpoint")
+    config = InverseDynamicsConfig(**stored["config"])
+    obs_mean = np.asarray(stored["obs_mean"], np.float32)
+    act_dim = len(stored["action_scale"])
+    network = InverseDynamicsNetwork(len(obs_mean), act_dim, config)
+    network.load_state_dict(stored["state"])
+    network.eval()
+    return TrainedInverseDynamics(
+        network=network,
+        config=config,
+        obs_mean=obs_mean,
+        obs_std=np.asarray(stored["obs_std"], np.float32),
+        action_scale=np.asarray(stored["action_scale"], np.float32),
+        action_low=np.asarray(stored["action_low"], np.float32),
+        action_high=np.asarray(stored["action_high"], np.float32),
+        env=stored["env"],
+        metrics=stored["metrics"],
+    )
