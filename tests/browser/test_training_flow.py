@@ -17,17 +17,18 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 def test_admin_trains_an_attribute_model_and_sees_accuracy_and_curves(
     live_server, page, screenshot, tiny_dataset, tmp_path
 ):
+    boss = services.user_create_with_role(
+        username="boss", password="boss-pass-123", role=Role.ADMIN
+    )
     study = services.study_create(
         name="Walker labels",
         dataset=tiny_dataset,
         n_pairs=30,
         labels_per_worker=30,
         gold_rate=0,
+        owner=boss,  # an admin manages the studies they own
     )
     _label_everything(study, workers=1)
-    services.user_create_with_role(
-        username="boss", password="boss-pass-123", role=Role.ADMIN
-    )
     # A real worker on the embedded filesystem broker, as `make demo` runs it.
     worker = start_worker(
         broker_url="filesystem://",
