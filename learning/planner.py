@@ -165,15 +165,15 @@ class AlignDiffPlanner:
         inverse_dynamics=None,
     ):
         settings = PlannerSettings() if settings is None else settings
-        if settings.action_source == "inverse_dynamics" and inverse_dynamics is None:
-            raise ValueError(
-                'action_source "inverse_dynamics" needs a trained inverse dynamics '
-                "model (learning.inverse_dynamics)"
-            )
         self.inverse_dynamics = inverse_dynamics
         if not isinstance(settings, PlannerSettings):
             raise TypeError(
                 f"settings must be PlannerSettings, got {type(settings).__name__}"
+            )
+        if settings.action_source == "inverse_dynamics" and inverse_dynamics is None:
+            raise ValueError(
+                'action_source "inverse_dynamics" needs a trained inverse dynamics '
+                "model (learning.inverse_dynamics)"
             )
         if tuple(scorer.attributes) != tuple(trained.attributes):
             raise ValueError(
