@@ -53,6 +53,7 @@ from torch import nn
 from tqdm import tqdm
 
 from learning.atomic import atomic_path
+from learning.checkpoints import read_checkpoint
 
 CHECKPOINT_FORMAT = "aligndiff-asm"
 CHECKPOINT_VERSION = 1
@@ -825,23 +826,9 @@ def save_asm(
 
 
 def _read_checkpoint(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such ASM checkpoint")
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many kinds for a bad file
-        raise ValueError(f"{path}: not a readable ASM checkpoint: {exc}") from exc
-    if (
-        not isinstance(checkpoint, dict)
-        or checkpoint.get("format") != CHECKPOINT_FORMAT
-    ):
-        raise ValueError(f"{path}: not an {CHECKPOINT_FORMAT} checkpoint")
-    if int(checkpoint.get("format_version", 0)) > CHECKPOINT_VERSION:
-        raise ValueError(
-            f"{path}: checkpoint format {checkpoint['format_version']} is newer than "
-            f"this code ({CHECKPOINT_VERSION})"
-        )
-    return checkpoint
+    return read_checkpoint(
+        path, what="ASM", format_name=CHECKPOINT_FORMAT, version=CHECKPOINT_VERSION
+    )
 
 
 def _asm_from_checkpoint(

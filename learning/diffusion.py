@@ -66,6 +66,7 @@ from tqdm import tqdm
 
 from learning.asm import curves_path, metrics_path, pick_device
 from learning.atomic import atomic_path
+from learning.checkpoints import read_checkpoint
 from learning.policy import PlanningData
 
 CHECKPOINT_FORMAT = "aligndiff-diffuser"
@@ -790,23 +791,9 @@ def save_diffuser(
 
 
 def _read_checkpoint(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such diffuser checkpoint")
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many kinds for a bad file
-        raise ValueError(f"{path}: not a readable diffuser checkpoint: {exc}") from exc
-    if (
-        not isinstance(checkpoint, dict)
-        or checkpoint.get("format") != CHECKPOINT_FORMAT
-    ):
-        raise ValueError(f"{path}: not an {CHECKPOINT_FORMAT} checkpoint")
-    if int(checkpoint.get("format_version", 0)) > CHECKPOINT_VERSION:
-        raise ValueError(
-            f"{path}: checkpoint format {checkpoint['format_version']} is newer than "
-            f"this code ({CHECKPOINT_VERSION})"
-        )
-    return checkpoint
+    return read_checkpoint(
+        path, what="diffuser", format_name=CHECKPOINT_FORMAT, version=CHECKPOINT_VERSION
+    )
 
 
 def _numpy(tensor: torch.Tensor, dtype: type[np.generic]) -> np.ndarray:

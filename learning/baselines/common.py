@@ -46,6 +46,7 @@ from tqdm import tqdm
 
 from learning.asm import curves_path, metrics_path, pick_device
 from learning.atomic import atomic_path
+from learning.checkpoints import read_checkpoint as _read
 from learning.policy import PlanningData
 
 CHECKPOINT_FORMAT = "aligndiff-baseline"
@@ -519,23 +520,9 @@ def read_checkpoint(
     path: str | os.PathLike, baseline: str | None = None
 ) -> dict[str, Any]:
     """The checkpoint dict at ``path``; ValueError unless it is ``baseline``'s."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such baseline checkpoint")
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many kinds for a bad file
-        raise ValueError(f"{path}: not a readable checkpoint: {exc}") from exc
-    if (
-        not isinstance(checkpoint, dict)
-        or checkpoint.get("format") != CHECKPOINT_FORMAT
-    ):
-        raise ValueError(f"{path}: not an {CHECKPOINT_FORMAT} checkpoint")
-    if int(checkpoint.get("format_version", 0)) > CHECKPOINT_VERSION:
-        raise ValueError(
-            f"{path}: checkpoint format {checkpoint['format_version']} is newer than "
-            f"this code ({CHECKPOINT_VERSION})"
-        )
+    checkpoint = _read(
+        path, what="baseline", format_name=CHECKPOINT_FORMAT, version=CHECKPOINT_VERSION
+    )
     if baseline is not None and checkpoint.get("baseline") != baseline:
         raise ValueError(
             f"{path}: a {checkpoint.get('baseline')} checkpoint, not {baseline}"
