@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import re
 from collections import Counter
 from pathlib import Path
 
@@ -123,8 +124,9 @@ def test_admin_builds_a_questionnaire_from_a_trained_planner(tiny_dataset, clien
         for clip in video_set.clips:
             path = Path(settings.MEDIA_ROOT) / clip
             assert imageio_ffmpeg.count_frames_and_secs(str(path))[0] == 21
-            name = path.name.lower()
-            assert not any(word in name for word in ("aligndiff", "gc", "0.1", "0.9"))
+            # A random token alone names the file: nothing of the algorithm or
+            # the level (a name like "gc-0.9.mp4" would give the answer away).
+            assert re.fullmatch(r"[A-Za-z0-9_-]{16}\.mp4", path.name), path.name
         before = Path(settings.MEDIA_ROOT) / video_set.before_clip
         assert imageio_ffmpeg.count_frames_and_secs(str(before))[0] == 5
 
