@@ -849,7 +849,8 @@ class ConditionedPolicy:
         self.n_trials = int(n_trials)
 
     def unit_actions(self, obs: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
-        raise NotImplementedError
+        """Actions in [-1, 1] units; each baseline's policy (GC, SM, TDL) defines it."""
+        raise NotImplementedError(f"{type(self).__name__} must define unit_actions")
 
     @torch.no_grad()
     def act(
