@@ -194,7 +194,12 @@ class Video(models.Model):
 
     @property
     def url(self) -> str:
-        return settings.MEDIA_URL + self.file if self.file else ""
+        return self.url_of(self.file)
+
+    @staticmethod
+    def url_of(file: str) -> str:
+        """The address of a stored video file ("" for none)."""
+        return settings.MEDIA_URL + file if file else ""
 
 
 class Pair(models.Model):
@@ -224,10 +229,21 @@ class Pair(models.Model):
     # {"first": {...}, "second": {...}, "labels": {...}}
     synthetic = models.JSONField(default=dict, blank=True)
     is_gold = models.BooleanField(default=False)
+    # Set when every quota slot holds a submitted label set, which is for
+    # good: the selector skips filled pairs without counting their slots. A
+    # hint only; the count under the lock decides. Gold pairs (no quota)
+    # never fill.
+    filled = models.BooleanField(default=False)
     created_at = models.DateTimeField(auto_now_add=True)
 
     class Meta:
         ordering = ["study", "index"]
+        indexes = [
+            models.Index(
+                fields=["study", "is_gold", "filled", "index"],
+                name="pair_open_in_order",
+            )
+        ]
         constraints = [
             models.UniqueConstraint(
                 fields=["study", "index"], name="pair_index_unique_in_study"

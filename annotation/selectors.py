@@ -166,6 +166,29 @@ def participations_of(*, user: User):
     )
 
 
+def participation_in_study(*, user: User, code: str) -> Participation | None:
+    """The user's participation in the study with this code, its study
+    loaded. Two plain queries: this runs on every labelling request, where
+    compiling the ORM's join would cost more than answering it."""
+    participation = next(
+        iter(
+            Participation.objects.raw(
+                f"SELECT p.* FROM {Participation._meta.db_table} p "
+                f"JOIN {Study._meta.db_table} s ON s.id = p.study_id "
+                f"WHERE s.code = %s AND p.user_id = %s",
+                [code, user.pk],
+            )
+        ),
+        None,
+    )
+    if participation is not None:
+        (participation.study,) = Study.objects.raw(
+            f"SELECT * FROM {Study._meta.db_table} WHERE id = %s",
+            [participation.study_id],
+        )
+    return participation
+
+
 def participation_done_count(*, participation: Participation) -> int:
     """Label sets the worker has stored (the server's count, not the page's)."""
     return participation.assignments.filter(status=Assignment.Status.SUBMITTED).count()

@@ -5,8 +5,10 @@ pair videos are marked rendered, enough pairs that nobody runs out), serves
 it with gunicorn as in production, and lets simulated annotators loose on it
 over loopback. Each one joins with the study code over HTTP (its own session
 and CSRF cookie), consents, reads the instructions, then loops for the run's
-length: GET the next pair, POST a label set, about once a second (a person
-takes ten seconds or more, so this is a crowd ten times the size). About one
+length: POST a label set about once a second (a person takes ten seconds or
+more, so this is a crowd ten times the size), taking the next pair from the
+submit's answer as the page does (GET api/next at the start and whenever an
+answer brings none). About one
 submit in twenty is double-clicked: the same request, same submit token, sent
 again on a second connection a few milliseconds later.
 
@@ -19,7 +21,8 @@ Afterwards the database is read back:
 
 Ends with one JSON line on stdout (progress goes to stderr): workers, seconds,
 requests (every HTTP request the annotators sent, joining included),
-submits (submit requests, double clicks included), p50_ms and p99_ms of the
+submits (submit requests, double clicks included), next_requests (GET
+api/next), p50_ms and p99_ms of the
 submit requests as the clients timed them, lost, duplicated, errors (count
 per unexpected status, "connection" for transport failures), database, and
 the gunicorn layout.
@@ -215,6 +218,9 @@ class Tally:
 
     lock: threading.Lock = field(default_factory=threading.Lock)
     requests: int = 0
+    next_requests: int = (
+        0  # GET api/next: at the start, and when an answer brought none
+    )
     submits: int = 0
     double_clicks: int = 0
     submit_ms: list[float] = field(default_factory=list)
@@ -360,26 +366,33 @@ def annotator_run(
     rng: random.Random,
     double_click_rate: float,
 ) -> None:
-    """GET next, POST a label set, once a second until `stop_at`."""
+    """Label a pair about once a second until `stop_at`, as the page does:
+    the next pair comes with each stored submit's answer; GET api/next only
+    at the start and after a submit that brought none."""
     tally = browser.tally
     time.sleep(max(0.0, start_at - time.monotonic()))
     max_cycles = int((stop_at - start_at) / 0.5) + 2
+    payload = None  # the next pair as the last submit's answer gave it
     for _ in range(max_cycles):
         cycle_start = time.monotonic()
         if cycle_start >= stop_at:
             break
-        try:
-            status, data, _ = browser.request("GET", f"/s/{code}/api/next")
-        except (OSError, http.client.HTTPException):
-            tally.error("connection")
-            time.sleep(1.0)
-            continue
-        if status != 200:
-            tally.error(f"next {status}")
-            time.sleep(1.0)
-            continue
-        payload = json.loads(data)
+        if payload is None:
+            with tally.lock:
+                tally.next_requests += 1
+            try:
+                status, data, _ = browser.request("GET", f"/s/{code}/api/next")
+            except (OSError, http.client.HTTPException):
+                tally.error("connection")
+                time.sleep(1.0)
+                continue
+            if status != 200:
+                tally.error(f"next {status}")
+                time.sleep(1.0)
+                continue
+            payload = json.loads(data)
         assignment = payload["assignment"]
+        payload = None
         if assignment is None:
             if payload["finished"]:
                 break
@@ -414,6 +427,7 @@ def annotator_run(
             tally.error("connection")
         else:
             _record_submit(tally, status, answer, ms, key, labels)
+            payload = answer.get("next") if answer.get("stored") else None
         if second is not None:
             second.join(REQUEST_TIMEOUT_S + 1)
         time.sleep(max(0.0, cycle_start + rng.uniform(0.8, 1.2) - time.monotonic()))
@@ -602,6 +616,7 @@ def main(argv: list[str] | None = None) -> dict:
         "seconds": int(args.seconds) if args.seconds.is_integer() else args.seconds,
         "requests": tally.requests,
         "submits": tally.submits,
+        "next_requests": tally.next_requests,
         "p50_ms": _percentile(tally.submit_ms, 0.50),
         "p99_ms": _percentile(tally.submit_ms, 0.99),
         "lost": check["lost"],

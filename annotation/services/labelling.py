@@ -21,8 +21,7 @@ from datetime import timedelta
 import numpy as np
 from django.contrib.auth.models import Group, User
 from django.db import IntegrityError, connection, transaction
-from django.db.models import Count, Exists, F, IntegerField, OuterRef, Q, Subquery
-from django.db.models.functions import Coalesce
+from django.db.models import F
 from django.utils import timezone
 
 from ..models import (
@@ -182,29 +181,45 @@ def participation_instructions_seen(*, participation: Participation) -> None:
 WINDOW = 20
 
 
-def _live(now, prefix: str = "") -> Q:
-    """Assignments that hold a pair's slot: submitted, or active and not lapsed.
+# The selection runs on every request for a next pair, so its reads are
+# plain SQL: the ORM takes longer to compile these queries than the database
+# takes to answer them. Names come from the models; values are parameters.
+_PAIR = Pair._meta.db_table
+_ASSIGNMENT = Assignment._meta.db_table
+_VIDEO = Video._meta.db_table
+
+
+def _rows(sql: str, params: list) -> list[tuple]:
+    with connection.cursor() as cursor:
+        cursor.execute(sql, params)
+        return cursor.fetchall()
+
+
+def _live_sql(alias: str, now) -> tuple[str, list]:
+    """The condition (and its parameters) that the assignment row `alias`
+    holds a pair's slot: submitted, or active and not lapsed.
 
     An active assignment past its expiry frees its slot at once, without any
     sweep; its owner finds it expired when they come back.
     """
-    return Q(**{f"{prefix}status": Assignment.Status.SUBMITTED}) | Q(
-        **{f"{prefix}status": Assignment.Status.ACTIVE, f"{prefix}expires_at__gte": now}
+    return (
+        f"({alias}.status = %s OR ({alias}.status = %s AND {alias}.expires_at >= %s))",
+        [
+            Assignment.Status.SUBMITTED,
+            Assignment.Status.ACTIVE,
+            connection.ops.adapt_datetimefield_value(now),
+        ],
     )
 
 
-def _submitted_count(participation: Participation) -> int:
-    from ..selectors import participation_done_count
-
-    return participation_done_count(participation=participation)
-
-
-def _ready_pairs(study: Study):
-    return Pair.objects.filter(
-        study=study,
-        video__status=Video.Status.READY,
-        video_swapped__status=Video.Status.READY,
+def _served_and_done(participation: Participation) -> tuple[int, int]:
+    """Pairs the worker has been given, and label sets they have stored."""
+    ((served, done),) = _rows(
+        f"SELECT COUNT(*), COALESCE(SUM(CASE WHEN status = %s THEN 1 ELSE 0 END), 0) "
+        f"FROM {_ASSIGNMENT} WHERE participation_id = %s",
+        [Assignment.Status.SUBMITTED, participation.pk],
     )
+    return int(served), int(done)
 
 
 def _wants_gold(participation: Participation, served: int) -> bool:
@@ -217,33 +232,51 @@ def _wants_gold(participation: Participation, served: int) -> bool:
 
 
 def _candidate_window(participation: Participation, *, gold: bool, now) -> list[int]:
-    """Pairs that look open, read without locks (re-checked under the lock)."""
-    study = participation.study
-    seen = Assignment.objects.filter(participation=participation, pair=OuterRef("pk"))
-    candidates = _ready_pairs(study).filter(is_gold=gold).exclude(Exists(seen))
+    """Pairs that look open, read without locks (re-checked under the lock):
+    both videos ready, not filled, never given to this worker."""
+    index = connection.ops.quote_name("index")
+    ready = Video.Status.READY
+    candidates = (
+        f"FROM {_PAIR} p "
+        f"JOIN {_VIDEO} v ON v.id = p.video_id AND v.status = %s "
+        f"JOIN {_VIDEO} vs ON vs.id = p.video_swapped_id AND vs.status = %s "
+        f"WHERE p.study_id = %s AND p.is_gold = %s AND p.filled = %s "
+        f"AND NOT EXISTS (SELECT 1 FROM {_ASSIGNMENT} seen "
+        f"WHERE seen.pair_id = p.id AND seen.participation_id = %s)"
+    )
+    params = [ready, ready, participation.study_id, gold, False, participation.pk]
     if gold:  # every worker may see a gold pair: no quota
-        pks = list(candidates.order_by("index").values_list("pk", flat=True)[:50])
+        pks = [
+            pk
+            for (pk,) in _rows(
+                f"SELECT p.id {candidates} ORDER BY p.{index} LIMIT 50", params
+            )
+        ]
         rng = np.random.default_rng([participation.pk, len(pks)])
         return [int(rng.choice(pks))] if pks else []
-    live = Assignment.objects.filter(_live(now), pair=OuterRef("pk"))
-    taken = Subquery(
-        live.order_by().values("pair").annotate(n=Count("pk")).values("n"),
-        output_field=IntegerField(),
-    )
+    live, live_params = _live_sql("a", now)
     # Overlap pairs that have started are filled before new pairs open, so
     # agreement can be computed early.
-    started = list(
-        candidates.filter(quota__gt=1)
-        .annotate(taken=Coalesce(taken, 0))
-        .filter(taken__gt=0, taken__lt=F("quota"))
-        .order_by("-taken", "index")
-        .values_list("pk", flat=True)[:WINDOW]
-    )
-    fresh = list(
-        candidates.exclude(Exists(live))
-        .order_by("index")
-        .values_list("pk", flat=True)[: WINDOW - len(started)]
-    )
+    started = [
+        pk
+        for (pk,) in _rows(
+            f"SELECT id FROM (SELECT p.id, p.{index} AS position, p.quota, "
+            f"(SELECT COUNT(*) FROM {_ASSIGNMENT} a WHERE a.pair_id = p.id AND {live}) "
+            f"AS taken {candidates} AND p.quota > 1) c "
+            f"WHERE c.taken > 0 AND c.taken < c.quota "
+            f"ORDER BY c.taken DESC, c.position LIMIT %s",
+            [*live_params, *params, WINDOW],
+        )
+    ]
+    fresh = [
+        pk
+        for (pk,) in _rows(
+            f"SELECT p.id {candidates} AND NOT EXISTS "
+            f"(SELECT 1 FROM {_ASSIGNMENT} a WHERE a.pair_id = p.id AND {live}) "
+            f"ORDER BY p.{index} LIMIT %s",
+            [*params, *live_params, WINDOW - len(started)],
+        )
+    ]
     return started + fresh
 
 
@@ -259,27 +292,30 @@ def _first_open(window: list[int], *, now) -> int | None:
     same way; one grouped count serves the whole window, keeping the lock
     held for as short as possible.
     """
+    live, live_params = _live_sql("a", now)
+    count = f"SELECT COUNT(*) FROM {_ASSIGNMENT} a WHERE a.pair_id = %s AND {live}"
     if connection.features.has_select_for_update_skip_locked:
         for pk in window:
-            quota = (
-                Pair.objects.filter(pk=pk)
-                .select_for_update(skip_locked=True)
-                .values_list("quota", flat=True)
-                .first()
+            locked = _rows(
+                f"SELECT quota FROM {_PAIR} WHERE id = %s FOR UPDATE SKIP LOCKED", [pk]
             )
-            if quota is None:
+            if not locked:
                 continue  # locked by a concurrent request
-            if Assignment.objects.filter(_live(now), pair_id=pk).count() < quota:
+            ((taken,),) = _rows(count, [pk, *live_params])
+            if taken < locked[0][0]:
                 return pk
         return None
-    quotas = dict(Pair.objects.filter(pk__in=window).values_list("pk", "quota"))
-    counts = dict(
-        Assignment.objects.filter(_live(now), pair_id__in=window)
-        .values("pair")
-        .annotate(n=Count("pk"))
-        .values_list("pair", "n")
-    )
-    return next((pk for pk in window if counts.get(pk, 0) < quotas.get(pk, 0)), None)
+    marks = ", ".join(["%s"] * len(window))
+    open_now = {
+        pk
+        for pk, quota, taken in _rows(
+            f"SELECT p.id, p.quota, (SELECT COUNT(*) FROM {_ASSIGNMENT} a "
+            f"WHERE a.pair_id = p.id AND {live}) FROM {_PAIR} p WHERE p.id IN ({marks})",
+            [*live_params, *window],
+        )
+        if taken < quota
+    }
+    return next((pk for pk in window if pk in open_now), None)
 
 
 @dataclass(frozen=True)
@@ -292,13 +328,29 @@ class Next:
     def finished(self) -> bool:
         return self.assignment is None and self.done >= self.quota
 
+    @property
+    def video_url(self) -> str:
+        """The pair video as this assignment shows it (sides swapped or not)."""
+        if self.assignment is None:
+            return ""
+        return Video.url_of(self.assignment.shown_file or "")
+
 
 def _active(participation: Participation) -> Assignment | None:
-    return (
-        participation.assignments.select_related("pair__video", "pair__video_swapped")
-        .filter(status=Assignment.Status.ACTIVE)
-        .first()
+    """The worker's active assignment, carrying the file of the video it
+    shows as `shown_file`."""
+    found = list(
+        Assignment.objects.raw(
+            f"SELECT a.*, CASE WHEN a.swapped THEN vs.file ELSE v.file END "
+            f"AS shown_file FROM {_ASSIGNMENT} a "
+            f"JOIN {_PAIR} p ON p.id = a.pair_id "
+            f"LEFT JOIN {_VIDEO} v ON v.id = p.video_id "
+            f"LEFT JOIN {_VIDEO} vs ON vs.id = p.video_swapped_id "
+            f"WHERE a.participation_id = %s AND a.status = %s",
+            [participation.pk, Assignment.Status.ACTIVE],
+        )
     )
+    return found[0] if found else None
 
 
 def assignment_next(*, participation: Participation) -> Next:
@@ -313,16 +365,16 @@ def assignment_next(*, participation: Participation) -> Next:
     quota = study.labels_per_worker
     now = timezone.now()
     active = _active(participation)
+    served, done = _served_and_done(participation)
     if active is not None and active.expires_at >= now:
-        return Next(active, _submitted_count(participation), quota)
-    done = _submitted_count(participation)
+        return Next(active, done, quota)
     if active is not None:
         Assignment.objects.filter(pk=active.pk, status=Assignment.Status.ACTIVE).update(
             status=Assignment.Status.EXPIRED
         )
     if done >= quota:
         return Next(None, done, quota)
-    gold = _wants_gold(participation, participation.assignments.count())
+    gold = _wants_gold(participation, served)
     for _ in range(3):
         window = _candidate_window(participation, gold=gold, now=now)
         if not window and gold:
@@ -415,28 +467,24 @@ def label_set_submit(
 ) -> Submitted:
     """Store one label set. A resend with the same token returns the stored one."""
     study = participation.study
-    assignment = (
-        Assignment.objects.select_related("pair")
-        .filter(pk=assignment_id, participation=participation)
-        .first()
-    )
-    if assignment is None:
+    mine = f"SELECT * FROM {_ASSIGNMENT} WHERE id = %s AND participation_id = %s"
+    in_range = 0 < assignment_id < 2**63  # a database id; larger ones exist nowhere
+    if not in_range or not _rows(mine, [assignment_id, participation.pk]):
         raise NotYours(f"assignment {assignment_id} is not one of yours")
     _check_label_set(study, labels, submit_token, time_on_task_ms)
 
     with transaction.atomic():
         # PostgreSQL: a double click's two requests queue here, and the second
         # finds the first's label set (SQLite: BEGIN IMMEDIATE does the same).
-        locked = Assignment.objects.select_related("pair")
         if connection.features.has_select_for_update:
-            locked = locked.select_for_update(of=("self",))
-        assignment = locked.get(pk=assignment.pk)
+            mine += " FOR UPDATE"
+        (assignment,) = Assignment.objects.raw(mine, [assignment_id, participation.pk])
         if assignment.status == Assignment.Status.SUBMITTED:
             if assignment.submit_token == submit_token:
                 return Submitted(
                     assignment,
                     False,
-                    _submitted_count(participation),
+                    _served_and_done(participation)[1],
                     study.labels_per_worker,
                 )
             raise Conflict(f"assignment {assignment_id} has been submitted already")
@@ -448,17 +496,24 @@ def label_set_submit(
             raise Conflict(
                 f"assignment {assignment_id} expired; the page will load your next pair"
             )
-        Label.objects.bulk_create(
-            [
-                Label(
-                    assignment=assignment,
-                    attribute=name,
-                    choice=labels[name],
-                    preference=_preference(labels[name], assignment.swapped),
-                )
-                for name in (a["name"] for a in study.attributes)
-            ]
-        )
+        # One multi-row INSERT (bulk_create builds a model per label first).
+        rows = [
+            (
+                assignment.pk,
+                name,
+                labels[name],
+                _preference(labels[name], assignment.swapped),
+                connection.ops.adapt_datetimefield_value(now),
+            )
+            for name in (a["name"] for a in study.attributes)
+        ]
+        with connection.cursor() as cursor:
+            cursor.execute(
+                f"INSERT INTO {Label._meta.db_table} "
+                f"(assignment_id, attribute, choice, preference, created_at) VALUES "
+                + ", ".join(["(%s, %s, %s, %s, %s)"] * len(rows)),
+                [value for row in rows for value in row],
+            )
         server_ms = int((now - assignment.created_at).total_seconds() * 1000)
         clip_ms = int(study.segment_length / FPS * 1000)
         measured = time_on_task_ms if time_on_task_ms is not None else server_ms
@@ -478,7 +533,20 @@ def label_set_submit(
                 "flagged_fast",
             ]
         )
-        done = _submitted_count(participation)
+        with connection.cursor() as cursor:
+            cursor.execute(
+                f"UPDATE {_PAIR} SET filled = %s WHERE id = %s AND is_gold = %s "
+                f"AND quota <= (SELECT COUNT(*) FROM {_ASSIGNMENT} "
+                f"WHERE pair_id = %s AND status = %s)",
+                [
+                    True,
+                    assignment.pair_id,
+                    False,
+                    assignment.pair_id,
+                    Assignment.Status.SUBMITTED,
+                ],
+            )
+        done = _served_and_done(participation)[1]
         if done >= study.labels_per_worker and not participation.completed_at:
             participation.completed_at = now
             participation.completion_code = secrets.token_hex(4).upper()

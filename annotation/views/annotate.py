@@ -110,11 +110,7 @@ def resume(request, token: str):
 def _participation(request, code: str) -> Participation:
     if not _plausible_code(code):
         raise Http404("no study has this code")
-    participation = (
-        Participation.objects.select_related("study")
-        .filter(study__code=code, user=request.user)
-        .first()
-    )
+    participation = selectors.participation_in_study(user=request.user, code=code)
     if participation is not None:
         return participation
     if not Study.objects.filter(code=code).exists():
@@ -163,10 +159,9 @@ def _assignment_payload(participation: Participation, nxt: services.Next) -> dic
     if a is None:
         payload["assignment"] = None
         return payload
-    video = a.pair.video_swapped if a.swapped else a.pair.video
     payload["assignment"] = {
         "id": a.pk,
-        "video_url": video.url,
+        "video_url": nxt.video_url,
         "clip_seconds": study.segment_length / services.FPS,
         "expires_at": a.expires_at.isoformat(),
         "attributes": [
@@ -300,18 +295,22 @@ def api_submit(request, code: str):
     except services.ServiceError as exc:
         return refuse(400, str(exc))
     finished = result.done >= result.quota
-    return JsonResponse(
-        {
-            "stored": True,
-            "created": result.created,
-            "assignment": result.assignment.pk,
-            "done": result.done,
-            "quota": result.quota,
-            "finished": finished,
-            "next_url": reverse("done" if finished else "annotate", args=[code]),
-        },
-        status=201 if result.created else 200,
-    )
+    answer = {
+        "stored": True,
+        "created": result.created,
+        "assignment": result.assignment.pk,
+        "done": result.done,
+        "quota": result.quota,
+        "finished": finished,
+        "next_url": reverse("done" if finished else "annotate", args=[code]),
+    }
+    if not finished:
+        # The next pair comes with the answer (as GET api/next would give
+        # it), so the page swaps it in without a round trip or a reload.
+        answer["next"] = _assignment_payload(
+            participation, services.assignment_next(participation=participation)
+        )
+    return JsonResponse(answer, status=201 if result.created else 200)
 
 
 def csrf_failure(request, reason=""):

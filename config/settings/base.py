@@ -84,6 +84,10 @@ def _database() -> dict:
         "ENGINE": "config.sqlite",
         "NAME": Path(os.environ.get("ALIGNDIFF_SQLITE_PATH", VAR_DIR / "db.sqlite3")),
         "OPTIONS": dict(_SQLITE_OPTIONS),
+        # Each web thread keeps its connection: opening one (and its pragmas)
+        # costs more than most requests' queries.
+        "CONN_MAX_AGE": 60,
+        "CONN_HEALTH_CHECKS": True,
     }
 
 

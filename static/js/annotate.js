@@ -1,9 +1,10 @@
 // The annotate page: keyboard labelling, idempotent submit, time on task.
+// A stored submit's answer carries the next pair, which is swapped in place.
 (function () {
   "use strict";
   const root = document.getElementById("annotate");
   if (!root) return;
-  const assignment = Number(root.dataset.assignment);
+  let assignment = Number(root.dataset.assignment);
   const submitUrl = root.dataset.submitUrl;
   const video = document.getElementById("pair-video");
   const form = document.getElementById("labels");
@@ -16,23 +17,26 @@
   let focused = 0;
   let sending = false;
 
-  // --- a submit token per assignment, kept across reloads -----------------
+  // --- per assignment, kept across reloads: a submit token, time on task --
   function randomToken() {
     const bytes = new Uint8Array(16);
     window.crypto.getRandomValues(bytes);
     return Array.from(bytes, (b) => b.toString(16).padStart(2, "0")).join("");
   }
-  const tokenKey = "submit-token-" + assignment;
-  let submitToken = sessionStorage.getItem(tokenKey);
-  if (!submitToken) {
-    submitToken = randomToken();
-    sessionStorage.setItem(tokenKey, submitToken);
+  let tokenKey, submitToken, timeKey, spentMs, visibleSince;
+  function startAssignment() {
+    tokenKey = "submit-token-" + assignment;
+    submitToken = sessionStorage.getItem(tokenKey);
+    if (!submitToken) {
+      submitToken = randomToken();
+      sessionStorage.setItem(tokenKey, submitToken);
+    }
+    // Time on task counts only while the page is visible.
+    timeKey = "time-on-task-" + assignment;
+    spentMs = Number(sessionStorage.getItem(timeKey) || 0);
+    visibleSince = document.visibilityState === "visible" ? performance.now() : null;
   }
-
-  // --- time on task: only while the page is visible, across reloads -------
-  const timeKey = "time-on-task-" + assignment;
-  let spentMs = Number(sessionStorage.getItem(timeKey) || 0);
-  let visibleSince = document.visibilityState === "visible" ? performance.now() : null;
+  startAssignment();
   function timeOnTask() {
     return Math.round(spentMs + (visibleSince === null ? 0 : performance.now() - visibleSince));
   }
@@ -50,6 +54,7 @@
   });
 
   // --- video ---------------------------------------------------------------
+  let playbackRate = 1;
   function replay() {
     video.currentTime = 0;
     video.play().catch(function () {});
@@ -57,7 +62,9 @@
   document.getElementById("replay").addEventListener("click", replay);
   root.querySelectorAll(".speed button").forEach(function (button) {
     button.addEventListener("click", function () {
-      video.playbackRate = Number(button.dataset.rate);
+      playbackRate = Number(button.dataset.rate);
+      video.defaultPlaybackRate = playbackRate;
+      video.playbackRate = playbackRate;
       root.querySelectorAll(".speed button").forEach((b) => b.classList.toggle("active", b === button));
     });
   });
@@ -146,7 +153,7 @@
         if (response.ok && body.stored) {
           sessionStorage.removeItem(tokenKey);
           sessionStorage.removeItem(timeKey);
-          window.location.assign(body.next_url);
+          if (!showNext(body.next)) window.location.assign(body.next_url);
           return;
         }
         if (response.status === 409 && body.next_url) {
@@ -167,6 +174,32 @@
     sending = false;
     submitButton.disabled = false;
     submitButton.textContent = "Submit (Enter)";
+  }
+
+  // The next pair, in place of the one just stored; false when the page has
+  // to load instead (finished, no pair open right now, other attributes).
+  function showNext(next) {
+    const a = next && next.assignment;
+    if (!a) return false;
+    const names = a.attributes.map((x) => x.name).join(",");
+    if (names !== rows.map((row) => row.dataset.attribute).join(",")) return false;
+    assignment = a.id;
+    root.dataset.assignment = String(a.id);
+    startAssignment();
+    video.src = a.video_url;
+    video.playbackRate = playbackRate;
+    video.play().catch(function () {});
+    rows.forEach(function (row) {
+      row.querySelectorAll("input").forEach((input) => { input.checked = false; });
+      row.classList.remove("answered");
+    });
+    document.getElementById("progress-n").textContent = String(next.done + 1);
+    document.getElementById("quota-progress").value = next.done;
+    sending = false;
+    submitButton.disabled = false;
+    submitButton.textContent = "Submit (Enter)";
+    focusRow(0);
+    return true;
   }
 
   form.addEventListener("submit", function (event) {

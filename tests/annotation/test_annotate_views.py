@@ -84,6 +84,22 @@ def test_api_round_trip_and_idempotent_resend():
     resent = _post(client, study, body)
     assert resent.status_code == 200 and resent.json()["created"] is False
     assert Label.objects.count() == 2
+    # Each answer brings the next pair, as GET api/next now gives it: the
+    # resend finds the same one the first answer opened.
+    brought = first.json()["next"]
+    assert brought["assignment"]["id"] != nxt["assignment"]["id"]
+    assert brought == resent.json()["next"]
+    assert brought == client.get(reverse("api_next", args=[study.code])).json()
+    last = _post(
+        client,
+        study,
+        {
+            **body,
+            "assignment": brought["assignment"]["id"],
+            "submit_token": "tok-2-12345678",
+        },
+    )
+    assert last.json()["finished"] is True and "next" not in last.json()
 
 
 @pytest.mark.django_db

@@ -8,7 +8,7 @@ from django.db import close_old_connections, connection
 from django.utils import timezone
 
 from annotation import services
-from annotation.models import Assignment, Label, Participation
+from annotation.models import Assignment, Label, Pair, Participation
 from tests.annotation.factories import labels_for, make_study, make_worker
 
 
@@ -53,6 +53,62 @@ def test_overlap_pairs_fill_up_to_three_workers_before_new_pairs_open():
     counts = Counter(p.index for p in pairs)
     assert counts[0] == 3  # the overlap pair, started first, is filled first
     assert all(n == 1 for i, n in counts.items() if i != 0)
+
+
+@pytest.mark.django_db
+def test_a_pair_is_marked_filled_once_its_quota_is_submitted_and_gold_never():
+    study = make_study(n_pairs=2, overlap_pairs=1, gold_pairs=1, labels_per_worker=3)
+    workers = [make_worker(study) for _ in range(3)]
+    overlap = Pair.objects.get(study=study, index=0)
+    gold = Pair.objects.get(study=study, is_gold=True)
+    for i, worker in enumerate(workers):
+        assignment = services.assignment_next(participation=worker).assignment
+        assert assignment.pair_id == overlap.pk
+        _submit(worker, assignment)
+        overlap.refresh_from_db()
+        assert overlap.filled is (i == 2)  # quota 3: filled by the third
+    # A gold pair has no quota: labelled by everyone, it stays open.
+    for worker in workers:
+        theirs = Assignment.objects.create(
+            participation=worker,
+            pair=gold,
+            swapped=False,
+            is_gold=True,
+            expires_at=timezone.now() + timedelta(minutes=5),
+        )
+        _submit(worker, theirs)
+    gold.refresh_from_db()
+    assert not gold.filled
+
+
+@pytest.mark.django_db
+def test_the_filled_hint_is_only_a_hint_the_count_decides():
+    """A pair whose slots are all taken but not (yet) marked filled, as after
+    an import of old assignments, is never handed out again."""
+    study = make_study(n_pairs=2, labels_per_worker=2)
+    first, second = make_worker(study), make_worker(study)
+    taken = services.assignment_next(participation=first).assignment
+    _submit(first, taken)
+    Pair.objects.filter(pk=taken.pair_id).update(filled=False)
+    assert services.assignment_next(participation=second).assignment.pair_id != (
+        taken.pair_id
+    )
+
+
+@pytest.mark.django_db
+def test_the_migration_marks_the_pairs_already_filled():
+    import importlib
+
+    from django.apps import apps
+
+    migration = importlib.import_module("annotation.migrations.0007_pair_filled")
+    study = make_study(n_pairs=2, labels_per_worker=2)
+    worker = make_worker(study)
+    taken = services.assignment_next(participation=worker).assignment
+    _submit(worker, taken)
+    Pair.objects.filter(study=study).update(filled=False)
+    migration.fill(apps, None)
+    assert set(Pair.objects.filter(study=study, filled=True)) == {taken.pair}
 
 
 @pytest.mark.django_db

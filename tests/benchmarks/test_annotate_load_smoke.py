@@ -20,6 +20,9 @@ def test_annotate_load_small_crowd_loses_and_duplicates_nothing(capsys):
     last_line = capsys.readouterr().out.strip().splitlines()[-1]
     assert json.loads(last_line) == result
     assert result["submits"] > 0
+    # The next pair comes with each stored submit's answer: one GET api/next
+    # per annotator, at the start.
+    assert result["next_requests"] == 3
     assert result["lost"] == 0
     assert result["duplicated"] == 0
     assert result["errors"] == {}

@@ -85,12 +85,19 @@ def test_worker_labels_by_keyboard_resumes_after_reload_and_gets_code(
     page.keyboard.press("ArrowLeft")
     page.keyboard.press("ArrowRight")
     screenshot("pair-1")
+    first_video = page.evaluate("document.getElementById('pair-video').src")
+    page.evaluate("window.stayedOnPage = true")
     page.keyboard.press("Enter")
     page.wait_for_function(
         f"document.getElementById('annotate') && "
         f"document.getElementById('annotate').dataset.assignment != '{first}'"
     )
     assert page.text_content("#progress-n") == "2"
+    # The next pair came with the submit's answer and was swapped in place:
+    # no page load, another video, every row unanswered again.
+    assert page.evaluate("window.stayedOnPage === true")
+    assert page.evaluate("document.getElementById('pair-video').src") != first_video
+    assert page.locator("#labels input:checked").count() == 0
 
     # Pair 2: one answer, then a reload: the same pair comes back.
     second = _assignment_id(page)
