@@ -166,6 +166,24 @@ def participations_of(*, user: User):
     )
 
 
+def questionnaires_of(*, user: User):
+    """The questionnaires an evaluator has started, with how many of their
+    video sets they have sorted and how many they were given (their own only)."""
+    from .models import Respondent
+
+    if not user.is_authenticated:
+        return Respondent.objects.none()
+    return (
+        Respondent.objects.filter(user=user)
+        .select_related("questionnaire")
+        .annotate(
+            given=Count("questions"),
+            answered=Count("questions", filter=Q(questions__answered_at__isnull=False)),
+        )
+        .order_by("-pk")
+    )
+
+
 def participation_in_study(*, user: User, code: str) -> Participation | None:
     """The user's participation in the study with this code, its study
     loaded. Two plain queries: this runs on every labelling request, where

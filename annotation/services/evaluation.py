@@ -22,6 +22,21 @@ from .jobs import ProgressReporter, job_log, runner
 from .training import CHECKPOINT_NAME, _publish_artifact
 
 PLANNER_FILES = ("diffusion.pt", "asm.pt", "strengths.h5", "bundle.json")
+# AlignDiff's planner settings (learning.planner.PlannerSettings fields) by
+# name. "paper": 256 candidate plans, 10 DDIM steps, a new plan every step;
+# on two CPU cores that is about 8 s a decision. "fast": the setting
+# benchmarks/plan.py chose, about 150 times as many decisions a second for an
+# MAE area 2 % lower on the cpu-demo Walker run.
+PLANNER_PRESETS = {
+    "fast": {
+        "n_candidates": 32,
+        "sampler": "dpm",
+        "steps": 3,
+        "spacing": "logsnr",
+        "actions_per_plan": 4,
+    },
+    "paper": {},
+}
 RESULTS_NAME = "results.json"
 
 

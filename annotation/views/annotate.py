@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+from urllib.parse import urlencode
 
 from django.contrib.auth import login
 from django.contrib.auth.decorators import login_required
@@ -15,7 +16,7 @@ from django.views.decorators.cache import never_cache
 from django.views.decorators.http import require_http_methods, require_POST
 
 from .. import selectors, services
-from ..models import Participation, Study
+from ..models import Participation, Questionnaire, Study
 
 logger = logging.getLogger("annotation.requests")
 
@@ -62,6 +63,14 @@ def join_code(request):
     if not code:
         return render(request, "annotate/join.html", {})
     study = Study.objects.filter(code=code).first() if _plausible_code(code) else None
+    if study is None and _plausible_code(code):
+        # An evaluator's code: the questionnaire's own entry takes it from here.
+        if Questionnaire.objects.filter(code=code).exists():
+            target = reverse("questionnaire_join", args=[code])
+            params = urlencode(
+                {k: v for k, v in _platform_params(request).items() if v}
+            )
+            return redirect(f"{target}?{params}" if params else target)
     if study is None:
         logger.info("join with unknown study code %r", code[:32])
         return render(

@@ -59,6 +59,7 @@ def home(request):
             "studies": studies,
             "is_admin": is_admin,
             "participations": selectors.participations_of(user=request.user),
+            "questionnaires": selectors.questionnaires_of(user=request.user),
         },
     )
 

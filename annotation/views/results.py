@@ -35,6 +35,15 @@ class EvaluateForm(forms.Form):
         widget=forms.CheckboxSelectMultiple,
     )
     preset = forms.ChoiceField(choices=[(p, p) for p in PRESETS], initial="cpu-demo")
+    planner = forms.ChoiceField(
+        choices=[
+            ("fast", "fast: 32 plans, 3 DPM-Solver steps, 4 actions a plan"),
+            ("paper", "paper: 256 plans, 10 DDIM steps, a plan every step"),
+        ],
+        initial="fast",
+        required=False,  # blank: fast
+        label="Planner",
+    )
     model = forms.ModelChoiceField(
         queryset=ModelArtifact.objects.none(),
         required=False,
@@ -62,6 +71,9 @@ class EvaluateForm(forms.Form):
         return {
             "algorithms": list(data["algorithms"]),
             "preset": data["preset"],
+            "planner": dict(
+                services.evaluation.PLANNER_PRESETS[data["planner"] or "fast"]
+            ),
             "labels": data["labels"],
             "seeds": list(range(data["seeds"])),
             "n_trials": data["trials"],

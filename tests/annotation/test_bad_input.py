@@ -516,6 +516,20 @@ BATTERY: list[Bad] = [
         says="algorithms",
     ),
     Bad(
+        "evaluate-planner-unknown",
+        "owner",
+        _study_url("job_evaluate"),
+        data=lambda w: {
+            "algorithms": ["AlignDiff"],
+            "preset": "cpu-demo",
+            "planner": "turbo",
+            "labels": "100",
+            "seeds": "1",
+            "trials": "4",
+        },
+        says="planner",
+    ),
+    Bad(
         "evaluate-seeds-huge",
         "owner",
         _study_url("job_evaluate"),

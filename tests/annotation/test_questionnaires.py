@@ -590,3 +590,33 @@ def test_the_results_page_lists_questionnaires_and_offers_building(answered, cli
     html = client.get(reverse("study_results", args=[study.pk])).content.decode()
     assert questionnaire.get_absolute_url() in html
     assert 'id="build-questionnaire"' in html  # the study has a planner
+
+
+@pytest.mark.django_db
+def test_an_evaluators_home_lists_their_questionnaires_and_join_takes_the_code():
+    from django.contrib.auth.models import User
+
+    from tests.annotation.questionnaire_factories import answer_next
+
+    study = make_study()
+    mine, theirs = make_questionnaire(study), make_questionnaire(study)
+    evaluator = services.user_create_with_role(
+        username="eva", password="eva-pass-12345", role=Role.EVALUATOR
+    )
+    respondent = make_respondent(mine, evaluator)
+    answer_next(respondent)
+    make_respondent(theirs, User.objects.create(username="someone-else"))
+    client = Client()
+    client.force_login(evaluator)
+    html = client.get("/").content.decode()
+    assert mine.name in html and theirs.name not in html
+    assert "1 / 4" in html  # sorted one of the four sets they were given
+    assert reverse("questionnaire_join", args=[mine.code]) in html
+
+    # The code box at /join/ takes a questionnaire's code too, with the
+    # platform parameters passed on.
+    entry = client.get("/join/", {"code": theirs.code.lower(), "PROLIFIC_PID": "p9"})
+    assert entry.status_code == 302
+    assert entry["Location"] == (
+        reverse("questionnaire_join", args=[theirs.code]) + "?PROLIFIC_PID=p9"
+    )
