@@ -627,6 +627,21 @@ def run_experiment(
     if spec.switching or spec.covering:
         units = len(policies) * (int(spec.switching) + len(spec.covering))
         done_units = 0
+
+        def steps_reporter(text: str, unit: int):
+            """on_step for one switching or covering run: the stage's share
+            moves within the run's unit, the text counts its steps."""
+
+            def on_step(done: int, total: int) -> None:
+                if done % 16 == 0 or done == total:
+                    stages.report(
+                        extra_stage,
+                        (unit + done / max(total, 1)) / units,
+                        f"{text}, step {done} of {total}",
+                    )
+
+            return on_step
+
         for name, policy in policies.items():
             cache = out_dir / "trials" / f"{name}-extra.json"
             if cache.exists():
@@ -647,6 +662,7 @@ def run_experiment(
                         steps=spec.switching_steps,
                         change_every=max(spec.switching_steps // 4, 1),
                         progress=progress,
+                        on_step=steps_reporter(f"{name}: switching run", done_units),
                     )
                     stored["switching"] = dataclasses.asdict(result)
                 done_units += int(spec.switching)
@@ -667,6 +683,9 @@ def run_experiment(
                         n_trials=spec.covering_trials,
                         steps=spec.trial_steps,
                         progress=progress,
+                        on_step=steps_reporter(
+                            f"{name}: covering {attribute}", done_units
+                        ),
                     )
                     stored["covering"][attribute] = dataclasses.asdict(result)
                     done_units += 1
