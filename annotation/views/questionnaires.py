@@ -112,6 +112,8 @@ class BuildForm(forms.Form):
         latest = planners.order_by("-created_at").first()
         if latest is not None and not self.is_bound:
             self.initial["planners"] = [latest.pk]
+            # What its run trained: a run of AlignDiff alone has no baselines.
+            self.initial["algorithms"] = services.planner_algorithms(planner=latest)
             self.initial["attributes"] = services.planner_attributes(planner=latest)
 
 

@@ -79,6 +79,13 @@ def test_admin_builds_a_questionnaire_from_a_trained_planner(tiny_dataset, clien
     form = client.get(reverse("questionnaire_new", args=[study.pk]))
     assert form.status_code == 200
     assert f'value="{planner.pk}"' in form.content.decode()
+    # The form starts with what the planner's run trained checked: AlignDiff
+    # and GC, not SM or TDL (building with those would be refused).
+    checked = re.findall(
+        r'<input type="checkbox" name="algorithms" value="(\w+)"[^>]*checked',
+        form.content.decode(),
+    )
+    assert checked == ["AlignDiff", "GC"]
     response = client.post(
         reverse("questionnaire_new", args=[study.pk]),
         {
