@@ -181,9 +181,10 @@ def participation_instructions_seen(*, participation: Participation) -> None:
 WINDOW = 20
 
 
-# The selection runs on every request for a next pair, so its reads are
-# plain SQL: the ORM takes longer to compile these queries than the database
-# takes to answer them. Names come from the models; values are parameters.
+# Selecting and submitting run on every labelling request, so their queries
+# are plain SQL: the ORM takes longer to compile them than the database takes
+# to answer them. Names come from the models; values are parameters, each
+# converted by its model field where the row is written.
 _PAIR = Pair._meta.db_table
 _ASSIGNMENT = Assignment._meta.db_table
 _VIDEO = Video._meta.db_table
@@ -193,6 +194,44 @@ def _rows(sql: str, params: list) -> list[tuple]:
     with connection.cursor() as cursor:
         cursor.execute(sql, params)
         return cursor.fetchall()
+
+
+def _insert(instance) -> None:
+    """INSERT one new row as ``instance.save()`` would (defaults, auto_now_add,
+    each field's own conversion), without compiling a query; sets its pk."""
+    meta = instance._meta
+    fields = [f for f in meta.concrete_fields if f is not meta.pk]
+    values = [
+        f.get_db_prep_save(f.pre_save(instance, True), connection) for f in fields
+    ]
+    quote = connection.ops.quote_name
+    ((pk,),) = _rows(
+        f"INSERT INTO {meta.db_table} ({', '.join(quote(f.column) for f in fields)}) "
+        f"VALUES ({', '.join(['%s'] * len(fields))}) RETURNING {quote(meta.pk.column)}",
+        values,
+    )
+    instance.pk = pk
+    instance._state.adding, instance._state.db = False, connection.alias
+
+
+def _update(instance, names: list[str]) -> None:
+    """``instance.save(update_fields=names)`` as one plain UPDATE."""
+    meta = instance._meta
+    fields = [meta.get_field(name) for name in names]
+    quote = connection.ops.quote_name
+    with connection.cursor() as cursor:
+        cursor.execute(
+            f"UPDATE {meta.db_table} SET "
+            + ", ".join(f"{quote(f.column)} = %s" for f in fields)
+            + f" WHERE {quote(meta.pk.column)} = %s",
+            [
+                *(
+                    f.get_db_prep_save(getattr(instance, f.attname), connection)
+                    for f in fields
+                ),
+                instance.pk,
+            ],
+        )
 
 
 def _live_sql(alias: str, now) -> tuple[str, list]:
@@ -389,13 +428,15 @@ def assignment_next(*, participation: Participation) -> Next:
             swap_rng = np.random.default_rng([participation.pk, pair_id, 11])
             try:
                 with transaction.atomic():
-                    Assignment.objects.create(
-                        participation=participation,
-                        pair_id=pair_id,
-                        swapped=bool(swap_rng.integers(2)),
-                        is_gold=gold,
-                        expires_at=now
-                        + timedelta(minutes=study.assignment_expiry_minutes),
+                    _insert(
+                        Assignment(
+                            participation=participation,
+                            pair_id=pair_id,
+                            swapped=bool(swap_rng.integers(2)),
+                            is_gold=gold,
+                            expires_at=now
+                            + timedelta(minutes=study.assignment_expiry_minutes),
+                        )
                     )
             except IntegrityError:
                 pass  # the same worker asked twice at once; the other one won
@@ -523,15 +564,16 @@ def label_set_submit(
         assignment.time_on_task_ms = time_on_task_ms
         assignment.server_time_ms = server_ms
         assignment.flagged_fast = min(measured, server_ms) < clip_ms
-        assignment.save(
-            update_fields=[
+        _update(
+            assignment,
+            [
                 "status",
                 "submitted_at",
                 "submit_token",
                 "time_on_task_ms",
                 "server_time_ms",
                 "flagged_fast",
-            ]
+            ],
         )
         with connection.cursor() as cursor:
             cursor.execute(
