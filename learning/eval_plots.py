@@ -124,8 +124,13 @@ def plot_covering(
 ) -> Path:
     """p(u, v) heat maps side by side, one per algorithm and the dataset."""
     names = list(histograms)
+    # Constrained layout keeps the figure's title above the panels' titles.
     figure, axes = plt.subplots(
-        1, len(names), figsize=(3.2 * len(names), 3.2), squeeze=False
+        1,
+        len(names),
+        figsize=(3.2 * len(names), 3.4),
+        squeeze=False,
+        layout="constrained",
     )
     for ax, name in zip(axes[0], names, strict=True):
         p, u_edges, v_edges = histograms[name]
