@@ -61,6 +61,7 @@ from benchmarks._server import (  # noqa: E402
     migrate,
     wsgi_server,
 )
+from config.servers import web_layout  # noqa: E402
 
 CHOICES = ("left", "equal", "right")
 REQUEST_TIMEOUT_S = 30.0
@@ -546,14 +547,18 @@ def main(argv: list[str] | None = None) -> dict:
         default=0.05,
         help="share of submits sent twice with the same token",
     )
+    workers, threads = web_layout()  # as make serve runs it
     parser.add_argument(
         "--server-workers",
         type=int,
-        default=os.cpu_count() or 2,
-        help="gunicorn worker processes (default: one per core)",
+        default=workers,
+        help="gunicorn worker processes (default: make serve's, cores + 1)",
     )
     parser.add_argument(
-        "--server-threads", type=int, default=4, help="threads per gunicorn worker"
+        "--server-threads",
+        type=int,
+        default=threads,
+        help="threads per gunicorn worker (default: make serve's, 1)",
     )
     parser.add_argument(
         "--app",

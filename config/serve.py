@@ -20,8 +20,8 @@ printed).
 Environment (all optional):
 
     PORT                          web port (8000)
-    ALIGNDIFF_WEB_WORKERS         gunicorn processes (2), each with
-    ALIGNDIFF_WEB_THREADS         this many threads (4)
+    ALIGNDIFF_WEB_WORKERS         gunicorn processes (cores + 1), each with
+    ALIGNDIFF_WEB_THREADS         this many threads (1; see servers.web_layout)
     ALIGNDIFF_<QUEUE>_CONCURRENCY worker processes for RENDER (2), TRAIN (1),
                                   DEFAULT (1)
     ALIGNDIFF_<QUEUE>_GPUS        CUDA_VISIBLE_DEVICES for that worker ("" for
@@ -59,6 +59,7 @@ from config.servers import (
     celery_worker,
     gunicorn,
     wait_for_http,
+    web_layout,
 )
 
 QUEUES = {"render": 2, "train": 1, "default": 1}
@@ -88,12 +89,13 @@ def _worker_env(env: dict, queue: str) -> dict:
 
 def layout(env: dict, serve_dir: Path, port: int) -> list[Process]:
     logs = serve_dir / "logs"
+    web_workers, web_threads = (str(n) for n in web_layout())
     processes = [
         gunicorn(
             env,
             port=port,
-            workers=int(os.environ.get("ALIGNDIFF_WEB_WORKERS", "2")),
-            threads=int(os.environ.get("ALIGNDIFF_WEB_THREADS", "4")),
+            workers=int(os.environ.get("ALIGNDIFF_WEB_WORKERS", web_workers)),
+            threads=int(os.environ.get("ALIGNDIFF_WEB_THREADS", web_threads)),
             log=logs / "web.log",
         )
     ]

@@ -44,6 +44,15 @@ def ensure_debian_package(package: str, binary: str) -> str:
     return found
 
 
+def web_layout() -> tuple[int, int]:
+    """gunicorn's (processes, threads) for this machine: one single-threaded
+    process per core, plus one. The threads of one process share its GIL and
+    queue behind each other; benchmarks/annotate_load.py, 50 annotators on 2
+    cores (SQLite): 2 processes x 4 threads p99 208 ms, 4 x 2 102 ms,
+    4 x 1 75 ms, 3 x 1 61 ms."""
+    return (os.cpu_count() or 1) + 1, 1
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -46,6 +46,7 @@ MIDDLEWARE = [
 ]
 
 ROOT_URLCONF = "config.urls"
+SESSION_ENGINE = "config.sessions"  # database sessions, read without the ORM
 
 TEMPLATES = [
     {
