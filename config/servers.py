@@ -315,30 +315,35 @@ def gunicorn(
     )
 
 
+def celery_worker_command(*, queues: str, concurrency: int, name: str) -> list[str]:
+    """The command line of a Celery worker for ``queues`` (comma-separated)."""
+    return [
+        sys.executable,
+        "-m",
+        "celery",
+        "-A",
+        "config",
+        "worker",
+        "-Q",
+        queues,
+        "-c",
+        str(concurrency),
+        "-l",
+        "info",
+        "--without-gossip",
+        "--without-mingle",
+        "-n",
+        f"{name}@%h",
+    ]
+
+
 def celery_worker(
     env: dict, *, queues: str, concurrency: int, name: str, log: Path
 ) -> Process:
     """A Celery worker for ``queues`` (comma-separated), not started yet."""
     return Process(
         name,
-        [
-            sys.executable,
-            "-m",
-            "celery",
-            "-A",
-            "config",
-            "worker",
-            "-Q",
-            queues,
-            "-c",
-            str(concurrency),
-            "-l",
-            "info",
-            "--without-gossip",
-            "--without-mingle",
-            "-n",
-            f"{name}@%h",
-        ],
+        celery_worker_command(queues=queues, concurrency=concurrency, name=name),
         env=env,
         log=log,
     )

@@ -5,11 +5,16 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-from config.servers import Postgres, Redis, free_port, wait_for_port
+from config.servers import (
+    Postgres,
+    Redis,
+    celery_worker_command,
+    free_port,
+    wait_for_port,
+)
 
 __all__ = [
     "free_port",
@@ -55,24 +60,7 @@ def start_worker(
     if not broker_url.startswith("filesystem"):
         env["CELERY_RESULT_BACKEND"] = broker_url
     return subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "celery",
-            "-A",
-            "config",
-            "worker",
-            "-Q",
-            "render,default,train",
-            "-c",
-            "1",
-            "-l",
-            "info",
-            "--without-gossip",
-            "--without-mingle",
-            "-n",
-            f"{name}@%h",
-        ],
+        celery_worker_command(queues="render,default,train", concurrency=1, name=name),
         cwd=ROOT,
         env=env,
         stdout=open(log, "ab"),

@@ -41,6 +41,7 @@ class Command(BaseCommand):
     def handle(self, *args, host, port, build_only, **options):
         from annotation.demo import demo_build, demo_queue_rest, demo_users_ensure
         from config.celery import app as celery_app
+        from config.servers import celery_worker_command
 
         started = time.monotonic()
         call_command("migrate", interactive=False, verbosity=0)
@@ -76,24 +77,9 @@ class Command(BaseCommand):
         }
         base = Path(settings.BASE_DIR)
         worker = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "celery",
-                "-A",
-                "config",
-                "worker",
-                "-Q",
-                "render,default,train",
-                "-c",
-                "2",
-                "-l",
-                "info",
-                "--without-gossip",
-                "--without-mingle",
-                "-n",
-                "demo@%h",
-            ],
+            celery_worker_command(
+                queues="render,default,train", concurrency=2, name="demo"
+            ),
             cwd=base,
             env=env,
             stdout=open(logs / "worker.log", "ab"),
