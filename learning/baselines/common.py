@@ -26,6 +26,7 @@ optimizer's state; ``data`` is the `DataSpec`). Beside ``x.pt`` lie
 
 from __future__ import annotations
 
+import abc
 import contextlib
 import dataclasses
 import hashlib
@@ -813,7 +814,7 @@ def check_act_inputs(
     return observations, np.where(asked, target, 0.0).astype(np.float32), mask
 
 
-class ConditionedPolicy:
+class ConditionedPolicy(abc.ABC):
     """A `learning.policy.Policy` over a trained baseline's network.
 
     Subclasses give ``unit_actions(obs, condition)``: standardised states (B,
@@ -848,9 +849,9 @@ class ConditionedPolicy:
             raise ValueError(f"n_trials must be >= 1, got {n_trials}")
         self.n_trials = int(n_trials)
 
+    @abc.abstractmethod
     def unit_actions(self, obs: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
         """Actions in [-1, 1] units; each baseline's policy (GC, SM, TDL) defines it."""
-        raise NotImplementedError(f"{type(self).__name__} must define unit_actions")
 
     @torch.no_grad()
     def act(
