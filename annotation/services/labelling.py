@@ -251,6 +251,15 @@ def _live_sql(alias: str, now) -> tuple[str, list]:
     )
 
 
+def _taken_sql(now) -> tuple[str, list]:
+    """The count of slots taken on pair row ``p`` (a correlated subquery)."""
+    live, live_params = _live_sql("a", now)
+    return (
+        f"(SELECT COUNT(*) FROM {_ASSIGNMENT} a WHERE a.pair_id = p.id AND {live})",
+        live_params,
+    )
+
+
 def _served_and_done(participation: Participation) -> tuple[int, int]:
     """Pairs the worker has been given, and label sets they have stored."""
     ((served, done),) = _rows(
@@ -294,17 +303,17 @@ def _candidate_window(participation: Participation, *, gold: bool, now) -> list[
         rng = np.random.default_rng([participation.pk, len(pks)])
         return [int(rng.choice(pks))] if pks else []
     live, live_params = _live_sql("a", now)
+    taken, taken_params = _taken_sql(now)
     # Overlap pairs that have started are filled before new pairs open, so
     # agreement can be computed early.
     started = [
         pk
         for (pk,) in _rows(
             f"SELECT id FROM (SELECT p.id, p.{index} AS position, p.quota, "
-            f"(SELECT COUNT(*) FROM {_ASSIGNMENT} a WHERE a.pair_id = p.id AND {live}) "
-            f"AS taken {candidates} AND p.quota > 1) c "
+            f"{taken} AS taken {candidates} AND p.quota > 1) c "
             f"WHERE c.taken > 0 AND c.taken < c.quota "
             f"ORDER BY c.taken DESC, c.position LIMIT %s",
-            [*live_params, *params, WINDOW],
+            [*taken_params, *params, WINDOW],
         )
     ]
     fresh = [
@@ -331,8 +340,7 @@ def _first_open(window: list[int], *, now) -> int | None:
     same way; one grouped count serves the whole window, keeping the lock
     held for as short as possible.
     """
-    live, live_params = _live_sql("a", now)
-    count = f"SELECT COUNT(*) FROM {_ASSIGNMENT} a WHERE a.pair_id = %s AND {live}"
+    taken_sql, taken_params = _taken_sql(now)
     if connection.features.has_select_for_update_skip_locked:
         for pk in window:
             locked = _rows(
@@ -340,7 +348,11 @@ def _first_open(window: list[int], *, now) -> int | None:
             )
             if not locked:
                 continue  # locked by a concurrent request
-            ((taken,),) = _rows(count, [pk, *live_params])
+            # Counted in a statement of its own, after the lock is held.
+            ((taken,),) = _rows(
+                f"SELECT {taken_sql} FROM {_PAIR} p WHERE p.id = %s",
+                [*taken_params, pk],
+            )
             if taken < locked[0][0]:
                 return pk
         return None
@@ -348,9 +360,8 @@ def _first_open(window: list[int], *, now) -> int | None:
     open_now = {
         pk
         for pk, quota, taken in _rows(
-            f"SELECT p.id, p.quota, (SELECT COUNT(*) FROM {_ASSIGNMENT} a "
-            f"WHERE a.pair_id = p.id AND {live}) FROM {_PAIR} p WHERE p.id IN ({marks})",
-            [*live_params, *window],
+            f"SELECT p.id, p.quota, {taken_sql} FROM {_PAIR} p WHERE p.id IN ({marks})",
+            [*taken_params, *window],
         )
         if taken < quota
     }
