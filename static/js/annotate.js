@@ -54,7 +54,6 @@
   });
 
   // --- video ---------------------------------------------------------------
-  let playbackRate = 1;
   function replay() {
     video.currentTime = 0;
     video.play().catch(function () {});
@@ -62,9 +61,8 @@
   document.getElementById("replay").addEventListener("click", replay);
   root.querySelectorAll(".speed button").forEach(function (button) {
     button.addEventListener("click", function () {
-      playbackRate = Number(button.dataset.rate);
-      video.defaultPlaybackRate = playbackRate;
-      video.playbackRate = playbackRate;
+      // The default rate carries over to the next pair's video.
+      video.defaultPlaybackRate = video.playbackRate = Number(button.dataset.rate);
       root.querySelectorAll(".speed button").forEach((b) => b.classList.toggle("active", b === button));
     });
   });
@@ -187,7 +185,6 @@
     root.dataset.assignment = String(a.id);
     startAssignment();
     video.src = a.video_url;
-    video.playbackRate = playbackRate;
     video.play().catch(function () {});
     rows.forEach(function (row) {
       row.querySelectorAll("input").forEach((input) => { input.checked = false; });
