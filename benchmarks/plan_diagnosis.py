@@ -9,9 +9,18 @@ Two measurements on a finished evaluation run (``--run``, the job folder of
 2. execution: 6 start states run for 96 steps with speed targets 0.1 and 0.9;
    the forward speed (m/s, qvel of the root's x slide) after the first 32
    steps, for AlignDiff with the plan's actions, AlignDiff with the inverse
-   dynamics model (trained into the run folder when missing) and GC.
+   dynamics model (trained into the run folder when missing) and GC;
+3. actions: from 64 dataset windows, conditioned on their own strengths, the
+   mean squared error (in units of the action range) between the executed
+   action and the dataset's: GC, AlignDiff with the chosen plan's action
+   (elites = 1) and with the mean over all N candidates (elites = N), the
+   inverse dynamics model given the dataset's own next state, and the
+   dataset's mean action as the floor any state-aware policy should beat;
+4. upright: the share of 16 trials (random dataset starts and preferences)
+   still upright (torso above 0.6 m, tilt under 60 degrees) every 16 steps of
+   96, for GC and AlignDiff.
 
-Prints one JSON line at the end. About 10 minutes on 2 CPU cores.
+Prints one JSON line at the end. About 7 minutes on 2 CPU cores.
 
     .venv/bin/python benchmarks/plan_diagnosis.py --run var/media/jobs/<job> \\
         --dataset var/datasets/<file>.h5
@@ -29,6 +38,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from learning.attributes import WALKER_FALL_HEIGHT, WALKER_UPRIGHT_MIN  # noqa: E402
 from learning.baselines import baseline_policy, load_baseline  # noqa: E402
 from learning.diffusion import load_diffuser  # noqa: E402
 from learning.evaluation import initial_states, rollout  # noqa: E402
@@ -38,6 +48,7 @@ from learning.experiment import (  # noqa: E402
     model_checkpoint,
 )
 from learning.planner import AlignDiffPlanner, PlannerSettings  # noqa: E402
+from learning.quantities import segment_quantities  # noqa: E402
 from learning.samplers import default_guidance  # noqa: E402
 
 
@@ -87,6 +98,18 @@ def generation(trained, scorer, data, planning) -> dict:
     return figures
 
 
+def held_rollout(policy, planning, qpos, qvel, target, mask, steps: int):
+    """``policy`` run for ``steps`` steps under one fixed target and mask (B, k)."""
+    return rollout(
+        policy,
+        planning.env,
+        qpos,
+        qvel,
+        np.repeat(target[:, None], steps, 1),
+        np.repeat(mask[:, None], steps, 1),
+    )
+
+
 def execution(policy, data, planning, steps: int = 96, n: int = 6) -> dict:
     names = list(planning.attributes)
     k, column = len(names), names.index("speed")
@@ -96,14 +119,7 @@ def execution(policy, data, planning, steps: int = 96, n: int = 6) -> dict:
     target[:n, column], target[n:, column] = 0.1, 0.9
     mask = np.zeros((2 * n, k), np.float32)
     mask[:, column] = 1
-    runs = rollout(
-        policy,
-        planning.env,
-        qpos,
-        qvel,
-        np.repeat(target[:, None], steps, 1),
-        np.repeat(mask[:, None], steps, 1),
-    )
+    runs = held_rollout(policy, planning, qpos, qvel, target, mask, steps)
     speed = runs.qvel[:, 32:, 1].mean(axis=1)  # root x velocity, m/s
     return {
         "speed_at_0.1": round(float(speed[:n].mean()), 3),
@@ -111,18 +127,67 @@ def execution(policy, data, planning, steps: int = 96, n: int = 6) -> dict:
     }
 
 
+def actions(policies: dict, data, planning, idm, n: int = 64) -> dict:
+    """Mean squared error of the first action against the dataset's, per policy."""
+    ids = np.random.default_rng(2).choice(planning.n_windows, n, replace=False)
+    steps = planning.window_steps(ids)  # (n, H)
+    observations = data.observations[steps[:, 0]]
+    truth = data.actions[steps[:, 0]]  # (n, act_dim)
+    scale = np.maximum(np.abs(planning.action_low), np.abs(planning.action_high))
+    target = planning.strengths[ids].astype(np.float32)
+    mask = np.tile(planning.labelled.astype(np.float32), (n, 1))
+
+    def error(predicted) -> float:
+        return round(float((((predicted - truth) / scale) ** 2).mean()), 4)
+
+    figures = {}
+    for name, policy in policies.items():
+        policy.reset(n)
+        figures[name] = error(policy.act(observations, target, mask))
+    figures["inverse dynamics (dataset next state)"] = error(
+        idm.predict(observations, data.observations[steps[:, 1]])
+    )
+    figures["dataset mean action"] = error(data.actions.mean(axis=0))
+    return figures
+
+
+def upright(policies: dict, data, planning, steps: int = 96, n: int = 16) -> dict:
+    """Share of trials upright every 16 steps, per policy (same starts)."""
+    rng = np.random.default_rng(3)
+    qpos, qvel = initial_states(data, rng, n)
+    target, mask = planning.random_preferences(rng, n)
+    figures = {}
+    for name, policy in policies.items():
+        runs = held_rollout(policy, planning, qpos, qvel, target, mask, steps)
+        shares = []
+        for t in range(0, steps + 1, 16):
+            q = segment_quantities(planning.env, runs.qpos[:, t])
+            standing = (q["torso_z"] >= WALKER_FALL_HEIGHT) & (
+                q["torso_upright"] >= WALKER_UPRIGHT_MIN
+            )
+            shares.append(round(float(standing.mean()), 3))
+        figures[name] = dict(zip(range(0, steps + 1, 16), shares, strict=True))
+        print("upright", name, figures[name], flush=True)
+    return figures
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--run", required=True, type=Path)
     parser.add_argument("--dataset", required=True, type=Path)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--diffuser",
+        type=Path,
+        help="another diffusion checkpoint for the same run (default: the run's)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     data, planning, run_scorer = load_run_inputs(args.dataset, args.run)
     if planning.env != "walker":
         raise SystemExit("the execution check reads Walker's root x velocity")
     scorer = Recording(run_scorer)
-    trained = load_diffuser(model_checkpoint(args.run, "AlignDiff"))
+    trained = load_diffuser(args.diffuser or model_checkpoint(args.run, "AlignDiff"))
     idm = inverse_dynamics_for(planning, args.run, seed=0, progress=True)
     fast = dict(n_candidates=32, sampler="ddim", steps=5, actions_per_plan=4, seed=0)
     policies = {
@@ -142,6 +207,17 @@ def main() -> None:
     for name, policy in policies.items():
         result["execution"][name] = execution(policy, data, planning)
         print(name, result["execution"][name], flush=True)
+    n = fast["n_candidates"]
+    chosen = {
+        "GC": policies["GC"],
+        "AlignDiff (elites 1)": policies["AlignDiff (plan actions)"],
+        f"AlignDiff (elites {n})": AlignDiffPlanner(
+            trained, run_scorer, PlannerSettings(**fast, elites=n)
+        ),
+    }
+    result["actions"] = actions(chosen, data, planning, idm)
+    print("actions", result["actions"], flush=True)
+    result["upright"] = upright(chosen, data, planning)
     result["inverse_dynamics"] = idm.metrics
     print(json.dumps(result))
 

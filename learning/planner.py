@@ -27,6 +27,13 @@ Beyond the paper:
   plan shows the old behaviour) and for the first plan of a trial.
 * A trial whose mask is all zero asks for nothing: its candidates are
   unconditional samples and the first one is taken, unscored.
+* ``elites = e > 1`` executes the mean of the actions of the e candidates
+  closest to the target (the chosen one among them) instead of the chosen
+  plan's own; the states followed stay the chosen plan's. A sample carries the
+  noise of the behaviour policy's actions (the sampling MPC that made the demo
+  data is noisy given the state); the mean of several conditioned samples is
+  closer to the action the data would take there, as MPPI averages its
+  elite samples. ``benchmarks/plan_diagnosis.py`` measures the action error.
 
     planner = AlignDiffPlanner(trained, scorer, PlannerSettings(seed=0))
     planner.reset(n_trials=16)
@@ -77,6 +84,9 @@ class PlannerSettings:
     # "plan": execute the plan's own action (the authors' code); "inverse_dynamics":
     # a = f(current observation, the plan's next state) (learning.inverse_dynamics).
     action_source: str = "plan"
+    # Actions executed: the mean of the ``elites`` best-scoring candidates'
+    # actions (1: the chosen plan's own, as the paper). See the module docstring.
+    elites: int = 1
 
     @classmethod
     def for_env(cls, env: str, **overrides) -> PlannerSettings:
@@ -95,7 +105,7 @@ class PlannerSettings:
             raise ValueError(
                 f"unknown sampler {self.sampler!r}; valid: {', '.join(sorted(SAMPLERS))}"
             )
-        for name in ("n_candidates", "steps", "actions_per_plan"):
+        for name in ("n_candidates", "steps", "actions_per_plan", "elites"):
             if getattr(self, name) < 1:
                 raise ValueError(
                     f"PlannerSettings.{name} must be >= 1, got {getattr(self, name)}"
@@ -417,7 +427,14 @@ class AlignDiffPlanner:
         choice = error.argmin(axis=1)  # (b,)
         choice[mask[rows].sum(axis=1) == 0] = 0  # "any": the first unconditional sample
         picked = np.arange(b)
-        self._plans[rows] = candidates[picked, choice]
+        plans = candidates[picked, choice]  # (b, H, D)
+        elites = min(self.settings.elites, n)
+        if elites > 1:
+            best = np.argsort(error, axis=1, kind="stable")[:, :elites]  # (b, e)
+            plans[:, :, obs_dim:] = candidates[picked[:, None], best, :, obs_dim:].mean(
+                1
+            )
+        self._plans[rows] = plans
         self._strengths[rows] = scores[picked, choice]
         self._error[rows] = error[picked, choice]
         self._have_plan[rows] = True

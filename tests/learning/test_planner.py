@@ -257,6 +257,62 @@ def test_the_chosen_plan_minimises_the_masked_error(trained, scorer, tiny_planni
     np.testing.assert_allclose(plans.strengths[0], scorer(candidates[0])[0])
 
 
+class RecordingSampler:
+    """Wraps a planner's sampler and keeps its last output (the candidates)."""
+
+    def __init__(self, sampler):
+        self.sampler, self.last = sampler, None
+
+    def sample(self, *args, **kwargs):
+        self.last = self.sampler.sample(*args, **kwargs)
+        return self.last
+
+
+def test_elites_execute_the_mean_action_of_the_best_candidates(
+    trained, scorer, tiny_planning
+):
+    n, elites = FAST.n_candidates, 3
+    planner = _planner(trained, scorer, elites=elites)
+    planner.sampler = RecordingSampler(planner.sampler)
+    observations, target, mask = _situation(tiny_planning, n=2, seed=3)
+    actions = planner.act(observations, target, mask)
+    h, obs_dim = trained.horizon, trained.obs_dim
+    candidates = planner.sampler.last.numpy().reshape(2, n, h, -1)
+    states, raw_actions = trained.from_network(candidates)
+    scores = scorer(states.reshape(2 * n, h, obs_dim)).reshape(2, n, -1)
+    errors = (((target[:, None] - scores) * mask[:, None]) ** 2).sum(-1)  # (2, N)
+    plans = planner.last_plans()
+    for row in range(2):
+        order = np.argsort(errors[row], kind="stable")
+        best = order[:elites]
+        expected = raw_actions[row, best].mean(axis=0)  # (H, act_dim)
+        np.testing.assert_allclose(plans.actions[row], expected, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            actions[row],
+            np.clip(expected[0], trained.action_low, trained.action_high),
+            rtol=1e-5,
+            atol=1e-6,
+        )
+        # The plan's states are still the chosen candidate's.
+        np.testing.assert_array_equal(plans.observations[row], states[row, order[0]])
+    assert not np.allclose(actions, raw_actions[:, 0, 0])
+    # One elite is the chosen plan itself, as the paper.
+    single = _planner(trained, scorer)
+    single.sampler = RecordingSampler(single.sampler)
+    first = single.act(observations, target, mask)
+    again = single.sampler.last.numpy().reshape(2, n, h, -1)
+    _, again_actions = trained.from_network(again)
+    picked = errors.argmin(axis=1)
+    np.testing.assert_allclose(
+        first,
+        np.clip(
+            again_actions[[0, 1], picked, 0], trained.action_low, trained.action_high
+        ),
+        rtol=1e-5,
+        atol=1e-6,
+    )
+
+
 def test_unlabelled_attributes_are_masked_out_with_a_warning(
     trained, scorer, tiny_planning
 ):
@@ -293,6 +349,7 @@ def test_settings_are_validated():
         "steps must be >= 1": {"steps": 0},
         "n_candidates must be >= 1": {"n_candidates": 0},
         "actions_per_plan must be >= 1": {"actions_per_plan": 0},
+        "elites must be >= 1": {"elites": 0},
         "eta is a DDIM setting": {"sampler": "dpm", "eta": 0.5},
         r"eta must be in \[0, 1\]": {"eta": 2.0},
         r"warm_start_noise must be in \(0, 1\]": {"warm_start_noise": 0.0},

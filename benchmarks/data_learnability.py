@@ -1,0 +1,178 @@
+"""Can a policy learn the dataset's actions? Measures of a behaviour dataset.
+
+The planner and the baselines learn from the behaviour data alone; when the
+actions are noisy given the state, every learnt policy inherits that noise.
+For each dataset (an HDF5 file with ``--dataset``, or small fresh Walker
+datasets made by the sampling MPC with ``--generate TEMPERATURE:SAMPLES``,
+e.g. ``0:32`` for the demo's predictive sampling and ``0.1:32`` for an MPPI
+average):
+
+* ``fallen``: share of steps with the torso below 0.6 m;
+* ``action_change``: mean |a_t+1 - a_t| (actions in [-1, 1]);
+* ``bc_unexplained`` / ``idm_unexplained``: held-out mean squared error over
+  the action variance of an MLP a = f(s) (behaviour cloning) and of an MLP
+  a = f(s, s') (inverse dynamics); every 8th 50-step chunk is held out. 1 is
+  no better than the mean action;
+* ``replay_error``: largest |qpos| difference after replaying 50 recorded
+  actions from each of 50 recorded states (millimetres at most when the data
+  is consistent with the simulator: float rounding grows along a contact-rich
+  run; a misaligned action column gives errors of the size of the motion);
+* ``action_singular_values``: median singular values of the Jacobian of the
+  next observation with respect to the action (finite differences, 50
+  states): small ones mean directions of the action that one step barely
+  shows, which no inverse dynamics model can recover.
+
+Ends with one JSON line: ``{"datasets": [{"name": ..., ...}, ...]}``. About
+3 minutes per generated 8,000-step dataset and 1 per measured one on 2 cores.
+
+    .venv/bin/python benchmarks/data_learnability.py \\
+        --dataset var/datasets/walker-50k.h5 --generate 0:32 0.1:32
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from multiprocessing import Pool
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from learning.attributes import WALKER_FALL_HEIGHT  # noqa: E402
+from learning.behaviours import PLANNER_PRESETS  # noqa: E402
+from learning.datasets import concatenate, load_dataset  # noqa: E402
+from learning.envs import make_env  # noqa: E402
+from learning.generate import plan_episodes, run_episode  # noqa: E402
+from learning.quantities import segment_quantities  # noqa: E402
+
+CHUNK = 50  # steps per held-out chunk
+
+
+def _episode(args):
+    temperature, samples, spec = args
+    config = dataclasses.replace(
+        PLANNER_PRESETS["walker"], temperature=temperature, n_samples=samples
+    )
+    return run_episode("walker", spec, config=config)
+
+
+def generated(setting: str, steps: int, workers: int):
+    temperature, _, samples = setting.partition(":")
+    try:
+        temperature, samples = float(temperature), int(samples or 32)
+    except ValueError:
+        raise SystemExit(
+            f"--generate takes TEMPERATURE:SAMPLES, e.g. 0.1:32; got {setting!r}"
+        ) from None
+    specs = plan_episodes("walker", total_steps=steps, episode_steps=500, seed=0)
+    jobs = [(temperature, samples, spec) for spec in specs]
+    with Pool(workers) as pool:
+        parts = list(
+            tqdm(pool.imap(_episode, jobs), total=len(jobs), desc=f"MPC {setting}")
+        )
+    return concatenate(parts)
+
+
+def unexplained(inputs: np.ndarray, targets: np.ndarray, steps: int = 3000) -> float:
+    """Held-out MSE / variance of an MLP fitted on the other chunks."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    held = (np.arange(len(inputs)) // CHUNK) % 8 == 0
+    mean, std = inputs.mean(axis=0), inputs.std(axis=0) + 1e-6
+    x = torch.as_tensor((inputs - mean) / std, dtype=torch.float32)
+    y = torch.as_tensor(targets, dtype=torch.float32)
+    network = torch.nn.Sequential(
+        torch.nn.Linear(x.shape[1], 256),
+        torch.nn.Mish(),
+        torch.nn.Linear(256, 256),
+        torch.nn.Mish(),
+        torch.nn.Linear(256, y.shape[1]),
+    )
+    optimizer = torch.optim.Adam(network.parameters(), lr=1e-3)
+    train = np.flatnonzero(~held)
+    for _ in range(steps):
+        batch = torch.as_tensor(rng.choice(train, 256))
+        loss = ((network(x[batch]) - y[batch]) ** 2).mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        rows = torch.as_tensor(np.flatnonzero(held))
+        error = ((network(x[rows]) - y[rows]) ** 2).mean()
+        return round(float(error / y[rows].var(dim=0).mean()), 3)
+
+
+def measure(name: str, data, *, fit_steps: int = 3000, states: int = 50) -> dict:
+    ids = data.episode_ids
+    same = ids[:-1] == ids[1:]  # (N-1,) step t+1 follows t
+    torso = segment_quantities("walker", data.qpos)["torso_z"]
+    env = make_env("walker")
+    rng = np.random.default_rng(0)
+    replay, singular = [], []
+    for start in rng.integers(0, data.n_steps - CHUNK - 1, size=states):
+        if ids[start] != ids[start + CHUNK]:
+            continue
+        env.set_state(data.qpos[start], data.qvel[start])
+        for t in range(CHUNK):
+            env.step(data.actions[start + t])
+        replay.append(np.abs(env.state()[0] - data.qpos[start + CHUNK]).max())
+        action = data.actions[start].astype(np.float64)
+
+        def next_observation(a, start=start):
+            env.set_state(data.qpos[start], data.qvel[start])
+            return env.step(a)[0].astype(np.float64)
+
+        base = next_observation(action)
+        columns = [
+            (next_observation(action + 1e-3 * e) - base) / 1e-3
+            for e in np.eye(len(action))
+        ]
+        singular.append(np.linalg.svd(np.stack(columns, 1), compute_uv=False))
+    pairs = np.concatenate([data.observations[:-1], data.observations[1:]], axis=1)
+    result = {
+        "name": name,
+        "steps": int(data.n_steps),
+        "fallen": round(float((torso < WALKER_FALL_HEIGHT).mean()), 3),
+        "action_change": round(
+            float(np.abs(np.diff(data.actions, axis=0))[same].mean()), 3
+        ),
+        "bc_unexplained": unexplained(data.observations, data.actions, fit_steps),
+        "idm_unexplained": unexplained(pairs[same], data.actions[:-1][same], fit_steps),
+        "replay_error": float(np.max(replay)),
+        "action_singular_values": np.round(np.median(singular, axis=0), 3).tolist(),
+    }
+    print(result, flush=True)
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--dataset", type=Path, nargs="*", default=[])
+    parser.add_argument("--generate", nargs="*", default=[], metavar="T:N")
+    parser.add_argument("--steps", type=int, default=8000, help="per generated set")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    if not args.dataset and not args.generate:
+        raise SystemExit("give --dataset FILE and/or --generate TEMPERATURE:SAMPLES")
+    torch.set_num_threads(args.threads)
+    results = []
+    for path in args.dataset:
+        data = load_dataset(path)
+        if data.env != "walker":
+            raise SystemExit(f"{path}: a {data.env} dataset; this measures Walker")
+        results.append(measure(str(path), data))
+    for setting in args.generate:
+        data = generated(setting, args.steps, args.workers)
+        results.append(measure(f"mpc {setting}", data))
+    print(json.dumps({"datasets": results}))
+
+
+if __name__ == "__main__":
+    main()
