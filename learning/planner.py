@@ -110,6 +110,11 @@ class PlannerSettings:
                 raise ValueError(
                     f"PlannerSettings.{name} must be >= 1, got {getattr(self, name)}"
                 )
+        if self.elites > 1 and self.action_source != "plan":
+            raise ValueError(
+                "PlannerSettings.elites averages the candidates' planned actions; "
+                f'action_source "{self.action_source}" does not execute them'
+            )
         if self.max_batch is not None and self.max_batch < 1:
             raise ValueError(
                 f"PlannerSettings.max_batch must be >= 1 or None, got {self.max_batch}"

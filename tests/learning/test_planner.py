@@ -350,6 +350,10 @@ def test_settings_are_validated():
         "n_candidates must be >= 1": {"n_candidates": 0},
         "actions_per_plan must be >= 1": {"actions_per_plan": 0},
         "elites must be >= 1": {"elites": 0},
+        "elites averages the candidates' planned actions": {
+            "elites": 4,
+            "action_source": "inverse_dynamics",
+        },
         "eta is a DDIM setting": {"sampler": "dpm", "eta": 0.5},
         r"eta must be in \[0, 1\]": {"eta": 2.0},
         r"warm_start_noise must be in \(0, 1\]": {"warm_start_noise": 0.0},
