@@ -3,9 +3,10 @@
 The planner and the baselines learn from the behaviour data alone; when the
 actions are noisy given the state, every learnt policy inherits that noise.
 For each dataset (an HDF5 file with ``--dataset``, or small fresh Walker
-datasets made by the sampling MPC with ``--generate TEMPERATURE:SAMPLES``,
-e.g. ``0:32`` for the demo's predictive sampling and ``0.1:32`` for an MPPI
-average):
+datasets made by the sampling MPC with ``--generate
+TEMPERATURE[:SAMPLES[:NOISE_STD]]``, e.g. ``0:32`` for the demo's predictive
+sampling and ``0.1:32`` for an MPPI average; unnamed settings keep the
+Walker preset's, 32 samples and noise 0.3):
 
 * ``fallen``: share of steps with the torso below 0.6 m;
 * ``action_change``: mean |a_t+1 - a_t| (actions in [-1, 1]);
@@ -55,23 +56,34 @@ CHUNK = 50  # steps per held-out chunk
 
 
 def _episode(args):
-    temperature, samples, spec = args
-    config = dataclasses.replace(
-        PLANNER_PRESETS["walker"], temperature=temperature, n_samples=samples
-    )
+    changes, spec = args
+    config = dataclasses.replace(PLANNER_PRESETS["walker"], **changes)
     return run_episode("walker", spec, config=config)
 
 
-def generated(setting: str, steps: int, workers: int):
-    temperature, _, samples = setting.partition(":")
+def mpc_setting(setting: str) -> dict:
+    """``"T:N[:SIGMA]"`` -> PlannerConfig changes (temperature, samples, noise)."""
+    parts = setting.split(":")
     try:
-        temperature, samples = float(temperature), int(samples or 32)
+        if not 1 <= len(parts) <= 3:
+            raise ValueError
+        changes = {"temperature": float(parts[0])}
+        if len(parts) > 1:
+            changes["n_samples"] = int(parts[1])
+        if len(parts) > 2:
+            changes["noise_std"] = float(parts[2])
     except ValueError:
         raise SystemExit(
-            f"--generate takes TEMPERATURE:SAMPLES, e.g. 0.1:32; got {setting!r}"
+            "--generate takes TEMPERATURE[:SAMPLES[:NOISE_STD]], e.g. 0.1:32 or "
+            f"0.1:64:0.2; got {setting!r}"
         ) from None
+    return changes
+
+
+def generated(setting: str, steps: int, workers: int):
+    changes = mpc_setting(setting)
     specs = plan_episodes("walker", total_steps=steps, episode_steps=500, seed=0)
-    jobs = [(temperature, samples, spec) for spec in specs]
+    jobs = [(changes, spec) for spec in specs]
     with Pool(workers) as pool:
         parts = list(
             tqdm(pool.imap(_episode, jobs), total=len(jobs), desc=f"MPC {setting}")

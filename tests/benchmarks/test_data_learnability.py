@@ -36,3 +36,15 @@ def test_actions_that_are_a_function_of_the_state_are_learnable(tiny):
     learnable = data_learnability.unexplained(tiny.observations, actions, 800)
     random = data_learnability.unexplained(tiny.observations, noise, 800)
     assert learnable < 0.5 < random
+
+
+def test_mpc_settings_parse_and_refuse_garbage():
+    assert data_learnability.mpc_setting("0.1") == {"temperature": 0.1}
+    assert data_learnability.mpc_setting("0:64:0.2") == {
+        "temperature": 0.0,
+        "n_samples": 64,
+        "noise_std": 0.2,
+    }
+    for bad in ("fast", "0.1:many", "0:32:0.2:9"):
+        with pytest.raises(SystemExit, match="TEMPERATURE"):
+            data_learnability.mpc_setting(bad)
