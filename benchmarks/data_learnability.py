@@ -146,6 +146,11 @@ def measure(name: str, data, *, fit_steps: int = 3000, states: int = 50) -> dict
             for e in np.eye(len(action))
         ]
         singular.append(np.linalg.svd(np.stack(columns, 1), compute_uv=False))
+    if not replay:
+        raise SystemExit(
+            f"{name}: no episode of the {states} sampled starts runs {CHUNK} steps "
+            "on; the replay needs longer episodes"
+        )
     pairs = np.concatenate([data.observations[:-1], data.observations[1:]], axis=1)
     result = {
         "name": name,

@@ -38,7 +38,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from learning.attributes import WALKER_FALL_HEIGHT, WALKER_UPRIGHT_MIN  # noqa: E402
+from learning.attributes import walker_upright  # noqa: E402
 from learning.baselines import baseline_policy, load_baseline  # noqa: E402
 from learning.diffusion import load_diffuser  # noqa: E402
 from learning.evaluation import initial_states, rollout  # noqa: E402
@@ -161,10 +161,7 @@ def upright(policies: dict, data, planning, steps: int = 96, n: int = 16) -> dic
         runs = held_rollout(policy, planning, qpos, qvel, target, mask, steps)
         shares = []
         for t in range(0, steps + 1, 16):
-            q = segment_quantities(planning.env, runs.qpos[:, t])
-            standing = (q["torso_z"] >= WALKER_FALL_HEIGHT) & (
-                q["torso_upright"] >= WALKER_UPRIGHT_MIN
-            )
+            standing = walker_upright(segment_quantities(planning.env, runs.qpos[:, t]))
             shares.append(round(float(standing.mean()), 3))
         figures[name] = dict(zip(range(0, steps + 1, 16), shares, strict=True))
         print("upright", name, figures[name], flush=True)

@@ -207,11 +207,15 @@ def _torso_height(segment: _Segment) -> float:
     return float(segment.quantities["torso_z"].mean())
 
 
-def _walker_upright(segment: _Segment) -> np.ndarray:
-    quantities = segment.quantities
+def walker_upright(quantities: dict[str, np.ndarray]) -> np.ndarray:
+    """(T,) bool: Walker steps not fallen, from `segment_quantities` rows."""
     return (quantities["torso_z"] >= WALKER_FALL_HEIGHT) & (
         quantities["torso_upright"] >= WALKER_UPRIGHT_MIN
-    )  # (T,) bool
+    )
+
+
+def _walker_upright(segment: _Segment) -> np.ndarray:
+    return walker_upright(segment.quantities)
 
 
 def _stride(segment: _Segment) -> float:
