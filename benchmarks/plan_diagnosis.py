@@ -20,10 +20,17 @@ Two measurements on a finished evaluation run (``--run``, the job folder of
    still upright (torso above 0.6 m, tilt under 60 degrees) every 16 steps of
    96, for GC and AlignDiff.
 
+AlignDiff runs with 32 candidates, 5 DDIM steps and 4 actions a plan
+(``--base`` changes that); each ``--variant`` (planner settings over the
+base, e.g. ``noise_scale=0.5,elites=8``) is added to sections 3 and 4, and
+``--sections`` picks which sections run.
+
 Prints one JSON line at the end. About 7 minutes on 2 CPU cores.
 
     .venv/bin/python benchmarks/plan_diagnosis.py --run var/media/jobs/<job> \\
         --dataset var/datasets/<file>.h5
+    .venv/bin/python benchmarks/plan_diagnosis.py --run ... --dataset ... \\
+        --sections actions upright --variant noise_scale=0.5
 """
 
 from __future__ import annotations
@@ -168,6 +175,31 @@ def upright(policies: dict, data, planning, steps: int = 96, n: int = 16) -> dic
     return figures
 
 
+SECTIONS = ("generation", "execution", "actions", "upright")
+
+
+def settings_text(text: str) -> dict:
+    """``"noise_scale=0.5,elites=8"`` -> PlannerSettings overrides."""
+    values = {}
+    for item in filter(None, text.split(",")):
+        name, sep, value = item.partition("=")
+        if not sep or not name or not value:
+            raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {item!r}")
+        for kind in (int, float):
+            try:
+                values[name] = kind(value)
+                break
+            except ValueError:
+                continue
+        else:
+            values[name] = {"true": True, "false": False}.get(value, value)
+    try:
+        PlannerSettings(**values)
+    except (TypeError, ValueError) as error:
+        raise argparse.ArgumentTypeError(f"{text!r}: {error}") from None
+    return values
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--run", required=True, type=Path)
@@ -178,6 +210,20 @@ def main() -> None:
         type=Path,
         help="another diffusion checkpoint for the same run (default: the run's)",
     )
+    parser.add_argument(
+        "--base",
+        type=settings_text,
+        default="n_candidates=32,sampler=ddim,steps=5,actions_per_plan=4",
+        help="AlignDiff's planner settings, NAME=VALUE,...",
+    )
+    parser.add_argument(
+        "--variant",
+        type=settings_text,
+        action="append",
+        default=[],
+        help="more AlignDiff settings over --base for sections 3 and 4",
+    )
+    parser.add_argument("--sections", nargs="+", choices=SECTIONS, default=SECTIONS)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     data, planning, run_scorer = load_run_inputs(args.dataset, args.run)
@@ -186,7 +232,7 @@ def main() -> None:
     scorer = Recording(run_scorer)
     trained = load_diffuser(args.diffuser or model_checkpoint(args.run, "AlignDiff"))
     idm = inverse_dynamics_for(planning, args.run, seed=0, progress=True)
-    fast = dict(n_candidates=32, sampler="ddim", steps=5, actions_per_plan=4, seed=0)
+    fast = {"seed": 0, **args.base}
     policies = {
         "AlignDiff (plan actions)": AlignDiffPlanner(
             trained, scorer, PlannerSettings(**fast)
@@ -199,22 +245,32 @@ def main() -> None:
         ),
         "GC": baseline_policy(load_baseline(model_checkpoint(args.run, "GC"))),
     }
-    result = {"generation": generation(trained, scorer, data, planning)}
-    result["execution"] = {}
-    for name, policy in policies.items():
-        result["execution"][name] = execution(policy, data, planning)
-        print(name, result["execution"][name], flush=True)
+    result = {"settings": fast, "variants": args.variant}
+    if "generation" in args.sections:
+        result["generation"] = generation(trained, scorer, data, planning)
+    if "execution" in args.sections:
+        result["execution"] = {}
+        for name, policy in policies.items():
+            result["execution"][name] = execution(policy, data, planning)
+            print(name, result["execution"][name], flush=True)
     n = fast["n_candidates"]
     chosen = {
         "GC": policies["GC"],
         "AlignDiff (elites 1)": policies["AlignDiff (plan actions)"],
         f"AlignDiff (elites {n})": AlignDiffPlanner(
-            trained, run_scorer, PlannerSettings(**fast, elites=n)
+            trained, run_scorer, PlannerSettings(**{**fast, "elites": n})
         ),
     }
-    result["actions"] = actions(chosen, data, planning, idm)
-    print("actions", result["actions"], flush=True)
-    result["upright"] = upright(chosen, data, planning)
+    for variant in args.variant:
+        name = ",".join(f"{key}={value}" for key, value in variant.items())
+        chosen[f"AlignDiff ({name})"] = AlignDiffPlanner(
+            trained, run_scorer, PlannerSettings(**{**fast, **variant})
+        )
+    if "actions" in args.sections:
+        result["actions"] = actions(chosen, data, planning, idm)
+        print("actions", result["actions"], flush=True)
+    if "upright" in args.sections:
+        result["upright"] = upright(chosen, data, planning)
     result["inverse_dynamics"] = idm.metrics
     print(json.dumps(result))
 

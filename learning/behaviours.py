@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -78,8 +79,56 @@ class PlannerConfig:
     # of a rollout; None keeps the environment's own substeps
     plan_substeps: int | None = None
 
+    def __post_init__(self) -> None:
+        problems = []
+        if self.n_samples < 2:
+            problems.append(f"n_samples must be at least 2, got {self.n_samples}")
+        if self.horizon < 2:
+            problems.append(f"horizon must be at least 2, got {self.horizon}")
+        if not 2 <= self.n_knots <= self.horizon:
+            problems.append(
+                f"n_knots must lie in [2, horizon={self.horizon}], got {self.n_knots}"
+            )
+        if not (self.noise_std > 0 and math.isfinite(self.noise_std)):
+            problems.append(f"noise_std must be positive, got {self.noise_std}")
+        if not (self.temperature >= 0 and math.isfinite(self.temperature)):
+            problems.append(f"temperature must be >= 0, got {self.temperature}")
+        if self.plan_substeps is not None and self.plan_substeps < 1:
+            problems.append(
+                f"plan_substeps must be at least 1, got {self.plan_substeps}"
+            )
+        if problems:
+            raise ValueError("; ".join(problems))
+
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> PlannerConfig:
+        return cls(**values)
+
+    def with_options(self, options: dict[str, str]) -> PlannerConfig:
+        """A copy with ``name=value`` strings (from a command line) applied.
+
+        An unknown name or a value of the wrong type is a ValueError naming it.
+        """
+        fields = {field.name: field for field in dataclasses.fields(self)}
+        changes = {}
+        for name, text in options.items():
+            if name not in fields:
+                raise ValueError(
+                    f"unknown planner option {name!r}; known: {', '.join(fields)}"
+                )
+            kind = float if name in ("noise_std", "temperature") else int
+            try:
+                changes[name] = (
+                    None if name == "plan_substeps" and text == "none" else kind(text)
+                )
+            except ValueError:
+                raise ValueError(
+                    f"planner option {name}: {text!r} is not a {kind.__name__}"
+                ) from None
+        return dataclasses.replace(self, **changes)
 
 
 PLANNER_PRESETS: dict[str, PlannerConfig] = {

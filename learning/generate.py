@@ -75,22 +75,36 @@ class EpisodeSpec:
     mode: BehaviourMode
     seed: int
     steps: int
+    # the MPC's settings (None: the environment's preset)
+    planner: PlannerConfig | None = None
+    # std of Gaussian noise added to every executed action (see run_episode)
+    action_noise: float = 0.0
 
     def to_dict(self) -> dict:
-        return {
+        values = {
             "index": self.index,
             "mode": self.mode.to_dict(),
             "seed": self.seed,
             "steps": self.steps,
         }
+        # Specs of the default collection keep their old form (queued tasks
+        # and plans written before these settings existed read the same).
+        if self.planner is not None:
+            values["planner"] = self.planner.to_dict()
+        if self.action_noise:
+            values["action_noise"] = self.action_noise
+        return values
 
     @classmethod
     def from_dict(cls, values: dict) -> EpisodeSpec:
+        planner = values.get("planner")
         return cls(
             index=int(values["index"]),
             mode=BehaviourMode.from_dict(values["mode"]),
             seed=int(values["seed"]),
             steps=int(values["steps"]),
+            planner=None if planner is None else PlannerConfig.from_dict(planner),
+            action_noise=float(values.get("action_noise", 0.0)),
         )
 
 
@@ -106,6 +120,8 @@ def plan_episodes(
     episode_steps: int = 500,
     seed: int = 0,
     n_modes: int | None = None,
+    planner: PlannerConfig | None = None,
+    action_noise: float = 0.0,
 ) -> list[EpisodeSpec]:
     """Episodes of `episode_steps` steps (the last may be shorter) that add up
     to `total_steps`, cycling through `n_modes` behaviour modes."""
@@ -115,6 +131,8 @@ def plan_episodes(
             f"total_steps and episode_steps must be positive, "
             f"got {total_steps} and {episode_steps}"
         )
+    if not (0.0 <= action_noise <= 1.0):
+        raise ValueError(f"action_noise must lie in [0, 1], got {action_noise}")
     modes = behaviour_modes(env_name, n_modes or DEFAULT_MODE_COUNTS[env_name])
     n_episodes = math.ceil(total_steps / episode_steps)
     specs = []
@@ -126,6 +144,8 @@ def plan_episodes(
                 mode=modes[index % len(modes)],
                 seed=episode_seed(seed, index),
                 steps=steps,
+                planner=planner,
+                action_noise=float(action_noise),
             )
         )
     return specs
@@ -201,9 +221,18 @@ def run_episode(
     after it. Locomotion never terminates: `terminals` is all False and the
     last row is a timeout. A simulation that diverges ends the episode early
     at the last finite state (recorded in metadata as `diverged_at`).
+
+    With `spec.action_noise` = sigma > 0 the environment executes the
+    controller's action plus N(0, sigma^2) noise (clipped to the action
+    range) while the row records the controller's own action, as in DART
+    (Laskey et al., 2017): the states then show the robot pushed off its
+    course and the controller bringing it back, and the actions stay the
+    expert's answers to them. Such rows do not replay exactly (the executed
+    noise is not stored, only its seed: the episode's seed).
     """
     env = make_env(env_name, seed=spec.seed)
-    config = config or PLANNER_PRESETS[env_name]
+    config = config or spec.planner or PLANNER_PRESETS[env_name]
+    noise_rng = np.random.default_rng([spec.seed, 1])
     observation = initial_state(env, spec.seed)
     controller = MPCController(env, spec.mode, config=config, seed=spec.seed)
     rows = {
@@ -226,6 +255,12 @@ def run_episode(
             rows["actions"][t] = action
             rows["qpos"][t] = qpos
             rows["qvel"][t] = qvel
+            if spec.action_noise > 0:
+                action = np.clip(
+                    action + noise_rng.normal(0.0, spec.action_noise, action.shape),
+                    env.action_low,
+                    env.action_high,
+                )
             observation, reward, done = env.step(action)
             rows["rewards"][t] = reward
             if done:
@@ -252,7 +287,8 @@ def run_episode(
         "seed": spec.seed,
         "steps": spec.steps,
         "mode": spec.mode.to_dict(),
-        "generator": generator_settings(env_name) | {"planner": config.to_dict()},
+        "generator": generator_settings(env_name)
+        | {"planner": config.to_dict(), "action_noise": spec.action_noise},
         "control_timestep": env.control_timestep,
         "seconds": round(seconds, 3),  # wall clock
         "cpu_seconds": round(cpu_seconds, 3),  # this process only
@@ -284,6 +320,18 @@ def shard_is_complete(path: Path, spec: EpisodeSpec) -> bool:
     except DatasetError:
         return False  # unreadable leftovers are regenerated
     meta = data.metadata
+    generator = meta.get("generator", {})
+    planner = (spec.planner or PLANNER_PRESETS[meta.get("env", "walker")]).to_dict()
+    if generator.get("planner", planner) != planner or generator.get(
+        "action_noise", 0.0
+    ) != float(spec.action_noise):
+        raise ValueError(
+            f"{path} was generated with other settings (planner "
+            f"{generator.get('planner')}, action noise "
+            f"{generator.get('action_noise', 0.0)}), not episode {spec.index}'s "
+            f"(planner {planner}, action noise {spec.action_noise}); use a fresh "
+            "shard_dir"
+        )
     if meta.get("seed") != spec.seed or meta.get("mode") != spec.mode.to_dict():
         raise ValueError(
             f"{path} belongs to another plan (seed {meta.get('seed')}, mode "
@@ -414,6 +462,8 @@ def generate_dataset(
     seed: int = 0,
     episode_steps: int = 500,
     progress: bool = True,
+    planner: PlannerConfig | None = None,
+    action_noise: float = 0.0,
 ) -> BehaviourData:
     """Generate (or finish generating) a dataset and merge it into `out_path`.
 
@@ -423,20 +473,28 @@ def generate_dataset(
     """
     out_path = Path(out_path)
     specs = plan_episodes(
-        env_name, total_steps=total_steps, episode_steps=episode_steps, seed=seed
+        env_name,
+        total_steps=total_steps,
+        episode_steps=episode_steps,
+        seed=seed,
+        planner=planner,
+        action_noise=action_noise,
     )
     shard_dir = out_path.with_name(out_path.name + ".parts")
     shard_dir.mkdir(parents=True, exist_ok=True)
-    _write_plan(
-        shard_dir,
-        {
-            "env": env_name,
-            "total_steps": total_steps,
-            "episode_steps": episode_steps,
-            "seed": seed,
-            "n_episodes": len(specs),
-        },
-    )
+    plan = {
+        "env": env_name,
+        "total_steps": total_steps,
+        "episode_steps": episode_steps,
+        "seed": seed,
+        "n_episodes": len(specs),
+    }
+    # Only non-default settings are written, so older plans still match.
+    if planner is not None:
+        plan["planner"] = planner.to_dict()
+    if action_noise:
+        plan["action_noise"] = float(action_noise)
+    _write_plan(shard_dir, plan)
     # Temporary files of writes killed half way.
     for stale in shard_dir.glob(".episode_*.tmp"):
         with contextlib.suppress(FileNotFoundError):

@@ -34,6 +34,12 @@ Beyond the paper:
   data is noisy given the state); the mean of several conditioned samples is
   closer to the action the data would take there, as MPPI averages its
   elite samples. ``benchmarks/plan_diagnosis.py`` measures the action error.
+* ``noise_scale = tau < 1`` draws the starting noise from N(0, tau^2 I)
+  instead of N(0, I) (for a warm start: the noise added to the previous
+  plan), as Diffuser's low-temperature sampling (Janner et al. 2022, which
+  scales its reverse-process noise by 0.5). The deterministic samplers then
+  land nearer the modes of the conditional distribution: less of the data's
+  action noise in the plan, and less diversity among the N candidates.
 
     planner = AlignDiffPlanner(trained, scorer, PlannerSettings(seed=0))
     planner.reset(n_trials=16)
@@ -87,6 +93,10 @@ class PlannerSettings:
     # Actions executed: the mean of the ``elites`` best-scoring candidates'
     # actions (1: the chosen plan's own, as the paper). See the module docstring.
     elites: int = 1
+    # Sampling temperature: the starting Gaussian noise is scaled by this
+    # (1: the model's distribution; < 1 pulls the samples towards its modes,
+    # as Diffuser's low-temperature sampling). See the module docstring.
+    noise_scale: float = 1.0
 
     @classmethod
     def for_env(cls, env: str, **overrides) -> PlannerSettings:
@@ -114,6 +124,10 @@ class PlannerSettings:
             raise ValueError(
                 "PlannerSettings.elites averages the candidates' planned actions; "
                 f'action_source "{self.action_source}" does not execute them'
+            )
+        if not (0.0 < self.noise_scale <= 1.0):
+            raise ValueError(
+                f"PlannerSettings.noise_scale must lie in (0, 1], got {self.noise_scale}"
             )
         if self.max_batch is not None and self.max_batch < 1:
             raise ValueError(
@@ -401,6 +415,8 @@ class AlignDiffPlanner:
         noise = torch.randn(
             (b * n, h, d), generator=self.generator, device=device
         )  # (bN, H, D)
+        if self.settings.noise_scale != 1.0:
+            noise = noise * self.settings.noise_scale
         t_start = None
         sampler = self.sampler
         if warm:

@@ -236,3 +236,74 @@ def test_mppi_averaging_variant_runs():
     data = run_episode("walker", _spec(steps=5), config=config)
     assert data.metadata["generator"]["planner"]["temperature"] == 0.2
     assert np.all(np.abs(data.actions) <= 1.0)
+
+
+def test_action_noise_is_executed_but_the_controllers_action_is_recorded():
+    clean = run_episode("walker", _spec(steps=8, seed=11))
+    noisy_spec = dataclasses.replace(_spec(steps=8, seed=11), action_noise=0.3)
+    noisy = run_episode("walker", noisy_spec)
+    assert noisy.metadata["generator"]["action_noise"] == 0.3
+    assert clean.metadata["generator"]["action_noise"] == 0.0
+    # The same seed and start: step 0's recorded action is the same controller
+    # decision; the states after it differ because a noisy action ran.
+    np.testing.assert_allclose(noisy.actions[0], clean.actions[0], atol=1e-6)
+    assert np.abs(noisy.qpos[1:] - clean.qpos[1:]).max() > 1e-3
+
+    env = make_env("walker")
+
+    def replay_gap(data):
+        env.set_state(data.qpos[3], data.qvel[3])
+        env.step(data.actions[3])
+        return float(np.abs(env.state()[0] - data.qpos[4]).max())
+
+    assert replay_gap(clean) < 1e-6
+    assert replay_gap(noisy) > 1e-4  # the row holds the action before the noise
+    # The noise is drawn from the episode's seed: the episode is reproducible.
+    again = run_episode("walker", noisy_spec)
+    np.testing.assert_array_equal(again.qpos, noisy.qpos)
+
+
+def test_episode_spec_carries_planner_settings_and_keeps_old_dicts():
+    spec = _spec()
+    assert set(spec.to_dict()) == {"index", "mode", "seed", "steps"}
+    assert EpisodeSpec.from_dict(spec.to_dict()) == spec
+
+    config = PLANNER_PRESETS["walker"].with_options(
+        {"n_samples": "8", "temperature": "0.05"}
+    )
+    assert (config.n_samples, config.temperature) == (8, 0.05)
+    custom = dataclasses.replace(spec, planner=config, action_noise=0.1)
+    assert EpisodeSpec.from_dict(custom.to_dict()) == custom
+
+    specs = plan_episodes(
+        "walker", total_steps=1_000, planner=config, action_noise=0.1, seed=3
+    )
+    assert {(s.planner, s.action_noise) for s in specs} == {(config, 0.1)}
+    with pytest.raises(ValueError, match="action_noise must lie in"):
+        plan_episodes("walker", total_steps=1_000, action_noise=-0.1)
+
+
+def test_planner_options_name_what_is_wrong():
+    preset = PLANNER_PRESETS["walker"]
+    with pytest.raises(ValueError, match="unknown planner option 'samples'"):
+        preset.with_options({"samples": "8"})
+    with pytest.raises(ValueError, match="n_samples: 'many' is not a int"):
+        preset.with_options({"n_samples": "many"})
+    with pytest.raises(ValueError, match="temperature must be >= 0"):
+        preset.with_options({"temperature": "-1"})
+    with pytest.raises(ValueError, match=r"n_knots must lie in \[2, horizon=24\]"):
+        preset.with_options({"n_knots": "30"})
+    assert preset.with_options({"plan_substeps": "none"}).plan_substeps is None
+
+
+def test_a_shard_of_other_collection_settings_is_refused(tmp_path):
+    spec = _spec(index=1, steps=4)
+    generate_shard("walker", spec, tmp_path)
+    noisy = dataclasses.replace(spec, action_noise=0.2)
+    with pytest.raises(ValueError, match="other settings"):
+        generate_shard("walker", noisy, tmp_path)
+    fewer = dataclasses.replace(
+        spec, planner=PLANNER_PRESETS["walker"].with_options({"n_samples": "8"})
+    )
+    with pytest.raises(ValueError, match="other settings"):
+        generate_shard("walker", fewer, tmp_path)

@@ -261,9 +261,10 @@ class RecordingSampler:
     """Wraps a planner's sampler and keeps its last output (the candidates)."""
 
     def __init__(self, sampler):
-        self.sampler, self.last = sampler, None
+        self.sampler, self.last, self.args = sampler, None, None
 
     def sample(self, *args, **kwargs):
+        self.args = args  # (guided model, schedule, starting noise, ...)
         self.last = self.sampler.sample(*args, **kwargs)
         return self.last
 
@@ -313,6 +314,19 @@ def test_elites_execute_the_mean_action_of_the_best_candidates(
     )
 
 
+def test_noise_scale_scales_the_starting_noise(trained, scorer, tiny_planning):
+    observations, target, mask = _situation(tiny_planning, n=2, seed=5)
+    starts, actions = {}, {}
+    for scale in (1.0, 0.25):
+        planner = _planner(trained, scorer, noise_scale=scale)
+        planner.sampler = RecordingSampler(planner.sampler)
+        actions[scale] = planner.act(observations, target, mask)
+        starts[scale] = planner.sampler.args[2].numpy()
+    # The same seed draws the same noise; the sampler starts from tau times it.
+    np.testing.assert_allclose(starts[0.25], 0.25 * starts[1.0], rtol=1e-6)
+    assert not np.allclose(actions[0.25], actions[1.0])
+
+
 def test_unlabelled_attributes_are_masked_out_with_a_warning(
     trained, scorer, tiny_planning
 ):
@@ -360,6 +374,8 @@ def test_settings_are_validated():
         "warm_start_steps must be >= 1": {"warm_start_steps": 0},
         "guidance must be finite": {"guidance": float("inf")},
         "unknown spacing": {"spacing": "cubic"},
+        r"noise_scale must lie in \(0, 1\]": {"noise_scale": 0.0},
+        r"noise_scale must lie in \(0, 1\], got nan": {"noise_scale": float("nan")},
     }
     for message, values in bad.items():
         with pytest.raises(ValueError, match=message):

@@ -24,13 +24,39 @@ class Command(BaseCommand):
         parser.add_argument("--seed", type=int, default=0)
         parser.add_argument("--episode-steps", type=int, default=500)
         parser.add_argument(
+            "--planner",
+            nargs="*",
+            default=[],
+            metavar="NAME=VALUE",
+            help="MPC settings over the environment's preset, e.g. n_samples=128 "
+            "temperature=0.05 (names: those of learning.behaviours.PlannerConfig)",
+        )
+        parser.add_argument(
+            "--action-noise",
+            type=float,
+            default=0.0,
+            help="std of Gaussian noise added to every executed action while "
+            "the controller's own action is recorded (DART); 0: none",
+        )
+        parser.add_argument(
             "--celery",
             action="store_true",
             help="queue the episodes as Celery tasks instead of running them here",
         )
 
     def handle(
-        self, *args, env, steps, out, workers, seed, episode_steps, celery, **options
+        self,
+        *args,
+        env,
+        steps,
+        out,
+        workers,
+        seed,
+        episode_steps,
+        celery,
+        planner,
+        action_noise,
+        **options,
     ):
         if steps < episode_steps:
             raise CommandError(
@@ -38,8 +64,17 @@ class Command(BaseCommand):
             )
         if workers < 1:
             raise CommandError("--workers must be at least 1")
+        if not 0.0 <= action_noise <= 1.0:
+            raise CommandError(f"--action-noise must lie in [0, 1], got {action_noise}")
+        config = self._planner(env, planner)
         out = out.resolve()
         if celery:
+            if config is not None or action_noise:
+                raise CommandError(
+                    "--planner and --action-noise are not supported with --celery "
+                    "(its episodes are planned from the dataset's record, which "
+                    "holds the preset); generate locally with --workers"
+                )
             self._queue(
                 env=env, steps=steps, out=out, seed=seed, episode_steps=episode_steps
             )
@@ -54,8 +89,27 @@ class Command(BaseCommand):
             seed=seed,
             episode_steps=episode_steps,
             progress=True,
+            planner=config,
+            action_noise=action_noise,
         )
         self.stdout.write(self.style.SUCCESS(f"wrote {out}"))
+
+    def _planner(self, env, options):
+        """The preset with ``NAME=VALUE`` options applied (None: no options)."""
+        if not options:
+            return None
+        from learning.behaviours import PLANNER_PRESETS
+
+        values = {}
+        for option in options:
+            name, sep, value = option.partition("=")
+            if not sep or not name or not value:
+                raise CommandError(f"--planner takes NAME=VALUE, got {option!r}")
+            values[name] = value
+        try:
+            return PLANNER_PRESETS[env].with_options(values)
+        except ValueError as error:
+            raise CommandError(f"--planner: {error}") from None
 
     def _queue(self, *, env, steps, out, seed, episode_steps):
         from django.db import transaction
