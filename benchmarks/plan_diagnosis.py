@@ -264,7 +264,10 @@ def main() -> None:
     for variant in args.variant:
         name = ",".join(f"{key}={value}" for key, value in variant.items())
         chosen[f"AlignDiff ({name})"] = AlignDiffPlanner(
-            trained, run_scorer, PlannerSettings(**{**fast, **variant})
+            trained,
+            run_scorer,
+            PlannerSettings(**{**fast, **variant}),
+            inverse_dynamics=idm,
         )
     if "actions" in args.sections:
         result["actions"] = actions(chosen, data, planning, idm)

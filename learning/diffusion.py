@@ -80,6 +80,9 @@ SCHEDULE_NAMES = ("cosine", "linear")  # see `SCHEDULES`
 # ---------------------------------------------------------------- config
 
 
+PREDICTIONS = ("epsilon", "v")
+
+
 @dataclass(frozen=True)
 class DiffusionConfig:
     """Network, diffusion and training hyperparameters; defaults are the paper's
@@ -100,6 +103,12 @@ class DiffusionConfig:
     # Diffusion process.
     n_diffusion_steps: int = 200  # T
     schedule: str = "cosine"  # "cosine" (Nichol & Dhariwal) or "linear" (DDPM)
+    # What the network's last layer predicts: "epsilon" (the paper's eq. 2) or
+    # "v" = sqrt(abar) eps - sqrt(1 - abar) x_0 (Salimans & Ho 2022; the VP
+    # form of the EDM preconditioning of the authors' code). Either way the
+    # network's forward returns eps, so the samplers are the same; see
+    # `TrajectoryDiT.forward` and `diffusion_loss`.
+    prediction: str = "epsilon"
     # Training.
     batch_size: int = 32  # windows per step
     lr: float = 2e-4  # Adam learning rate
@@ -146,6 +155,11 @@ class DiffusionConfig:
             raise ValueError(
                 "DiffusionConfig.positions must be 'learned' or 'sinusoidal', "
                 f"got {self.positions!r}"
+            )
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(
+                f"DiffusionConfig.prediction must be one of {PREDICTIONS}, "
+                f"got {self.prediction!r}"
             )
         if self.schedule not in SCHEDULE_NAMES:
             raise ValueError(
@@ -507,6 +521,13 @@ class TrajectoryDiT(nn.Module):
             for _ in range(config.depth)
         )
         self.final = FinalLayer(width, transition)
+        if config.prediction == "v":
+            # abar_t, rebuilt from the config (not saved with the weights).
+            self.register_buffer(
+                "alphas_cumprod",
+                NoiseSchedule.from_config(config).alphas_cumprod.float(),
+                persistent=False,
+            )  # (T,)
         self.initialise()
 
     def initialise(self) -> None:
@@ -552,7 +573,27 @@ class TrajectoryDiT(nn.Module):
         strengths: torch.Tensor,
         mask: torch.Tensor,
     ) -> torch.Tensor:
-        """Predicted noise (B, H, D) of x_t (B, H, D) at steps t (B,) given v, m (B, k)."""
+        """Predicted noise (B, H, D) of x_t (B, H, D) at steps t (B,) given v, m (B, k).
+
+        With ``prediction == "v"`` the last layer's output is v and the noise
+        is eps = sqrt(1 - abar_t) x_t + sqrt(abar_t) v: near t = T it is
+        x_t itself rather than a 1/sqrt(abar_t)-amplified guess at x_0, so a
+        sampler of few steps starts from the posterior mean of the plans.
+        """
+        raw = self.predict(x, t, strengths, mask)  # (B, H, D)
+        if self.config.prediction == "epsilon":
+            return raw
+        abar = self.alphas_cumprod[t][:, None, None]  # (B, 1, 1)
+        return (1.0 - abar).sqrt() * x + abar.sqrt() * raw
+
+    def predict(
+        self,
+        x: torch.Tensor,
+        t: torch.Tensor,
+        strengths: torch.Tensor,
+        mask: torch.Tensor,
+    ) -> torch.Tensor:
+        """The last layer's output (B, H, D): eps or v (``config.prediction``)."""
         h = self.input(x) + self.positions  # (B, H, d)
         c = self.condition(t, strengths, mask)  # (B, d)
         for block in self.blocks:
@@ -984,7 +1025,8 @@ def diffusion_loss(
     weights: torch.Tensor,
     obs_dim: int,
 ) -> torch.Tensor:
-    """Eq. (2): masked noise-prediction MSE, the current state kept clean.
+    """Eq. (2): masked noise-prediction MSE, the current state kept clean
+    (with ``prediction == "v"`` the MSE of the v-prediction instead).
 
     ``weights`` (H, D) is 0 on x[0, :obs_dim] and 1 elsewhere; the mean is over
     the weighted elements.
@@ -992,8 +1034,12 @@ def diffusion_loss(
     x0, t, noise = batch["x0"], batch["t"], batch["noise"]  # (B, H, D), (B,), (B, H, D)
     x_t = schedule.add_noise(x0, t, noise)  # (B, H, D)
     x_t[:, 0, :obs_dim] = x0[:, 0, :obs_dim]  # the known state is never noised
-    predicted = network(x_t, t, batch["strengths"], batch["mask"])  # (B, H, D)
-    squared = (predicted - noise) ** 2 * weights  # (B, H, D)
+    predicted = network.predict(x_t, t, batch["strengths"], batch["mask"])
+    target = noise  # (B, H, D)
+    if network.config.prediction == "v":
+        abar = schedule.alphas_cumprod.to(x0)[t][:, None, None]  # (B, 1, 1)
+        target = abar.sqrt() * noise - (1.0 - abar).sqrt() * x0
+    squared = (predicted - target) ** 2 * weights  # (B, H, D)
     return squared.sum() / (weights.sum() * len(x0))
 
 

@@ -79,6 +79,25 @@ class EpisodeSpec:
     planner: PlannerConfig | None = None
     # std of Gaussian noise added to every executed action (see run_episode)
     action_noise: float = 0.0
+    # the episode switches to later_modes[j] at step (j + 1) * mode_steps
+    mode_steps: int = 0
+    later_modes: tuple[BehaviourMode, ...] = ()
+
+    def mode_at(self, step: int) -> BehaviourMode:
+        """The mode the controller is asked to hold at ``step``."""
+        if not self.mode_steps or step < self.mode_steps:
+            return self.mode
+        later = min(step // self.mode_steps, len(self.later_modes)) - 1
+        return self.later_modes[later] if later >= 0 else self.mode
+
+    def mode_schedule(self) -> list[dict]:
+        """``[{"start": step, "mode": name}, ...]`` over the episode."""
+        schedule = [{"start": 0, "mode": self.mode.name}]
+        for j, mode in enumerate(self.later_modes):
+            start = (j + 1) * self.mode_steps
+            if start < self.steps:
+                schedule.append({"start": start, "mode": mode.name})
+        return schedule
 
     def to_dict(self) -> dict:
         values = {
@@ -93,6 +112,9 @@ class EpisodeSpec:
             values["planner"] = self.planner.to_dict()
         if self.action_noise:
             values["action_noise"] = self.action_noise
+        if self.mode_steps:
+            values["mode_steps"] = self.mode_steps
+            values["later_modes"] = [mode.to_dict() for mode in self.later_modes]
         return values
 
     @classmethod
@@ -105,6 +127,10 @@ class EpisodeSpec:
             steps=int(values["steps"]),
             planner=None if planner is None else PlannerConfig.from_dict(planner),
             action_noise=float(values.get("action_noise", 0.0)),
+            mode_steps=int(values.get("mode_steps", 0)),
+            later_modes=tuple(
+                BehaviourMode.from_dict(mode) for mode in values.get("later_modes", ())
+            ),
         )
 
 
@@ -122,9 +148,16 @@ def plan_episodes(
     n_modes: int | None = None,
     planner: PlannerConfig | None = None,
     action_noise: float = 0.0,
+    mode_steps: int = 0,
 ) -> list[EpisodeSpec]:
     """Episodes of `episode_steps` steps (the last may be shorter) that add up
-    to `total_steps`, cycling through `n_modes` behaviour modes."""
+    to `total_steps`, cycling through `n_modes` behaviour modes.
+
+    With `mode_steps` > 0 an episode starts in its cycled mode and switches
+    every `mode_steps` steps to another mode drawn (from the episode's seed)
+    among the rest, so the data shows the robot changing from one behaviour
+    to another, as a user's new preference asks of the planner.
+    """
     check_env_name(env_name)
     if total_steps < 1 or episode_steps < 1:
         raise ValueError(
@@ -133,19 +166,32 @@ def plan_episodes(
         )
     if not (0.0 <= action_noise <= 1.0):
         raise ValueError(f"action_noise must lie in [0, 1], got {action_noise}")
+    if mode_steps < 0:
+        raise ValueError(f"mode_steps must be >= 0, got {mode_steps}")
     modes = behaviour_modes(env_name, n_modes or DEFAULT_MODE_COUNTS[env_name])
     n_episodes = math.ceil(total_steps / episode_steps)
     specs = []
     for index in range(n_episodes):
         steps = min(episode_steps, total_steps - index * episode_steps)
+        episode = episode_seed(seed, index)
+        mode = modes[index % len(modes)]
+        later = []
+        if mode_steps and len(modes) > 1:
+            rng = np.random.default_rng([episode, 2])
+            current = index % len(modes)
+            for _ in range(math.ceil(steps / mode_steps) - 1):
+                current = (current + int(rng.integers(1, len(modes)))) % len(modes)
+                later.append(modes[current])
         specs.append(
             EpisodeSpec(
                 index=index,
-                mode=modes[index % len(modes)],
-                seed=episode_seed(seed, index),
+                mode=mode,
+                seed=episode,
                 steps=steps,
                 planner=planner,
                 action_noise=float(action_noise),
+                mode_steps=mode_steps if later else 0,
+                later_modes=tuple(later),
             )
         )
     return specs
@@ -250,6 +296,8 @@ def run_episode(
     try:
         for t in range(spec.steps):
             qpos, qvel = env.state()
+            if spec.mode_steps:
+                controller.mode = spec.mode_at(t)
             action = controller.act()
             rows["observations"][t] = observation
             rows["actions"][t] = action
@@ -287,6 +335,14 @@ def run_episode(
         "seed": spec.seed,
         "steps": spec.steps,
         "mode": spec.mode.to_dict(),
+        **(
+            {
+                "mode_schedule": spec.mode_schedule(),
+                "later_modes": [mode.to_dict() for mode in spec.later_modes],
+            }
+            if spec.mode_steps
+            else {}
+        ),
         "generator": generator_settings(env_name)
         | {"planner": config.to_dict(), "action_noise": spec.action_noise},
         "control_timestep": env.control_timestep,
@@ -331,6 +387,13 @@ def shard_is_complete(path: Path, spec: EpisodeSpec) -> bool:
             f"{generator.get('action_noise', 0.0)}), not episode {spec.index}'s "
             f"(planner {planner}, action noise {spec.action_noise}); use a fresh "
             "shard_dir"
+        )
+    later = [mode.to_dict() for mode in spec.later_modes]
+    if meta.get("later_modes", []) != later:
+        raise ValueError(
+            f"{path} belongs to another plan (its modes change as "
+            f"{meta.get('mode_schedule')}), not episode {spec.index} "
+            f"({spec.mode_schedule()}); use a fresh shard_dir"
         )
     if meta.get("seed") != spec.seed or meta.get("mode") != spec.mode.to_dict():
         raise ValueError(
@@ -406,6 +469,11 @@ def merge_shards(
                 "seed": part.metadata["seed"],
                 "steps": part.n_steps,
                 "mode": part.metadata["mode"],
+                **(
+                    {"mode_schedule": part.metadata["mode_schedule"]}
+                    if "mode_schedule" in part.metadata
+                    else {}
+                ),
                 "diverged_at": part.metadata.get("diverged_at"),
             }
             for part in parts
@@ -464,6 +532,7 @@ def generate_dataset(
     progress: bool = True,
     planner: PlannerConfig | None = None,
     action_noise: float = 0.0,
+    mode_steps: int = 0,
 ) -> BehaviourData:
     """Generate (or finish generating) a dataset and merge it into `out_path`.
 
@@ -479,6 +548,7 @@ def generate_dataset(
         seed=seed,
         planner=planner,
         action_noise=action_noise,
+        mode_steps=mode_steps,
     )
     shard_dir = out_path.with_name(out_path.name + ".parts")
     shard_dir.mkdir(parents=True, exist_ok=True)
@@ -494,6 +564,8 @@ def generate_dataset(
         plan["planner"] = planner.to_dict()
     if action_noise:
         plan["action_noise"] = float(action_noise)
+    if mode_steps:
+        plan["mode_steps"] = mode_steps
     _write_plan(shard_dir, plan)
     # Temporary files of writes killed half way.
     for stale in shard_dir.glob(".episode_*.tmp"):

@@ -266,6 +266,62 @@ def test_loss_goes_down(trained):
     assert trained.step == TINY.steps
 
 
+def test_v_prediction_returns_the_noise_and_trains_on_v(tiny_planning, tmp_path):
+    config = dataclasses.replace(TINY, prediction="v", **SIZES)
+    torch.manual_seed(0)
+    network = TrajectoryDiT(config)
+    with torch.no_grad():  # a non-zero last layer, so that v is not 0
+        network.final.linear.bias.normal_()
+    x, t, v, m = _inputs(config, batch=4, seed=1)
+    abar = NoiseSchedule.from_config(config).alphas_cumprod.float()[t][:, None, None]
+    with torch.no_grad():
+        raw = network.predict(x, t, v, m)
+        eps = network(x, t, v, m)
+    torch.testing.assert_close(eps, (1 - abar).sqrt() * x + abar.sqrt() * raw)
+    # The x_0 a sampler reads off that eps is sqrt(abar) x_t - sqrt(1 - abar) v.
+    x0 = (x - (1 - abar).sqrt() * eps) / abar.sqrt()
+    torch.testing.assert_close(
+        x0, abar.sqrt() * x - (1 - abar).sqrt() * raw, rtol=1e-3, atol=1e-3
+    )
+    # The weights do not hold the schedule: a v checkpoint is as large as before.
+    assert "alphas_cumprod" not in network.state_dict()
+
+    # The loss is the MSE against v = sqrt(abar) eps - sqrt(1 - abar) x_0.
+    schedule = NoiseSchedule.from_config(config)
+    g = torch.Generator().manual_seed(2)
+    x0_data = torch.randn(4, config.horizon, config.transition_dim, generator=g)
+    noise = torch.randn(x0_data.shape, generator=g)
+    batch = {"x0": x0_data, "t": t, "noise": noise, "strengths": v, "mask": m}
+    weights = torch.ones(config.horizon, config.transition_dim)
+    weights[0, : config.obs_dim] = 0
+    with torch.no_grad():
+        loss = diffusion_loss(network, schedule, batch, weights, config.obs_dim)
+        x_t = schedule.add_noise(x0_data, t, noise)
+        x_t[:, 0, : config.obs_dim] = x0_data[:, 0, : config.obs_dim]
+        target = abar.sqrt() * noise - (1 - abar).sqrt() * x0_data
+        expected = ((network.predict(x_t, t, v, m) - target) ** 2 * weights).sum()
+    torch.testing.assert_close(loss, expected / (weights.sum() * 4))
+
+    trained_v = train_diffuser(
+        tiny_planning,
+        dataclasses.replace(TINY, prediction="v"),
+        seed=0,
+        progress=False,
+        checkpoint_path=tmp_path / "v.pt",
+    )
+    curve = np.asarray(trained_v.metrics["loss"])[:, 1]
+    assert curve[-3:].mean() < 0.93 * curve[:3].mean()  # v starts lower than eps
+    loaded = load_diffuser(tmp_path / "v.pt")
+    assert loaded.config.prediction == "v"
+    inputs = _inputs(loaded.config, batch=2, seed=4)
+    with torch.no_grad():
+        torch.testing.assert_close(
+            loaded.network(*inputs), trained_v.network(*inputs), rtol=0, atol=0
+        )
+    with pytest.raises(ValueError, match="prediction must be one of"):
+        dataclasses.replace(TINY, prediction="x0")
+
+
 def test_save_load_round_trip(trained, checkpoint):
     loaded = load_diffuser(checkpoint)
     assert loaded.config == trained.config and loaded.step == trained.step

@@ -307,3 +307,46 @@ def test_a_shard_of_other_collection_settings_is_refused(tmp_path):
     )
     with pytest.raises(ValueError, match="other settings"):
         generate_shard("walker", fewer, tmp_path)
+
+
+def test_mode_steps_switch_the_controllers_mode_within_an_episode():
+    specs = plan_episodes("walker", total_steps=1_100, mode_steps=200, seed=4)
+    assert [len(s.later_modes) for s in specs] == [2, 2, 0]  # 500, 500, 100 steps
+    first = specs[0]
+    assert first.mode_steps == 200 and specs[2].mode_steps == 0
+    modes = [first.mode, *first.later_modes]
+    assert all(a != b for a, b in zip(modes, modes[1:], strict=False))
+    assert first.mode_at(199) == first.mode
+    assert first.mode_at(200) == first.later_modes[0]
+    assert first.mode_at(499) == first.later_modes[1]
+    assert EpisodeSpec.from_dict(first.to_dict()) == first
+    # The same plan seed draws the same schedule; another seed another one.
+    assert plan_episodes("walker", total_steps=1_100, mode_steps=200, seed=4) == specs
+    other = plan_episodes("walker", total_steps=1_100, mode_steps=200, seed=5)
+    assert [s.later_modes for s in other] != [s.later_modes for s in specs]
+
+    fast = BehaviourMode(name="test-fast", target_speed=2.5)
+    still = BehaviourMode(name="test-still", target_speed=0.0)
+    spec = EpisodeSpec(
+        index=0, mode=still, seed=7, steps=80, mode_steps=40, later_modes=(fast,)
+    )
+    data = run_episode("walker", spec)
+    assert data.metadata["mode_schedule"] == [
+        {"start": 0, "mode": "test-still"},
+        {"start": 40, "mode": "test-fast"},
+    ]
+    x = data.qpos[:, 1]
+    before = (x[39] - x[10]) / (29 * WALKER_DT)
+    after = (x[79] - x[50]) / (29 * WALKER_DT)
+    assert after > before + 0.4, (before, after)
+
+    with pytest.raises(ValueError, match="mode_steps must be >= 0"):
+        plan_episodes("walker", total_steps=1_000, mode_steps=-1)
+
+
+def test_a_shard_of_another_mode_schedule_is_refused(tmp_path):
+    spec = plan_episodes("walker", total_steps=8, episode_steps=8, mode_steps=4)[0]
+    generate_shard("walker", spec, tmp_path)
+    plain = dataclasses.replace(spec, mode_steps=0, later_modes=())
+    with pytest.raises(ValueError, match="its modes change as"):
+        generate_shard("walker", plain, tmp_path)

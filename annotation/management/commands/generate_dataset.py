@@ -39,6 +39,13 @@ class Command(BaseCommand):
             "the controller's own action is recorded (DART); 0: none",
         )
         parser.add_argument(
+            "--mode-steps",
+            type=int,
+            default=0,
+            help="switch each episode to another behaviour mode every this many "
+            "steps; 0: one mode per episode",
+        )
+        parser.add_argument(
             "--celery",
             action="store_true",
             help="queue the episodes as Celery tasks instead of running them here",
@@ -56,6 +63,7 @@ class Command(BaseCommand):
         celery,
         planner,
         action_noise,
+        mode_steps,
         **options,
     ):
         if steps < episode_steps:
@@ -66,12 +74,15 @@ class Command(BaseCommand):
             raise CommandError("--workers must be at least 1")
         if not 0.0 <= action_noise <= 1.0:
             raise CommandError(f"--action-noise must lie in [0, 1], got {action_noise}")
+        if mode_steps < 0:
+            raise CommandError(f"--mode-steps must be >= 0, got {mode_steps}")
         config = self._planner(env, planner)
         out = out.resolve()
         if celery:
-            if config is not None or action_noise:
+            if config is not None or action_noise or mode_steps:
                 raise CommandError(
-                    "--planner and --action-noise are not supported with --celery "
+                    "--planner, --action-noise and --mode-steps are not supported "
+                    "with --celery "
                     "(its episodes are planned from the dataset's record, which "
                     "holds the preset); generate locally with --workers"
                 )
@@ -91,6 +102,7 @@ class Command(BaseCommand):
             progress=True,
             planner=config,
             action_noise=action_noise,
+            mode_steps=mode_steps,
         )
         self.stdout.write(self.style.SUCCESS(f"wrote {out}"))
 
