@@ -18,7 +18,13 @@ Two measurements on a finished evaluation run (``--run``, the job folder of
    dataset's mean action as the floor any state-aware policy should beat;
 4. upright: the share of 16 trials (random dataset starts and preferences)
    still upright (torso above 0.6 m, tilt under 60 degrees) every 16 steps of
-   96, for GC and AlignDiff.
+   96, for GC and AlignDiff;
+5. smoothness: from 32 dataset windows, unguided plans (2 candidates) of
+   DDIM with 10 and 50 steps and DPM-Solver with 3: the mean squared step
+   between consecutive planned states and between the current and the first
+   planned state (in units of the observation std), beside the dataset's
+   own, and the first action's mean squared error. A sampler that cannot
+   denoise in so few steps plans jumps the robot cannot make.
 
 AlignDiff runs with 32 candidates, 5 DDIM steps and 4 actions a plan
 (``--base`` changes that); each ``--variant`` (planner settings over the
@@ -175,7 +181,41 @@ def upright(policies: dict, data, planning, steps: int = 96, n: int = 16) -> dic
     return figures
 
 
-SECTIONS = ("generation", "execution", "actions", "upright")
+SECTIONS = ("generation", "execution", "actions", "upright", "smoothness")
+
+
+def smoothness(trained, scorer, data, planning, n: int = 32) -> dict:
+    """Step sizes of sampled plans against the dataset's (see section 5)."""
+    ids = np.random.default_rng(2).choice(planning.n_windows, n, replace=False)
+    steps = planning.window_steps(ids)  # (n, H)
+    observations = data.observations[steps[:, 0]]
+    truth = data.actions[steps[:, 0]]
+    target = planning.strengths[ids].astype(np.float32)
+    mask = np.tile(planning.labelled.astype(np.float32), (n, 1))
+    std = trained.obs_std
+
+    def jumps(states) -> tuple[float, float]:
+        step = ((np.diff(states, axis=1) / std) ** 2).mean()
+        first = (((states[:, 1] - states[:, 0]) / std) ** 2).mean()
+        return round(float(step), 3), round(float(first), 3)
+
+    step, first = jumps(data.observations[steps])
+    figures = {"dataset": {"step": step, "first_step": first}}
+    samplers = {
+        "ddim 10": dict(sampler="ddim", steps=10),
+        "ddim 50": dict(sampler="ddim", steps=50),
+        "dpm 3": dict(sampler="dpm", steps=3),
+    }
+    for name, values in samplers.items():
+        settings = PlannerSettings(n_candidates=2, guidance=0.0, seed=0, **values)
+        planner = AlignDiffPlanner(trained, scorer, settings)
+        planner.reset(n)
+        actions = planner.act(observations, target, mask)
+        step, first = jumps(planner.last_plans().observations)
+        error = round(float(((actions - truth) ** 2).mean()), 4)
+        figures[name] = {"step": step, "first_step": first, "action_error": error}
+        print("smoothness", name, figures[name], flush=True)
+    return figures
 
 
 def settings_text(text: str) -> dict:
@@ -274,6 +314,8 @@ def main() -> None:
         print("actions", result["actions"], flush=True)
     if "upright" in args.sections:
         result["upright"] = upright(chosen, data, planning)
+    if "smoothness" in args.sections:
+        result["smoothness"] = smoothness(trained, run_scorer, data, planning)
     result["inverse_dynamics"] = idm.metrics
     print(json.dumps(result))
 
