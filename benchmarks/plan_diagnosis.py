@@ -140,15 +140,22 @@ def execution(policy, data, planning, steps: int = 96, n: int = 6) -> dict:
     }
 
 
-def actions(policies: dict, data, planning, idm, n: int = 64) -> dict:
-    """Mean squared error of the first action against the dataset's, per policy."""
+def dataset_windows(data, planning, n: int):
+    """``n`` dataset windows (the same for a given n), each conditioned on its
+    own strengths: steps (n, H), first observations, first actions, targets
+    and masks."""
     ids = np.random.default_rng(2).choice(planning.n_windows, n, replace=False)
     steps = planning.window_steps(ids)  # (n, H)
-    observations = data.observations[steps[:, 0]]
-    truth = data.actions[steps[:, 0]]  # (n, act_dim)
+    target = planning.strengths[ids].astype(np.float32)  # (n, k)
+    mask = np.tile(planning.labelled.astype(np.float32), (n, 1))  # (n, k)
+    first = steps[:, 0]
+    return steps, data.observations[first], data.actions[first], target, mask
+
+
+def actions(policies: dict, data, planning, idm, n: int = 64) -> dict:
+    """Mean squared error of the first action against the dataset's, per policy."""
+    steps, observations, truth, target, mask = dataset_windows(data, planning, n)
     scale = np.maximum(np.abs(planning.action_low), np.abs(planning.action_high))
-    target = planning.strengths[ids].astype(np.float32)
-    mask = np.tile(planning.labelled.astype(np.float32), (n, 1))
 
     def error(predicted) -> float:
         return round(float((((predicted - truth) / scale) ** 2).mean()), 4)
@@ -186,12 +193,7 @@ SECTIONS = ("generation", "execution", "actions", "upright", "smoothness")
 
 def smoothness(trained, scorer, data, planning, n: int = 32) -> dict:
     """Step sizes of sampled plans against the dataset's (see section 5)."""
-    ids = np.random.default_rng(2).choice(planning.n_windows, n, replace=False)
-    steps = planning.window_steps(ids)  # (n, H)
-    observations = data.observations[steps[:, 0]]
-    truth = data.actions[steps[:, 0]]
-    target = planning.strengths[ids].astype(np.float32)
-    mask = np.tile(planning.labelled.astype(np.float32), (n, 1))
+    steps, observations, truth, target, mask = dataset_windows(data, planning, n)
     std = trained.obs_std
 
     def jumps(states) -> tuple[float, float]:

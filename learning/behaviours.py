@@ -112,7 +112,7 @@ class PlannerConfig:
 
         An unknown name or a value of the wrong type is a ValueError naming it.
         """
-        fields = {field.name: field for field in dataclasses.fields(self)}
+        fields = [field.name for field in dataclasses.fields(self)]
         changes = {}
         for name, text in options.items():
             if name not in fields:
