@@ -47,6 +47,7 @@ from learning.planner import AlignDiffPlanner, PlannerSettings  # noqa: E402
 
 REFERENCE = "n_candidates=256,sampler=ddim,steps=10,actions_per_plan=1"
 FAST = (
+    "n_candidates=32,sampler=dpm,steps=3,actions_per_plan=4",
     "n_candidates=32,sampler=dpm,steps=3,spacing=logsnr,actions_per_plan=4",
     "n_candidates=64,sampler=dpm,steps=3,spacing=logsnr,actions_per_plan=2",
     "n_candidates=32,sampler=dpm,steps=3,actions_per_plan=4,warm_start=true",

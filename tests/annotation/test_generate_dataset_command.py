@@ -43,11 +43,45 @@ def test_planner_options_and_action_noise_reach_the_data(tmp_path):
         (["--planner", "n_samples=1"], "n_samples must be at least 2"),
         (["--action-noise=1.5"], r"--action-noise must lie in \[0, 1\]"),
         (["--celery", "--action-noise=0.2"], "not supported with --celery"),
+        (["--celery", "--register"], "--register is for local generation"),
     ],
 )
+@pytest.mark.django_db
 def test_bad_settings_are_refused_before_anything_runs(tmp_path, arguments, message):
     out = tmp_path / "never.h5"
     with pytest.raises(CommandError, match=message):
         _generate(out, *arguments)
     assert not out.exists()
     assert not (tmp_path / "never.h5.parts").exists()
+
+
+@pytest.mark.django_db
+def test_register_makes_a_ready_dataset_a_study_can_use(tmp_path):
+    from annotation.models import BehaviourDataset
+    from annotation.services import study_create
+
+    out = tmp_path / "walker-registered.h5"
+    _generate(out, "--register")
+    dataset = BehaviourDataset.objects.get(name="walker-registered")
+    assert dataset.status == BehaviourDataset.Status.READY
+    assert dataset.file_path == out
+    assert (dataset.steps_merged, dataset.episodes_merged) == (6, 2)
+    assert dataset.metadata["content_hash"]
+    study = study_create(
+        name="registered", dataset=dataset, n_pairs=1, segment_length=2
+    )
+    assert study.dataset == dataset
+
+    # A taken name is refused before a single episode runs.
+    again = tmp_path / "other" / "walker-registered.h5"
+    with pytest.raises(CommandError, match="named 'walker-registered' exists"):
+        _generate(again, "--register")
+    assert not again.parent.exists()
+
+
+@pytest.mark.django_db
+def test_register_refuses_a_file_name_that_is_no_slug(tmp_path):
+    out = tmp_path / "walker data.h5"
+    with pytest.raises(CommandError, match="'walker data' is not a slug"):
+        _generate(out, "--register")
+    assert not out.exists()

@@ -50,6 +50,12 @@ class Command(BaseCommand):
             action="store_true",
             help="queue the episodes as Celery tasks instead of running them here",
         )
+        parser.add_argument(
+            "--register",
+            action="store_true",
+            help="once written, register the file as a ready dataset named after "
+            "it (the stem of --out), so studies can use it",
+        )
 
     def handle(
         self,
@@ -64,6 +70,7 @@ class Command(BaseCommand):
         planner,
         action_noise,
         mode_steps,
+        register,
         **options,
     ):
         if steps < episode_steps:
@@ -78,6 +85,13 @@ class Command(BaseCommand):
             raise CommandError(f"--mode-steps must be >= 0, got {mode_steps}")
         config = self._planner(env, planner)
         out = out.resolve()
+        if register and celery:
+            raise CommandError(
+                "--register is for local generation; --celery registers the "
+                "dataset itself"
+            )
+        if register:
+            self._check_name(out)
         if celery:
             if config is not None or action_noise or mode_steps:
                 raise CommandError(
@@ -105,6 +119,44 @@ class Command(BaseCommand):
             mode_steps=mode_steps,
         )
         self.stdout.write(self.style.SUCCESS(f"wrote {out}"))
+        if register:
+            self._register(env, out, seed)
+
+    def _check_name(self, out):
+        """Refuse, before anything runs, a name that is no slug or is taken."""
+        from django.utils.text import slugify
+
+        from annotation.models import BehaviourDataset
+
+        name = out.stem
+        if slugify(name) != name:
+            raise CommandError(
+                f"--register names the dataset after --out; {name!r} is not a slug "
+                "(letters, digits, -, _)"
+            )
+        if BehaviourDataset.objects.filter(name=name).exists():
+            raise CommandError(f"--register: a dataset named {name!r} exists already")
+
+    def _register(self, env, out, seed):
+        from annotation.models import BehaviourDataset
+        from learning.datasets import dataset_hash, load_dataset
+
+        data = load_dataset(out, env=env)
+        episodes = len(set(data.episode_ids.tolist()))
+        # An absolute path is kept as it is under DATASETS_ROOT's join.
+        dataset = BehaviourDataset.objects.create(
+            name=out.stem,
+            env=env,
+            path=str(out),
+            status=BehaviourDataset.Status.READY,
+            steps_target=data.n_steps,
+            episodes_total=episodes,
+            episodes_merged=episodes,
+            steps_merged=data.n_steps,
+            seed=seed,
+            metadata={**data.metadata, "content_hash": dataset_hash(out)},
+        )
+        self.stdout.write(f"registered dataset {dataset.name} (id {dataset.pk})")
 
     def _planner(self, env, options):
         """The preset with ``NAME=VALUE`` options applied (None: no options)."""
