@@ -118,6 +118,12 @@ class DiffusionConfig:
     steps: int = 500_000  # gradient steps
     ema_decay: float = 0.999  # EMA of the weights, min(decay, (1+s)/(10+s)) at step s
     p_keep: float = 0.8  # Bernoulli probability that an attribute is unmasked
+    # Loss weight of the actions of the plan's first ``action_weight_steps``
+    # steps, the ones a planner executes (Diffuser's ``action_weight``, 10 in
+    # its locomotion configs, on the first action). 1: every element alike,
+    # as the paper's eq. 2.
+    action_weight: float = 1.0
+    action_weight_steps: int = 1
     log_every: int = 10  # steps averaged into one point of the loss curve
     eval_every: int = 1000  # steps between two EMA losses on a fixed batch
     # Sizes of the data, filled in by `train_diffuser` (None: not known yet).
@@ -170,6 +176,8 @@ class DiffusionConfig:
             ("dropout", 0.0 <= self.dropout < 1.0, "in [0, 1)"),
             ("p_keep", 0.0 <= self.p_keep <= 1.0, "in [0, 1]"),
             ("ema_decay", 0.0 <= self.ema_decay < 1.0, "in [0, 1)"),
+            ("action_weight", self.action_weight > 0, "> 0"),
+            ("action_weight_steps", self.action_weight_steps >= 1, ">= 1"),
             ("bin_slack", 0.0 < self.bin_slack < 1.0 / self.n_bins, "in (0, 1/V)"),
             ("lr", self.lr > 0, "> 0"),
             ("weight_decay", self.weight_decay >= 0, ">= 0"),
@@ -972,8 +980,17 @@ class _Trajectories:
         self.starts = torch.from_numpy(data.starts).to(device)  # (M,)
         self.strengths = torch.from_numpy(data.strengths).to(device)  # (M, k)
         self.offsets = torch.arange(data.horizon, device=device)  # (H,)
-        # Loss weights (H, D): 0 on the current state, which is never noised.
+        # Loss weights (H, D): 0 on the current state, which is never noised;
+        # config.action_weight on the actions of the first steps.
+        if config.action_weight_steps > data.horizon:
+            raise ValueError(
+                f"DiffusionConfig.action_weight_steps ({config.action_weight_steps}) "
+                f"is more than the horizon ({data.horizon})"
+            )
         self.weights = torch.ones(data.horizon, steps.shape[1], device=device)
+        self.weights[: config.action_weight_steps, data.obs_dim :] = (
+            config.action_weight
+        )
         self.weights[0, : data.obs_dim] = 0.0
         low, high = steps.min(axis=0), steps.max(axis=0)  # (D,)
         margin = _X0_MARGIN * np.maximum(high - low, 1e-3)
@@ -1028,8 +1045,8 @@ def diffusion_loss(
     """Eq. (2): masked noise-prediction MSE, the current state kept clean
     (with ``prediction == "v"`` the MSE of the v-prediction instead).
 
-    ``weights`` (H, D) is 0 on x[0, :obs_dim] and 1 elsewhere; the mean is over
-    the weighted elements.
+    ``weights`` (H, D) is 0 on x[0, :obs_dim], ``action_weight`` on the first
+    steps' actions and 1 elsewhere; the mean is the weighted one.
     """
     x0, t, noise = batch["x0"], batch["t"], batch["noise"]  # (B, H, D), (B,), (B, H, D)
     x_t = schedule.add_noise(x0, t, noise)  # (B, H, D)

@@ -256,6 +256,40 @@ def test_training_batch_keeps_the_current_state_clean(tiny_planning, trained):
     assert float(loss_moved) != float(loss)
 
 
+def test_action_weight_weights_the_executed_actions(tiny_planning, trained):
+    data, obs_dim = tiny_planning, tiny_planning.obs_dim
+    config = dataclasses.replace(
+        trained.config, action_weight=10.0, action_weight_steps=2
+    )
+    weights = _Trajectories(data, _action_scale(data), config, 0, CPU).weights
+    assert (weights[:2, obs_dim:] == 10.0).all()
+    assert (weights[0, :obs_dim] == 0).all() and (weights[1, :obs_dim] == 1).all()
+    assert (weights[2:] == 1).all()
+    # An action error on the first step costs ten times one on a later step.
+    batch = _Trajectories(data, _action_scale(data), config, 0, CPU).batch([0, 0, 3], 8)
+    with torch.no_grad():
+        base = diffusion_loss(
+            trained.network, trained.schedule, batch, weights, obs_dim
+        )
+        losses = []
+        for step in (0, 3):
+            moved = dict(batch, noise=batch["noise"].clone())
+            moved["noise"][:, step, obs_dim] += 5.0
+            losses.append(
+                diffusion_loss(
+                    trained.network, trained.schedule, moved, weights, obs_dim
+                )
+                - base
+            )
+    assert float(losses[0]) > 5 * float(losses[1]) > 0
+
+    too_long = dataclasses.replace(config, action_weight_steps=data.horizon + 1)
+    with pytest.raises(ValueError, match="action_weight_steps .* horizon"):
+        _Trajectories(data, _action_scale(data), too_long, 0, CPU)
+    with pytest.raises(ValueError, match="action_weight must be > 0"):
+        dataclasses.replace(config, action_weight=0.0)
+
+
 def test_loss_goes_down(trained):
     loss = np.asarray(trained.metrics["loss"])  # (steps / log_every, 2)
     assert loss[:, 0].tolist() == list(range(2, TINY.steps + 1, 2))
