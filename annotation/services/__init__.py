@@ -15,6 +15,7 @@ from .data import (
     dataset_generate_shard,
     dataset_generate_shards_locally,
     dataset_merge,
+    dataset_register_file,
     dataset_shards_done,
     default_attributes,
     pair_videos_ensure,

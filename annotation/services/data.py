@@ -86,6 +86,31 @@ def dataset_create_generated(
     )
 
 
+def dataset_register_file(
+    *, name: str, env: str, path: str, data, seed: int = 0
+) -> BehaviourDataset:
+    """A ready dataset row for a written file; ``data`` is its loaded
+    `BehaviourData`. ``path`` is relative to DATASETS_ROOT, or absolute."""
+    from learning.datasets import dataset_hash
+
+    episodes = len(set(data.episode_ids.tolist()))
+    return BehaviourDataset.objects.create(
+        name=name,
+        env=env,
+        path=path,
+        status=BehaviourDataset.Status.READY,
+        steps_target=data.n_steps,
+        episodes_total=episodes,
+        episodes_merged=episodes,
+        steps_merged=data.n_steps,
+        seed=seed,
+        metadata={
+            **data.metadata,
+            "content_hash": dataset_hash(Path(settings.DATASETS_ROOT) / path),
+        },
+    )
+
+
 def _plan(dataset: BehaviourDataset):
     from learning.generate import plan_episodes
 

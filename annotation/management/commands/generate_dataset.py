@@ -138,23 +138,16 @@ class Command(BaseCommand):
             raise CommandError(f"--register: a dataset named {name!r} exists already")
 
     def _register(self, env, out, seed):
-        from annotation.models import BehaviourDataset
-        from learning.datasets import dataset_hash, load_dataset
+        from annotation import services
+        from learning.datasets import load_dataset
 
-        data = load_dataset(out, env=env)
-        episodes = len(set(data.episode_ids.tolist()))
         # An absolute path is kept as it is under DATASETS_ROOT's join.
-        dataset = BehaviourDataset.objects.create(
+        dataset = services.dataset_register_file(
             name=out.stem,
             env=env,
             path=str(out),
-            status=BehaviourDataset.Status.READY,
-            steps_target=data.n_steps,
-            episodes_total=episodes,
-            episodes_merged=episodes,
-            steps_merged=data.n_steps,
+            data=load_dataset(out, env=env),
             seed=seed,
-            metadata={**data.metadata, "content_hash": dataset_hash(out)},
         )
         self.stdout.write(f"registered dataset {dataset.name} (id {dataset.pk})")
 

@@ -24,8 +24,9 @@ class Command(BaseCommand):
     def handle(self, *args, src, env, name, **options):
         from django.utils.text import slugify
 
+        from annotation import services
         from annotation.models import BehaviourDataset
-        from learning.datasets import DatasetError, dataset_hash, import_dataset
+        from learning.datasets import DatasetError, import_dataset
 
         if slugify(name) != name:
             raise CommandError(
@@ -50,20 +51,12 @@ class Command(BaseCommand):
             data = import_dataset(src, dst, env=env)
         except DatasetError as exc:
             raise CommandError(str(exc)) from exc
-        episodes = len(set(data.episode_ids.tolist()))
-        BehaviourDataset.objects.create(
-            name=name,
-            env=env,
-            path=dst.name,
-            status=BehaviourDataset.Status.READY,
-            steps_target=data.n_steps,
-            episodes_total=episodes,
-            episodes_merged=episodes,
-            steps_merged=data.n_steps,
-            metadata={**data.metadata, "content_hash": dataset_hash(dst)},
+        dataset = services.dataset_register_file(
+            name=name, env=env, path=dst.name, data=data
         )
         self.stdout.write(
             self.style.SUCCESS(
-                f"imported {data.n_steps} steps in {episodes} episodes as {name}"
+                f"imported {data.n_steps} steps in {dataset.episodes_total} "
+                f"episodes as {name}"
             )
         )
