@@ -24,12 +24,18 @@ Two measurements on a finished evaluation run (``--run``, the job folder of
    between consecutive planned states and between the current and the first
    planned state (in units of the observation std), beside the dataset's
    own, and the first action's mean squared error. A sampler that cannot
-   denoise in so few steps plans jumps the robot cannot make.
+   denoise in so few steps plans jumps the robot cannot make;
+6. matching (not run unless named): the MAE area of ``manage.py evaluate``'s
+   matching trials (``--trials`` trials of seed ``--seed``, the same starts
+   and preferences for every policy) under both judges, for GC, the base
+   setting and each variant: planner settings screened on the run's models
+   without training again (about 7 minutes per AlignDiff setting for 32
+   trials).
 
 AlignDiff runs with 32 candidates, 5 DDIM steps and 4 actions a plan
 (``--base`` changes that); each ``--variant`` (planner settings over the
-base, e.g. ``noise_scale=0.5,elites=8``) is added to sections 3 and 4, and
-``--sections`` picks which sections run.
+base, e.g. ``noise_scale=0.5,elites=8``) is added to sections 3, 4 and 6,
+and ``--sections`` picks which sections run.
 
 Prints one JSON line at the end. About 7 minutes on 2 CPU cores.
 
@@ -37,6 +43,8 @@ Prints one JSON line at the end. About 7 minutes on 2 CPU cores.
         --dataset var/datasets/<file>.h5
     .venv/bin/python benchmarks/plan_diagnosis.py --run ... --dataset ... \\
         --sections actions upright --variant noise_scale=0.5
+    .venv/bin/python benchmarks/plan_diagnosis.py --run ... --dataset ... \
+        --sections matching --variant action_source=inverse_dynamics,elites=4
 """
 
 from __future__ import annotations
@@ -54,7 +62,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from learning.attributes import walker_upright  # noqa: E402
 from learning.baselines import baseline_policy, load_baseline  # noqa: E402
 from learning.diffusion import load_diffuser  # noqa: E402
-from learning.evaluation import initial_states, rollout  # noqa: E402
+from learning.evaluation import (  # noqa: E402
+    ASMJudge,
+    MatchingSettings,
+    ScriptJudge,
+    initial_states,
+    matching_trials,
+    rollout,
+)
 from learning.experiment import (  # noqa: E402
     inverse_dynamics_for,
     load_run_inputs,
@@ -189,6 +204,27 @@ def upright(policies: dict, data, planning, steps: int = 96, n: int = 16) -> dic
 
 
 SECTIONS = ("generation", "execution", "actions", "upright", "smoothness")
+OPTIONAL_SECTIONS = ("matching",)
+
+
+def matching(policies: dict, data, planning, scorer, *, trials: int, seed: int):
+    """Each policy's area under both judges, on the same matching trials."""
+    judges = [
+        ASMJudge(scorer, planning.labelled),
+        ScriptJudge(data, planning, seed=0),
+    ]
+    figures = {}
+    for name, policy in policies.items():
+        run = matching_trials(
+            policy, data, planning, judges, MatchingSettings(n_trials=trials),
+            seed=seed, progress=True,
+        )  # fmt: skip
+        figures[name] = {
+            **{judge: round(area, 4) for judge, area in run.areas.items()},
+            "decisions_per_second": round(run.decisions_per_second, 1),
+        }
+        print(name, figures[name], flush=True)
+    return figures
 
 
 def smoothness(trained, scorer, data, planning, n: int = 32) -> dict:
@@ -263,9 +299,16 @@ def main() -> None:
         type=settings_text,
         action="append",
         default=[],
-        help="more AlignDiff settings over --base for sections 3 and 4",
+        help="more AlignDiff settings over --base for sections 3, 4 and 6",
     )
-    parser.add_argument("--sections", nargs="+", choices=SECTIONS, default=SECTIONS)
+    parser.add_argument(
+        "--sections",
+        nargs="+",
+        choices=SECTIONS + OPTIONAL_SECTIONS,
+        default=SECTIONS,
+    )
+    parser.add_argument("--trials", type=int, default=32, help="matching trials")
+    parser.add_argument("--seed", type=int, default=0, help="matching seed")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     data, planning, run_scorer = load_run_inputs(args.dataset, args.run)
@@ -318,6 +361,11 @@ def main() -> None:
         result["upright"] = upright(chosen, data, planning)
     if "smoothness" in args.sections:
         result["smoothness"] = smoothness(trained, run_scorer, data, planning)
+    if "matching" in args.sections:
+        screened = {k: v for k, v in chosen.items() if k != f"AlignDiff (elites {n})"}
+        result["matching"] = matching(
+            screened, data, planning, run_scorer, trials=args.trials, seed=args.seed
+        )
     result["inverse_dynamics"] = idm.metrics
     print(json.dumps(result))
 

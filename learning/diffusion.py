@@ -76,6 +76,7 @@ _ACTION_SCALE_FLOOR = 1e-3  # an action dimension that never moves is divided by
 _X0_MARGIN = 0.1  # sampler bounds: the data's range widened by this fraction per side
 _EVAL_WINDOWS = 256  # windows of the fixed evaluation batch
 SCHEDULE_NAMES = ("cosine", "linear")  # see `SCHEDULES`
+LR_DECAYS = ("constant", "cosine")  # see `learning_rate`
 
 # ---------------------------------------------------------------- config
 
@@ -113,7 +114,10 @@ class DiffusionConfig:
     batch_size: int = 32  # windows per step
     lr: float = 2e-4  # Adam learning rate
     weight_decay: float = 1e-4  # Adam (L2) weight decay
-    warmup_steps: int = 0  # linear learning-rate warm-up, then constant
+    warmup_steps: int = 0  # linear learning-rate warm-up, then `lr_decay`
+    # After the warm-up: "constant" (the paper), or "cosine" down to 0 at
+    # ``steps`` (Loshchilov & Hutter's SGDR without restarts).
+    lr_decay: str = "constant"
     grad_clip: float | None = 1.0  # max gradient norm (None: no clipping)
     steps: int = 500_000  # gradient steps
     ema_decay: float = 0.999  # EMA of the weights, min(decay, (1+s)/(10+s)) at step s
@@ -166,6 +170,11 @@ class DiffusionConfig:
             raise ValueError(
                 f"DiffusionConfig.prediction must be one of {PREDICTIONS}, "
                 f"got {self.prediction!r}"
+            )
+        if self.lr_decay not in LR_DECAYS:
+            raise ValueError(
+                f"DiffusionConfig.lr_decay must be one of {LR_DECAYS}, "
+                f"got {self.lr_decay!r}"
             )
         if self.schedule not in SCHEDULE_NAMES:
             raise ValueError(
@@ -1061,6 +1070,18 @@ def diffusion_loss(
 
 
 @torch.no_grad()
+def learning_rate(config: DiffusionConfig, step: int) -> float:
+    """The learning rate of gradient step ``step`` (0-based): a linear warm-up
+    over ``warmup_steps``, then constant or a cosine down to 0 at ``steps``."""
+    if step < config.warmup_steps:
+        return config.lr * (step + 1) / config.warmup_steps
+    if config.lr_decay == "constant":
+        return config.lr
+    span = max(config.steps - config.warmup_steps, 1)
+    done = min((step - config.warmup_steps) / span, 1.0)
+    return config.lr * 0.5 * (1.0 + math.cos(math.pi * done))
+
+
 def _ema_update(ema: nn.Module, model: nn.Module, decay: float) -> None:
     for ema_p, p in zip(ema.parameters(), model.parameters(), strict=True):
         ema_p.lerp_(p.detach(), 1.0 - decay)
@@ -1242,9 +1263,8 @@ def train_diffuser(
         while step < config.steps:
             model.train()
             batch = trajectories.batch([seed, 0, step], config.batch_size)
-            if config.warmup_steps:
-                for group in optimizer.param_groups:
-                    group["lr"] = config.lr * min(1.0, (step + 1) / config.warmup_steps)
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(config, step)
             loss = diffusion_loss(
                 model, schedule, batch, trajectories.weights, data.obs_dim
             )

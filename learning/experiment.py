@@ -389,7 +389,8 @@ def load_planner_bundle(folder: str | os.PathLike, options: dict | None = None):
     """(policy, dataset, planning data) of a published planner folder.
 
     The folder holds ``diffusion.pt``, ``asm.pt``, ``strengths.h5`` and
-    ``bundle.json`` (with the dataset path); ``options`` are planner settings.
+    ``bundle.json`` (with the dataset path and the evaluated planner's
+    settings); ``options`` are planner settings over the evaluated ones.
     """
     from learning.asm import load_asm
     from learning.diffusion import load_diffuser
@@ -403,11 +404,7 @@ def load_planner_bundle(folder: str | os.PathLike, options: dict | None = None):
     planning = PlanningData.from_labels(data, labels)
     scorer = ASMScorer(load_asm(folder / "asm.pt"), labels)
     trained = load_diffuser(folder / "diffusion.pt")
-    options = dict(options or {})
-    if (folder / IDM_NAME).exists():
-        options.setdefault(
-            "action_source", meta.get("planner", {}).get("action_source", "plan")
-        )
+    options = {**meta.get("planner", {}), **(options or {})}
     settings = PlannerSettings.for_env(planning.env, **options)
     idm = None
     if settings.action_source == "inverse_dynamics":
@@ -561,6 +558,11 @@ def run_experiment(
         name: _policy(name, model, scorer, spec, planning, out_dir, progress)
         for name, model in trained.items()
     }
+    idm = getattr(policies.get("AlignDiff"), "inverse_dynamics", None)
+    if idm is not None:  # its training is part of AlignDiff's
+        train_seconds["AlignDiff"] = round(
+            train_seconds["AlignDiff"] + idm.metrics["seconds"], 1
+        )
     for name, policy in policies.items():
         stage = f"evaluate {name}"
         matching[name] = []

@@ -29,7 +29,9 @@ Beyond the paper:
   unconditional samples and the first one is taken, unscored.
 * ``elites = e > 1`` executes the mean of the actions of the e candidates
   closest to the target (the chosen one among them) instead of the chosen
-  plan's own; the states followed stay the chosen plan's. A sample carries the
+  plan's own; the states followed stay the chosen plan's. With the inverse
+  dynamics action source, each elite's action is the model's for that
+  candidate's next planned state, and their mean is executed. A sample carries the
   noise of the behaviour policy's actions (the sampling MPC that made the demo
   data is noisy given the state); the mean of several conditioned samples is
   closer to the action the data would take there, as MPPI averages its
@@ -91,7 +93,8 @@ class PlannerSettings:
     # a = f(current observation, the plan's next state) (learning.inverse_dynamics).
     action_source: str = "plan"
     # Actions executed: the mean of the ``elites`` best-scoring candidates'
-    # actions (1: the chosen plan's own, as the paper). See the module docstring.
+    # actions (1: the chosen plan's own, as the paper), planned or read off by
+    # the inverse dynamics model. See the module docstring.
     elites: int = 1
     # Sampling temperature: the starting Gaussian noise is scaled by this
     # (1: the model's distribution; < 1 pulls the samples towards its modes,
@@ -120,11 +123,6 @@ class PlannerSettings:
                 raise ValueError(
                     f"PlannerSettings.{name} must be >= 1, got {getattr(self, name)}"
                 )
-        if self.elites > 1 and self.action_source != "plan":
-            raise ValueError(
-                "PlannerSettings.elites averages the candidates' planned actions; "
-                f'action_source "{self.action_source}" does not execute them'
-            )
         if not (0.0 < self.noise_scale <= 1.0):
             raise ValueError(
                 f"PlannerSettings.noise_scale must lie in (0, 1], got {self.noise_scale}"
@@ -217,6 +215,7 @@ class AlignDiffPlanner:
         self.trained, self.scorer, self.settings = trained, scorer, settings
         self.env = trained.env
         self.attributes = tuple(trained.attributes)
+        self._n_elites = min(settings.elites, settings.n_candidates)
         self.guidance = (
             default_guidance(trained.env)
             if settings.guidance is None
@@ -263,6 +262,11 @@ class AlignDiffPlanner:
         self._mask = np.zeros((n_trials, k), np.float32)
         self._strengths = np.full((n_trials, k), np.nan, np.float32)
         self._error = np.full(n_trials, np.nan, np.float32)
+        # The states of the elite candidates (network units), for the inverse
+        # dynamics model; the chosen plan's alone when elites = 1.
+        self._elite_states = np.zeros(
+            (n_trials, self._n_elites, h, self.trained.obs_dim), np.float32
+        )
 
     def act(
         self, observations: np.ndarray, target: np.ndarray, mask: np.ndarray
@@ -298,10 +302,14 @@ class AlignDiffPlanner:
         rows = np.arange(self.n_trials)
         if self.settings.action_source == "inverse_dynamics":
             following = np.minimum(steps + 1, self.trained.horizon - 1)
+            e = self._n_elites
             next_states = self.trained.denormalise(
-                self._plans[rows, following, :obs_dim]
-            )  # (B, obs_dim)
-            actions = self.inverse_dynamics.predict(observations, next_states)
+                self._elite_states[rows[:, None], np.arange(e), following[:, None]]
+            ).reshape(-1, obs_dim)  # (B * e, obs_dim)
+            actions = self.inverse_dynamics.predict(
+                np.repeat(observations, e, axis=0), next_states
+            )
+            actions = actions.reshape(self.n_trials, e, -1).mean(axis=1)
         else:
             actions = self._plans[rows, steps, obs_dim:]  # (B, act_dim)
             actions = np.clip(
@@ -450,11 +458,14 @@ class AlignDiffPlanner:
         picked = np.arange(b)
         plans = candidates[picked, choice]  # (b, H, D)
         elites = min(self.settings.elites, n)
+        best = choice[:, None]  # (b, e)
         if elites > 1:
-            best = np.argsort(error, axis=1, kind="stable")[:, :elites]  # (b, e)
+            best = np.argsort(error, axis=1, kind="stable")[:, :elites]
             plans[:, :, obs_dim:] = candidates[picked[:, None], best, :, obs_dim:].mean(
                 1
             )
+        if self.settings.action_source == "inverse_dynamics":
+            self._elite_states[rows] = candidates[picked[:, None], best, :, :obs_dim]
         self._plans[rows] = plans
         self._strengths[rows] = scores[picked, choice]
         self._error[rows] = error[picked, choice]

@@ -298,14 +298,11 @@ def _video_path() -> str:
 
 def _policies(planner: ModelArtifact, algorithms: list[str], options: dict):
     """(policies by algorithm, dataset, planning data) of one planner's run."""
-    import json
-
     from learning.baselines import baseline_policy, load_baseline
     from learning.experiment import load_planner_bundle
 
     folder = Path(settings.MEDIA_ROOT) / planner.path
-    stored = json.loads((folder / "bundle.json").read_text()).get("planner", {})
-    planner_policy, data, planning = load_planner_bundle(folder, {**stored, **options})
+    planner_policy, data, planning = load_planner_bundle(folder, options)
     policies = {"AlignDiff": planner_policy}
     for name in algorithms:
         if name == "AlignDiff":

@@ -2,12 +2,15 @@
 bad options are refused before anything is trained."""
 
 import json
+from pathlib import Path
 
 import pytest
+import torch
+from django.conf import settings
 from django.core.management import CommandError, call_command
 
 from annotation import services
-from annotation.models import Job, Role
+from annotation.models import Job, ModelArtifact, Role
 
 TINY = [
     "--labels", "60", "--asm-steps", "30", "--seeds", "1", "--trials", "2",
@@ -57,3 +60,33 @@ def test_bad_options_are_refused_and_nothing_runs(study, args, message):
     with pytest.raises(CommandError, match=message):
         call_command("evaluate", *args)
     assert not Job.objects.exists()
+
+
+def test_an_inverse_dynamics_planner_trains_its_model_into_the_run(study):
+    """With ``action_source=inverse_dynamics`` the run trains the inverse
+    dynamics model beside the diffuser and counts it in AlignDiff's time."""
+    drop = ("GC=10", "SM=10", "TDL=10", "--option", "TDL.reward_steps=10")
+    args = [a for a in TINY if a not in drop]
+    at = args.index("--planner") + 1
+    args[at:at] = ["action_source=inverse_dynamics", "elites=2"]
+    call_command("evaluate", "--study", str(study.pk), "--algorithms", "AlignDiff",
+                 *args)  # fmt: skip
+    job = Job.objects.get(kind=Job.Kind.EVALUATE)
+    assert job.status == Job.Status.DONE
+    folder = job.work_dir / "models" / "AlignDiff"
+    diffuser = json.loads((folder / "train.json").read_text())["seconds"]
+    results = json.loads((job.work_dir / "results.json").read_text())
+    (row,) = results["table"]
+    idm = torch.load(folder / "idm.pt", weights_only=False)["metrics"]["seconds"]
+    assert row["train_seconds"] == pytest.approx(diffuser + idm, abs=0.11)
+    assert results["spec"]["planner"]["action_source"] == "inverse_dynamics"
+    # The published planner loads as evaluated (inverse dynamics, 2 elites),
+    # with the caller's settings over those.
+    from learning.experiment import load_planner_bundle
+
+    artifact = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
+    folder = Path(settings.MEDIA_ROOT) / artifact.path
+    planner, _, _ = load_planner_bundle(folder, {"n_candidates": 3})
+    assert planner.settings.action_source == "inverse_dynamics"
+    assert (planner.settings.elites, planner.settings.n_candidates) == (2, 3)
+    assert planner.inverse_dynamics is not None

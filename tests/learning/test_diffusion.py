@@ -18,6 +18,7 @@ from learning.diffusion import (
     _Trajectories,
     attribute_tokens,
     diffusion_loss,
+    learning_rate,
     load_diffuser,
     train_diffuser,
 )
@@ -373,9 +374,27 @@ def test_save_load_round_trip(trained, checkpoint):
     assert checkpoint.with_suffix(".metrics.json").is_file()
 
 
+def test_learning_rate_warms_up_then_decays():
+    constant = dataclasses.replace(TINY, lr=1.0, warmup_steps=4, steps=24)
+    assert [learning_rate(constant, s) for s in (0, 1, 3, 4, 23)] == [
+        0.25, 0.5, 1.0, 1.0, 1.0
+    ]  # fmt: skip
+    cosine = dataclasses.replace(constant, lr_decay="cosine")
+    rates = [learning_rate(cosine, s) for s in range(24)]
+    assert rates[:4] == [0.25, 0.5, 0.75, 1.0]
+    assert rates[4] == 1.0 and rates[14] == pytest.approx(0.5)
+    assert (np.diff(rates[4:]) < 0).all()
+    assert learning_rate(cosine, 24) == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(ValueError, match="lr_decay must be one of"):
+        dataclasses.replace(TINY, lr_decay="step")
+
+
 def test_resume_continues_the_step_count(tiny_planning, tmp_path):
-    # Dropout on, so the restored RNG state matters too.
-    config = dataclasses.replace(TINY, dropout=0.1, steps=10, eval_every=5)
+    # Dropout on, so the restored RNG state matters too; a warm-up and a
+    # cosine decay, so the learning rate must follow the restored step.
+    config = dataclasses.replace(
+        TINY, dropout=0.1, steps=10, eval_every=5, warmup_steps=2, lr_decay="cosine"
+    )
     path = tmp_path / "resumed.pt"
     seen = []
 

@@ -364,10 +364,6 @@ def test_settings_are_validated():
         "n_candidates must be >= 1": {"n_candidates": 0},
         "actions_per_plan must be >= 1": {"actions_per_plan": 0},
         "elites must be >= 1": {"elites": 0},
-        "elites averages the candidates' planned actions": {
-            "elites": 4,
-            "action_source": "inverse_dynamics",
-        },
         "eta is a DDIM setting": {"sampler": "dpm", "eta": 0.5},
         r"eta must be in \[0, 1\]": {"eta": 2.0},
         r"warm_start_noise must be in \(0, 1\]": {"warm_start_noise": 0.0},
@@ -437,6 +433,23 @@ def test_inverse_dynamics_reads_the_action_off_the_next_planned_state(
     np.testing.assert_allclose(actions, idm.predict(observations, planned), atol=1e-6)
     assert (actions >= tiny_planning.action_low - 1e-6).all()
     assert (actions <= tiny_planning.action_high + 1e-6).all()
+    # Elites: the mean of the model's actions for the next planned state of
+    # each of the e candidates closest to the target.
+    settings = dataclasses.replace(settings, elites=3)
+    planner = AlignDiffPlanner(trained, scorer, settings, inverse_dynamics=idm)
+    planner.sampler = RecordingSampler(planner.sampler)
+    actions = planner.act(observations, target, mask)
+    b, h, obs_dim = len(observations), trained.horizon, trained.obs_dim
+    candidates = planner.sampler.last.numpy().reshape(b, 4, h, -1)
+    states, _ = trained.from_network(candidates)
+    scores = scorer(states.reshape(b * 4, h, obs_dim)).reshape(b, 4, -1)
+    errors = (((target[:, None] - scores) * mask[:, None]) ** 2).sum(-1)  # (b, N)
+    for row in range(b):
+        best = np.argsort(errors[row], kind="stable")[:3]
+        each = idm.predict(
+            np.repeat(observations[row : row + 1], 3, 0), states[row, best, 1]
+        )
+        np.testing.assert_allclose(actions[row], each.mean(0), atol=1e-5)
     (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="not a readable inverse dynamics"):
         load_inverse_dynamics(tmp_path / "bad.pt")
