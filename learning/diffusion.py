@@ -1069,7 +1069,6 @@ def diffusion_loss(
     return squared.sum() / (weights.sum() * len(x0))
 
 
-@torch.no_grad()
 def learning_rate(config: DiffusionConfig, step: int) -> float:
     """The learning rate of gradient step ``step`` (0-based): a linear warm-up
     over ``warmup_steps``, then constant or a cosine down to 0 at ``steps``."""
@@ -1082,6 +1081,7 @@ def learning_rate(config: DiffusionConfig, step: int) -> float:
     return config.lr * 0.5 * (1.0 + math.cos(math.pi * done))
 
 
+@torch.no_grad()
 def _ema_update(ema: nn.Module, model: nn.Module, decay: float) -> None:
     for ema_p, p in zip(ema.parameters(), model.parameters(), strict=True):
         ema_p.lerp_(p.detach(), 1.0 - decay)

@@ -457,10 +457,9 @@ class AlignDiffPlanner:
         choice[mask[rows].sum(axis=1) == 0] = 0  # "any": the first unconditional sample
         picked = np.arange(b)
         plans = candidates[picked, choice]  # (b, H, D)
-        elites = min(self.settings.elites, n)
         best = choice[:, None]  # (b, e)
-        if elites > 1:
-            best = np.argsort(error, axis=1, kind="stable")[:, :elites]
+        if self._n_elites > 1:
+            best = np.argsort(error, axis=1, kind="stable")[:, : self._n_elites]
             plans[:, :, obs_dim:] = candidates[picked[:, None], best, :, obs_dim:].mean(
                 1
             )
