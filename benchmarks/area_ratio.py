@@ -1,0 +1,141 @@
+"""AlignDiff's MAE area against the best baseline's, with a paired bootstrap.
+
+Reads a finished ``evaluate`` run (its ``results.json`` and ``trials/``) and,
+for each judge, prints every algorithm's area, the ratio of AlignDiff's area
+to the best baseline's and that ratio's 95% interval over trials resampled
+with replacement, and the two algorithms' mean error per attribute over the
+trials that ask for it. Trials are paired: every algorithm of a seed runs the
+same initial states, targets and masks, so one resample draws the same trials
+for both. The last line is one JSON object.
+
+    python benchmarks/area_ratio.py var/media/jobs/<job> [--target 1.3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+ALGORITHM = "AlignDiff"
+
+
+def load_trials(run: Path, algorithm: str, seeds: list[int]) -> dict:
+    """One algorithm's per-trial MAEs per judge and its targets, seeds joined."""
+    maes: dict[str, list] = {}
+    exhibited: dict[str, list] = {}
+    targets, masks = [], []
+    for seed in seeds:
+        path = run / "trials" / f"{algorithm}-seed{seed}.json"
+        if not path.exists():
+            raise ValueError(f"{path} is missing: is the run finished?")
+        record = json.loads(path.read_text())
+        for judge, values in record["maes"].items():
+            maes.setdefault(judge, []).extend(values)
+        for judge, values in record.get("exhibited", {}).items():
+            exhibited.setdefault(judge, []).extend(values)
+        targets.extend(record["targets"])
+        masks.extend(record["masks"])
+    return {
+        "maes": {judge: np.asarray(v, dtype=float) for judge, v in maes.items()},
+        "exhibited": {
+            judge: np.asarray(v, dtype=float) for judge, v in exhibited.items()
+        },
+        "targets": np.asarray(targets, dtype=float),
+        "masks": np.asarray(masks, dtype=bool),
+    }
+
+
+def attribute_errors(trials: dict, judge: str, attributes: list[str]) -> dict:
+    """Mean |exhibited - target| per attribute over the trials that mask it in."""
+    exhibited = trials["exhibited"].get(judge)
+    if exhibited is None or exhibited.shape != trials["targets"].shape:
+        return {}
+    errors = np.abs(exhibited - trials["targets"])
+    figures = {}
+    for i, name in enumerate(attributes):
+        chosen = trials["masks"][:, i] & np.isfinite(errors[:, i])
+        if chosen.any():
+            figures[name] = round(float(errors[chosen, i].mean()), 3)
+    return figures
+
+
+def area(maes: np.ndarray, thresholds: np.ndarray) -> float:
+    """The MAE curve's area: the share of trials under each threshold, averaged."""
+    return float((maes[:, None] < thresholds[None, :]).mean())
+
+
+def measure(run: Path, *, target: float = 1.3, resamples: int = 2000, seed: int = 0):
+    """The figures for one finished run; ValueError names what is wrong with it."""
+    results_path = run / "results.json"
+    if not results_path.exists():
+        raise ValueError(f"{results_path} is missing: is {run} an evaluate run?")
+    results = json.loads(results_path.read_text())
+    thresholds = np.asarray(results["thresholds"], dtype=float)
+    seeds = list(results["spec"]["seeds"])
+    algorithms = list(results["spec"]["algorithms"])
+    attributes = list(results.get("attributes", []))
+    if ALGORITHM not in algorithms or len(algorithms) < 2:
+        raise ValueError(f"the run needs {ALGORITHM} and a baseline, has {algorithms}")
+    trials = {name: load_trials(run, name, seeds) for name in algorithms}
+    ours = trials[ALGORITHM]
+    for name, other in trials.items():
+        same = ours["targets"].shape == other["targets"].shape and np.allclose(
+            ours["targets"], other["targets"]
+        )
+        if not same or not np.array_equal(ours["masks"], other["masks"]):
+            raise ValueError(f"{name}'s trials are not {ALGORITHM}'s: cannot pair")
+    rng = np.random.default_rng(seed)
+    n = len(ours["targets"])
+    draws = rng.integers(0, n, size=(resamples, n))
+    figures = {"run": str(run), "trials": n, "target": target}
+    for judge in ours["maes"]:
+        areas = {
+            name: round(area(t["maes"][judge], thresholds), 4)
+            for name, t in trials.items()
+        }
+        best = max((a, name) for name, a in areas.items() if name != ALGORITHM)[1]
+        mine, theirs = ours["maes"][judge], trials[best]["maes"][judge]
+        ratios = np.array(
+            [area(mine[i], thresholds) / area(theirs[i], thresholds) for i in draws]
+        )
+        low, high = np.percentile(ratios, [2.5, 97.5])
+        figures[judge] = {
+            "areas": areas,
+            "best_baseline": best,
+            "ratio": round(areas[ALGORITHM] / areas[best], 3),
+            "ratio_95": [round(float(low), 3), round(float(high), 3)],
+            "share_at_target": round(float((ratios >= target).mean()), 3),
+            "lower_mae_share": round(float((mine < theirs).mean()), 3),
+            "attribute_mae": {
+                name: errors
+                for name in (ALGORITHM, best)
+                if (errors := attribute_errors(trials[name], judge, attributes))
+            },
+        }
+    return figures
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run", type=Path, help="the evaluate run's folder")
+    parser.add_argument("--target", type=float, default=1.3, help="ratio to test")
+    parser.add_argument("--resamples", type=int, default=2000)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    try:
+        figures = measure(
+            args.run, target=args.target, resamples=args.resamples, seed=args.seed
+        )
+    except ValueError as error:
+        raise SystemExit(str(error)) from None
+    for key, value in figures.items():
+        if isinstance(value, dict):
+            print(key, value, flush=True)
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()
