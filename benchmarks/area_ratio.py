@@ -15,9 +15,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+os.environ.setdefault("MUJOCO_GL", "egl")  # learning imports MuJoCo, as manage.py
+
+from learning.evaluation import mae_area  # noqa: E402
 
 ALGORITHM = "AlignDiff"
 
@@ -62,11 +69,6 @@ def attribute_errors(trials: dict, judge: str, attributes: list[str]) -> dict:
     return figures
 
 
-def area(maes: np.ndarray, thresholds: np.ndarray) -> float:
-    """The MAE curve's area: the share of trials under each threshold, averaged."""
-    return float((maes[:, None] < thresholds[None, :]).mean())
-
-
 def measure(run: Path, *, target: float = 1.3, resamples: int = 2000, seed: int = 0):
     """The figures for one finished run; ValueError names what is wrong with it."""
     results_path = run / "results.json"
@@ -93,13 +95,16 @@ def measure(run: Path, *, target: float = 1.3, resamples: int = 2000, seed: int 
     figures = {"run": str(run), "trials": n, "target": target}
     for judge in ours["maes"]:
         areas = {
-            name: round(area(t["maes"][judge], thresholds), 4)
+            name: round(mae_area(t["maes"][judge], thresholds), 4)
             for name, t in trials.items()
         }
         best = max((a, name) for name, a in areas.items() if name != ALGORITHM)[1]
         mine, theirs = ours["maes"][judge], trials[best]["maes"][judge]
         ratios = np.array(
-            [area(mine[i], thresholds) / area(theirs[i], thresholds) for i in draws]
+            [
+                mae_area(mine[i], thresholds) / mae_area(theirs[i], thresholds)
+                for i in draws
+            ]
         )
         low, high = np.percentile(ratios, [2.5, 97.5])
         figures[judge] = {

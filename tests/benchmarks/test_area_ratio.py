@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from benchmarks import area_ratio
+from learning.evaluation import mae_area
 
 
 def write_run(folder, maes: dict, *, seeds=(0, 1), shuffle: str | None = None):
@@ -53,9 +54,7 @@ def test_the_ratio_is_the_areas_ratio_and_its_interval_holds_it(tmp_path):
     for judge in ("asm", "script"):
         result = figures[judge]
         assert result["best_baseline"] == "GC"
-        expected = area_ratio.area(mine, thresholds) / area_ratio.area(
-            theirs, thresholds
-        )
+        expected = mae_area(mine, thresholds) / mae_area(theirs, thresholds)
         assert result["ratio"] == pytest.approx(expected, abs=2e-3)
         assert result["ratio"] > 1
         low, high = result["ratio_95"]
