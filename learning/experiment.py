@@ -8,6 +8,8 @@ everything into one run folder, resuming whatever an interrupted run left:
                               or the one given)
 ``strengths.h5``              the dataset's windows relabelled by it
 ``models/<name>/``            one checkpoint folder per algorithm
+``models_from.json``          only in a run that evaluates another run's
+                              trained models (`reuse_trained`): whose
 ``results.json``              every figure: areas per judge and seed, curves,
                               decisions per second, switching and covering data
 ``table.md``                  the areas as algorithms x judges, mean ± std
@@ -26,6 +28,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -418,6 +422,141 @@ def load_planner_bundle(folder: str | os.PathLike, options: dict | None = None):
     )
 
 
+# ---------------------------------------------------------------- reuse
+
+MODELS_FROM_NAME = "models_from.json"
+# The spec fields that decide what a run trains (besides per-algorithm steps
+# and options); two runs that agree on them train the same models.
+TRAINING_FIELDS = (
+    "preset",
+    "asm_preset",
+    "asm_steps",
+    "labels",
+    "segment_length",
+    "train_seed",
+)
+
+
+def training_differences(source: ExperimentSpec, spec: ExperimentSpec) -> list[str]:
+    """What ``spec`` would train differently from ``source`` (empty: nothing)."""
+    differences = [
+        f"{name}: {getattr(source, name)!r} there, {getattr(spec, name)!r} here"
+        for name in TRAINING_FIELDS
+        if getattr(source, name) != getattr(spec, name)
+    ]
+    for algorithm in spec.algorithms:
+        for kind, default in (("train_steps", None), ("train_options", {})):
+            there = getattr(source, kind).get(algorithm, default)
+            here = getattr(spec, kind).get(algorithm, default)
+            if there != here:
+                differences.append(
+                    f"{kind} of {algorithm}: {there!r} there, {here!r} here"
+                )
+    return differences
+
+
+def check_reusable(
+    source_dir: str | os.PathLike,
+    spec: ExperimentSpec,
+    dataset_path: str | os.PathLike,
+    *,
+    asm=None,
+) -> list[Path]:
+    """ValueError unless finished run ``source_dir`` trained what ``spec``
+    would train on this dataset; else the pieces to copy (`reuse_trained`)."""
+    from learning.datasets import dataset_hash
+
+    source_dir = Path(source_dir)
+    results_file = source_dir / "results.json"
+    if not results_file.exists():
+        raise ValueError(
+            f"run {source_dir} has not finished (no results.json), so its "
+            "models may be half-trained; reuse a finished run"
+        )
+    source_results = json.loads(results_file.read_text())
+    source = ExperimentSpec.from_dict(
+        json.loads((source_dir / "spec.json").read_text())
+    )
+    missing = [name for name in spec.algorithms if name not in source.algorithms]
+    if missing:
+        raise ValueError(
+            f"run {source_dir} did not train {missing}; it trained "
+            f"{list(source.algorithms)}"
+        )
+    differences = training_differences(source, spec)
+    if differences:
+        raise ValueError(
+            f"run {source_dir} trained with other settings: " + "; ".join(differences)
+        )
+    digest = dataset_hash(dataset_path)
+    if source_results.get("dataset_sha256") != digest:
+        raise ValueError(
+            f"run {source_dir} was trained on dataset "
+            f"{str(source_results.get('dataset_sha256'))[:12]}…, this one is "
+            f"{digest[:12]}…"
+        )
+    if asm is not None and asm.version != source_results.get("asm_version"):
+        raise ValueError(
+            f"run {source_dir} was labelled by attribute model "
+            f"{source_results.get('asm_version')!r}, this run is given "
+            f"{asm.version!r}"
+        )
+    pieces = [Path("asm"), Path("strengths.h5")] + [
+        Path("models") / name for name in spec.algorithms
+    ]
+    absent = [str(p) for p in pieces if not (source_dir / p).exists()]
+    if absent:
+        raise ValueError(f"run {source_dir} lacks {absent}")
+    return pieces
+
+
+def reuse_trained(
+    source_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    spec: ExperimentSpec,
+    dataset_path: str | os.PathLike,
+    *,
+    asm=None,
+) -> dict[str, Any]:
+    """Start run ``out_dir`` with the trained models of finished run ``source_dir``.
+
+    Copies the attribute model, the strength labels and the checkpoint folder
+    of every algorithm in ``spec`` (the inverse dynamics model with
+    AlignDiff's), so `run_experiment` only evaluates: another planner
+    setting, more seeds or trials, without training again. The source must
+    have finished on the same dataset, with the same training settings (and
+    the same given attribute model, if any); anything else is refused with
+    what differs (`check_reusable`), and ``out_dir`` is left as it was.
+    Returns what ``models_from.json`` records.
+    """
+    source_dir, out_dir = Path(source_dir).resolve(), Path(out_dir)
+    pieces = check_reusable(source_dir, spec, dataset_path, asm=asm)
+    present = [str(p) for p in pieces if (out_dir / p).exists()]
+    if present:
+        raise ValueError(
+            f"run {out_dir} already holds its own {present}; reuse models only "
+            "into a new run"
+        )
+    record = {"source": str(source_dir), "algorithms": list(spec.algorithms)}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(dir=out_dir, prefix=".models-from."))
+    try:  # copy everything first, then move it in: no half-copied model
+        for piece in pieces:
+            target = staging / piece
+            target.parent.mkdir(parents=True, exist_ok=True)
+            if (source_dir / piece).is_dir():
+                shutil.copytree(source_dir / piece, target)
+            else:
+                shutil.copy2(source_dir / piece, target)
+        for piece in pieces:
+            (out_dir / piece).parent.mkdir(parents=True, exist_ok=True)
+            os.replace(staging / piece, out_dir / piece)
+        _write_json(out_dir / MODELS_FROM_NAME, record)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return record
+
+
 # ---------------------------------------------------------------- the run
 
 
@@ -468,10 +607,15 @@ def run_experiment(
     spec: ExperimentSpec = ExperimentSpec(),
     *,
     asm=None,
+    models_from: str | os.PathLike | None = None,
     progress: bool = True,
     on_progress: Progress | None = None,
 ) -> dict[str, Any]:
-    """Train and evaluate ``spec.algorithms``; see the module docstring."""
+    """Train and evaluate ``spec.algorithms``; see the module docstring.
+
+    ``models_from``: a finished run whose trained models this one evaluates
+    instead of training its own (`reuse_trained`); a resumed run keeps them.
+    """
     from learning.datasets import dataset_hash
     from learning.eval_plots import (
         plot_covering,
@@ -493,6 +637,19 @@ def run_experiment(
     started = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    reused = None
+    if (out_dir / MODELS_FROM_NAME).exists():  # a resumed run that reused models
+        reused = json.loads((out_dir / MODELS_FROM_NAME).read_text())
+        if (
+            models_from is not None
+            and Path(reused["source"]) != Path(models_from).resolve()
+        ):
+            raise ValueError(
+                f"run {out_dir} took its models from {reused['source']}, "
+                f"not {models_from}"
+            )
+    elif models_from is not None:
+        reused = reuse_trained(models_from, out_dir, spec, dataset_path, asm=asm)
     _write_json(out_dir / "spec.json", spec.to_dict())
     weights = {"labels": 5.0}
     for name in spec.algorithms:
@@ -759,6 +916,7 @@ def run_experiment(
             if "AlignDiff" in spec.algorithms
             else {}
         ),
+        "models_from": reused,
         "asm_version": asm.version,
         "asm_held_out_accuracy": asm.metrics.get("best_held_out_accuracy"),
         "dataset_sha256": dataset_hash(dataset_path),

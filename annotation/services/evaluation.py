@@ -59,6 +59,39 @@ def _asm_for(job: Job):
     return load_asm(Path(settings.MEDIA_ROOT) / artifact.path / CHECKPOINT_NAME)
 
 
+def models_source(*, study: Study, job_id: int, model: int | None) -> Job:
+    """The finished evaluation job whose trained models a new job on ``study``
+    evaluates (config ``models_from``), or a ServiceError saying why not."""
+    source = (
+        Job.objects.filter(pk=job_id, kind=Job.Kind.EVALUATE)
+        .select_related("study")
+        .first()
+    )
+    if source is None:
+        raise ServiceError(f"no evaluation job {job_id} to take trained models from")
+    if source.study.dataset_id != study.dataset_id:
+        raise ServiceError(
+            f"evaluation job {job_id} trained on another dataset than study "
+            f"{study.pk}'s"
+        )
+    if source.status != Job.Status.DONE:
+        raise ServiceError(
+            f"evaluation job {job_id} is {source.status}; only a finished job's "
+            "models can be reused"
+        )
+    theirs, ours = source.config.get("model") or None, model or None
+    if theirs != ours:
+
+        def describe(value):
+            return f"attribute model {value}" if value else "synthetic labels"
+
+        raise ServiceError(
+            f"evaluation job {job_id} was labelled by {describe(theirs)}, this "
+            f"job asks for {describe(ours)}"
+        )
+    return source
+
+
 def _planner_bundle(job: Job, results: dict) -> Path:
     """Stage the AlignDiff checkpoint, its ASM and labels in one flat folder."""
     from learning.experiment import model_checkpoint
@@ -103,6 +136,13 @@ def run_evaluate(job: Job, report: ProgressReporter) -> dict:
     except (TypeError, ValueError) as error:
         raise ServiceError(f"bad evaluation settings: {error}") from error
     asm = _asm_for(job)
+    source = None
+    if job.config.get("models_from"):
+        source = models_source(
+            study=study,
+            job_id=job.config["models_from"],
+            model=job.config.get("model"),
+        )
     job.work_dir.mkdir(parents=True, exist_ok=True)
     job_log(
         job=job,
@@ -110,6 +150,7 @@ def run_evaluate(job: Job, report: ProgressReporter) -> dict:
             f"evaluating {', '.join(spec.algorithms)} ({spec.preset}) on "
             f"{study.dataset.name}; labels: "
             + ("the chosen attribute model" if asm else f"{spec.labels} synthetic")
+            + (f"; trained models from evaluation job {source.pk}" if source else "")
         ),
     )
 
@@ -122,6 +163,7 @@ def run_evaluate(job: Job, report: ProgressReporter) -> dict:
         job.work_dir,
         spec,
         asm=asm,
+        models_from=source.work_dir if source else None,
         progress=False,
         on_progress=on_progress,
     )

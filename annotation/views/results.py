@@ -53,6 +53,12 @@ class EvaluateForm(forms.Form):
     labels = forms.IntegerField(
         min_value=100, max_value=100_000, initial=3200, label="Synthetic labels"
     )
+    models_from = forms.ModelChoiceField(
+        queryset=Job.objects.none(),
+        required=False,
+        empty_label="train new ones",
+        label="Trained models",
+    )
     seeds = forms.IntegerField(
         min_value=1, max_value=10, initial=3, label="Evaluation seeds"
     )
@@ -62,9 +68,40 @@ class EvaluateForm(forms.Form):
 
     def __init__(self, *args, study, user, **kwargs):
         super().__init__(*args, **kwargs)
+        self.study = study
         self.fields["model"].queryset = selectors.model_artifacts_usable_by(
             user=user
         ).filter(kind=ModelArtifact.Kind.ASM, env=study.env)
+        # Another run's trained models, evaluated again (other planner, more
+        # seeds or trials): the study's finished runs.
+        self.fields["models_from"].queryset = study.jobs.filter(
+            kind=Job.Kind.EVALUATE, status=Job.Status.DONE
+        ).order_by("-created_at")
+        self.fields["models_from"].label_from_instance = lambda job: (
+            f"from run #{job.pk}"
+        )
+
+    def clean(self):
+        data = super().clean()
+        source = data.get("models_from")
+        if source is not None and not self.errors:
+            from learning.experiment import ExperimentSpec, check_reusable
+
+            model = data.get("model")
+            try:
+                services.evaluation.models_source(
+                    study=self.study,
+                    job_id=source.pk,
+                    model=model.pk if model else None,
+                )
+                check_reusable(
+                    source.work_dir,
+                    ExperimentSpec.from_dict(self.spec()),
+                    self.study.dataset.file_path,
+                )
+            except (services.ServiceError, ValueError) as error:
+                self.add_error("models_from", str(error))
+        return data
 
     def spec(self) -> dict:
         data = self.cleaned_data
@@ -163,12 +200,12 @@ def job_evaluate(request, study_id: int):
         errors = "; ".join(f"{k}: {' '.join(v)}" for k, v in form.errors.items())
         messages.error(request, f"Evaluation not started: {errors}")
         return _results_page(request, study, form=form, status=400)
-    model = form.cleaned_data["model"]
+    model, source = form.cleaned_data["model"], form.cleaned_data["models_from"]
+    config = {"spec": form.spec(), "model": model.pk if model else None}
+    if source is not None:
+        config["models_from"] = source.pk
     job = services.job_create(
-        kind=Job.Kind.EVALUATE,
-        study=study,
-        config={"spec": form.spec(), "model": model.pk if model else None},
-        created_by=request.user,
+        kind=Job.Kind.EVALUATE, study=study, config=config, created_by=request.user
     )
     return redirect(job.get_absolute_url())
 

@@ -90,3 +90,42 @@ def test_an_inverse_dynamics_planner_trains_its_model_into_the_run(study):
     assert planner.settings.action_source == "inverse_dynamics"
     assert (planner.settings.elites, planner.settings.n_candidates) == (2, 3)
     assert planner.inverse_dynamics is not None
+
+
+def test_a_job_can_evaluate_a_finished_jobs_models_with_other_settings(study, capsys):
+    """``--reuse-models JOB``: another planner setting without training again;
+    a job that trained otherwise is refused and no job is created."""
+    args = [a for a in TINY if a not in ("AlignDiff=10", "SM=10", "TDL=10")]
+    args = args[: args.index("--option")] + args[args.index("--planner") :]
+    call_command("evaluate", "--study", str(study.pk), "--algorithms", "GC", *args)
+    first = Job.objects.get(kind=Job.Kind.EVALUATE)
+    capsys.readouterr()
+    call_command("evaluate", "--study", str(study.pk), "--algorithms", "GC",
+                 *args, "--trials", "3", "--reuse-models", str(first.pk))  # fmt: skip
+    second = Job.objects.exclude(pk=first.pk).get()
+    assert second.status == Job.Status.DONE and "| GC |" in capsys.readouterr().out
+    assert second.config["models_from"] == first.pk
+    assert f"trained models from evaluation job {first.pk}" in second.log
+    results = json.loads((second.work_dir / "results.json").read_text())
+    assert results["models_from"]["source"] == str(first.work_dir.resolve())
+    assert results["spec"]["n_trials"] == 3
+    checkpoint = "models/GC/checkpoint.pt"
+    assert (second.work_dir / checkpoint).read_bytes() == (
+        first.work_dir / checkpoint
+    ).read_bytes()
+    for extra, message in [
+        (["--reuse-models", "999"], "no evaluation job 999"),
+        (["--reuse-models", str(first.pk), "--labels", "70"], "labels: 60 there"),
+        (["--reuse-models", str(first.pk), "--algorithms", "SM"], "did not train"),
+    ]:
+        with pytest.raises(CommandError, match=message):
+            call_command(
+                "evaluate",
+                "--study",
+                str(study.pk),
+                "--algorithms",
+                "GC",
+                *args,
+                *extra,
+            )
+    assert Job.objects.count() == 2

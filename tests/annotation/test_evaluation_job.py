@@ -93,6 +93,17 @@ def test_results_page_shows_the_table_and_plots(client, evaluated, owner):
     )
     detail = client.get(job.get_absolute_url()).content.decode()
     assert 'id="job-results"' in detail
+    # The finished run's models can be evaluated again, but only by a run
+    # that would have trained the same: the form's 3200 labels are not 60.
+    assert f'<option value="{job.pk}">from run #{job.pk}</option>' in html
+    refused = client.post(
+        reverse("job_evaluate", args=[study.pk]),
+        {"algorithms": ["GC"], "preset": "cpu-demo", "planner": "fast",
+         "labels": "3200", "seeds": "1", "trials": "4", "models_from": str(job.pk)},
+    )  # fmt: skip
+    assert refused.status_code == 400
+    assert "labels: 60 there, 3200 here" in refused.content.decode()
+    assert study.jobs.count() == 1
 
 
 def _run_in_thread(session_id: int) -> None:

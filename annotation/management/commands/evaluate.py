@@ -62,6 +62,14 @@ class Command(BaseCommand):
             metavar="FIELD=VALUE",
             help="AlignDiff planner settings for the evaluation, e.g. n_candidates=64",
         )
+        parser.add_argument(
+            "--reuse-models",
+            type=int,
+            metavar="JOB",
+            help="evaluate the attribute model and trained algorithms of finished "
+            "evaluation job JOB (same dataset and training settings) instead of "
+            "training them again, e.g. with other --planner settings",
+        )
         parser.add_argument("--no-switching", action="store_true")
         parser.add_argument("--no-covering", action="store_true")
         parser.add_argument("--celery", action="store_true", help="queue it instead")
@@ -114,6 +122,25 @@ class Command(BaseCommand):
             except (TypeError, ValueError) as error:
                 raise CommandError(str(error)) from error
             config = {"spec": spec, "model": options["model"]}
+            if options["reuse_models"] is not None:
+                from learning.experiment import check_reusable
+
+                try:
+                    source = services.evaluation.models_source(
+                        study=study,
+                        job_id=options["reuse_models"],
+                        model=options["model"],
+                    )
+                    # The training settings must match too: checked here, so
+                    # a mismatch creates no job.
+                    check_reusable(
+                        source.work_dir,
+                        ExperimentSpec.from_dict(spec),
+                        study.dataset.file_path,
+                    )
+                except (services.ServiceError, ValueError) as error:
+                    raise CommandError(str(error)) from error
+                config["models_from"] = options["reuse_models"]
             if options["celery"] and options["robustness"]:
                 raise CommandError("--robustness runs here; leave out --celery")
             if options["celery"]:
