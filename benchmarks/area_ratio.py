@@ -8,7 +8,14 @@ trials that ask for it. Trials are paired: every algorithm of a seed runs the
 same initial states, targets and masks, so one resample draws the same trials
 for both. The last line is one JSON object.
 
+``--against OTHER`` also sets the run's AlignDiff beside another run's on
+the same seeds and trials (another planner setting on the same trained
+models, ``evaluate --reuse-models``): their area ratio, its paired interval
+and the share of resamples where this run's is the larger, which says
+whether a setting's gain is more than the planner's noise.
+
     python benchmarks/area_ratio.py var/media/jobs/<job> [--target 1.3]
+    python benchmarks/area_ratio.py var/media/jobs/<job> --against var/media/jobs/<other>
 """
 
 from __future__ import annotations
@@ -69,12 +76,64 @@ def attribute_errors(trials: dict, judge: str, attributes: list[str]) -> dict:
     return figures
 
 
-def measure(run: Path, *, target: float = 1.3, resamples: int = 2000, seed: int = 0):
-    """The figures for one finished run; ValueError names what is wrong with it."""
+def _results(run: Path) -> dict:
     results_path = run / "results.json"
     if not results_path.exists():
         raise ValueError(f"{results_path} is missing: is {run} an evaluate run?")
-    results = json.loads(results_path.read_text())
+    return json.loads(results_path.read_text())
+
+
+def _paired(ours: dict, other: dict) -> bool:
+    return (
+        ours["targets"].shape == other["targets"].shape
+        and np.allclose(ours["targets"], other["targets"])
+        and np.array_equal(ours["masks"], other["masks"])
+    )
+
+
+def _ratios(mine, theirs, thresholds, draws) -> np.ndarray:
+    """The area ratio of every bootstrap resample (rows of ``draws``)."""
+    return np.array(
+        [mae_area(mine[i], thresholds) / mae_area(theirs[i], thresholds) for i in draws]
+    )
+
+
+def measure_against(
+    run: Path, other: Path, *, resamples: int = 2000, seed: int = 0
+) -> dict:
+    """AlignDiff of ``run`` against AlignDiff of ``other`` on the same trials."""
+    results, theirs_results = _results(run), _results(other)
+    seeds = list(results["spec"]["seeds"])
+    if list(theirs_results["spec"]["seeds"]) != seeds:
+        raise ValueError(
+            f"{other} ran seeds {theirs_results['spec']['seeds']}, {run} ran {seeds}"
+        )
+    thresholds = np.asarray(results["thresholds"], dtype=float)
+    ours, theirs = (load_trials(r, ALGORITHM, seeds) for r in (run, other))
+    if not _paired(ours, theirs):
+        raise ValueError(f"{other}'s trials are not {run}'s: cannot pair")
+    draws = np.random.default_rng(seed).integers(
+        0, len(ours["targets"]), size=(resamples, len(ours["targets"]))
+    )
+    figures = {"other": str(other)}
+    for judge in ours["maes"]:
+        mine, their = ours["maes"][judge], theirs["maes"][judge]
+        ratios = _ratios(mine, their, thresholds, draws)
+        low, high = np.percentile(ratios, [2.5, 97.5])
+        figures[judge] = {
+            "area": round(mae_area(mine, thresholds), 4),
+            "other_area": round(mae_area(their, thresholds), 4),
+            "ratio": round(mae_area(mine, thresholds) / mae_area(their, thresholds), 3),
+            "ratio_95": [round(float(low), 3), round(float(high), 3)],
+            "share_above_one": round(float((ratios > 1).mean()), 3),
+            "lower_mae_share": round(float((mine < their).mean()), 3),
+        }
+    return figures
+
+
+def measure(run: Path, *, target: float = 1.3, resamples: int = 2000, seed: int = 0):
+    """The figures for one finished run; ValueError names what is wrong with it."""
+    results = _results(run)
     thresholds = np.asarray(results["thresholds"], dtype=float)
     seeds = list(results["spec"]["seeds"])
     algorithms = list(results["spec"]["algorithms"])
@@ -84,10 +143,7 @@ def measure(run: Path, *, target: float = 1.3, resamples: int = 2000, seed: int 
     trials = {name: load_trials(run, name, seeds) for name in algorithms}
     ours = trials[ALGORITHM]
     for name, other in trials.items():
-        same = ours["targets"].shape == other["targets"].shape and np.allclose(
-            ours["targets"], other["targets"]
-        )
-        if not same or not np.array_equal(ours["masks"], other["masks"]):
+        if not _paired(ours, other):
             raise ValueError(f"{name}'s trials are not {ALGORITHM}'s: cannot pair")
     rng = np.random.default_rng(seed)
     n = len(ours["targets"])
@@ -100,12 +156,7 @@ def measure(run: Path, *, target: float = 1.3, resamples: int = 2000, seed: int 
         }
         best = max((a, name) for name, a in areas.items() if name != ALGORITHM)[1]
         mine, theirs = ours["maes"][judge], trials[best]["maes"][judge]
-        ratios = np.array(
-            [
-                mae_area(mine[i], thresholds) / mae_area(theirs[i], thresholds)
-                for i in draws
-            ]
-        )
+        ratios = _ratios(mine, theirs, thresholds, draws)
         low, high = np.percentile(ratios, [2.5, 97.5])
         figures[judge] = {
             "areas": areas,
@@ -129,11 +180,18 @@ def main() -> None:
     parser.add_argument("--target", type=float, default=1.3, help="ratio to test")
     parser.add_argument("--resamples", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--against", type=Path, help="another run on the same trials: AlignDiff vs its"
+    )
     args = parser.parse_args()
     try:
         figures = measure(
             args.run, target=args.target, resamples=args.resamples, seed=args.seed
         )
+        if args.against:
+            figures["against"] = measure_against(
+                args.run, args.against, resamples=args.resamples, seed=args.seed
+            )
     except ValueError as error:
         raise SystemExit(str(error)) from None
     for key, value in figures.items():

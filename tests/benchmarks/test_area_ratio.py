@@ -90,3 +90,30 @@ def test_unpaired_trials_and_missing_files_are_refused_by_name(tmp_path):
     write_run(tmp_path / "d", {"GC": values, "SM": values})
     with pytest.raises(ValueError, match="needs AlignDiff and a baseline"):
         area_ratio.measure(tmp_path / "d")
+
+
+def test_two_runs_of_one_algorithm_are_compared_on_their_paired_trials(tmp_path):
+    rng = np.random.default_rng(3)
+    before = rng.uniform(0.05, 0.6, size=48)
+    after = before * 0.7  # the second setting: lower MAE on every trial
+    baseline = rng.uniform(0.05, 0.6, size=48)
+    thresholds = write_run(tmp_path / "old", {"AlignDiff": before, "GC": baseline})
+    write_run(tmp_path / "new", {"AlignDiff": after, "GC": baseline})
+    figures = area_ratio.measure_against(
+        tmp_path / "new", tmp_path / "old", resamples=200
+    )
+    result = figures["asm"]
+    expected = mae_area(after, thresholds) / mae_area(before, thresholds)
+    assert result["ratio"] == pytest.approx(expected, abs=2e-3) and expected > 1
+    assert result["share_above_one"] == 1.0 and result["lower_mae_share"] == 1.0
+    low, high = result["ratio_95"]
+    assert low <= result["ratio"] <= high
+    same = area_ratio.measure_against(tmp_path / "old", tmp_path / "old")["script"]
+    assert same["ratio"] == 1.0 and same["share_above_one"] == 0.0
+    # Other trials or other seeds cannot be paired.
+    write_run(tmp_path / "shuffled", {"AlignDiff": after}, shuffle="AlignDiff")
+    with pytest.raises(ValueError, match="cannot pair"):
+        area_ratio.measure_against(tmp_path / "shuffled", tmp_path / "old")
+    write_run(tmp_path / "seeds", {"AlignDiff": after}, seeds=(0, 2))
+    with pytest.raises(ValueError, match=r"ran seeds \[0, 2\]"):
+        area_ratio.measure_against(tmp_path / "old", tmp_path / "seeds")
