@@ -319,13 +319,14 @@ def main() -> None:
     idm = inverse_dynamics_for(planning, args.run, seed=0, progress=True)
     fast = {"seed": 0, **args.base}
     policies = {
+        # The base as given (plan actions unless --base names another source).
         "AlignDiff (plan actions)": AlignDiffPlanner(
-            trained, scorer, PlannerSettings(**fast)
+            trained, scorer, PlannerSettings(**fast), inverse_dynamics=idm
         ),
         "AlignDiff (inverse dynamics)": AlignDiffPlanner(
             trained,
             scorer,
-            PlannerSettings(**fast, action_source="inverse_dynamics"),
+            PlannerSettings(**{**fast, "action_source": "inverse_dynamics"}),
             inverse_dynamics=idm,
         ),
         "GC": baseline_policy(load_baseline(model_checkpoint(args.run, "GC"))),
@@ -343,7 +344,10 @@ def main() -> None:
         "GC": policies["GC"],
         "AlignDiff (elites 1)": policies["AlignDiff (plan actions)"],
         f"AlignDiff (elites {n})": AlignDiffPlanner(
-            trained, run_scorer, PlannerSettings(**{**fast, "elites": n})
+            trained,
+            run_scorer,
+            PlannerSettings(**{**fast, "elites": n}),
+            inverse_dynamics=idm,
         ),
     }
     for variant in args.variant:
