@@ -59,9 +59,15 @@ def _asm_for(job: Job):
     return load_asm(Path(settings.MEDIA_ROOT) / artifact.path / CHECKPOINT_NAME)
 
 
-def models_source(*, study: Study, job_id: int, model: int | None) -> Job:
+def models_source(
+    *, study: Study, job_id: int, model: int | None, spec: dict | None = None
+) -> Job:
     """The finished evaluation job whose trained models a new job on ``study``
-    evaluates (config ``models_from``), or a ServiceError saying why not."""
+    evaluates (config ``models_from``), or a ServiceError saying why not.
+
+    With ``spec`` (the new job's ExperimentSpec fields), the source must also
+    have trained what that spec would (`learning.experiment.check_reusable`).
+    """
     source = (
         Job.objects.filter(pk=job_id, kind=Job.Kind.EVALUATE)
         .select_related("study")
@@ -89,6 +95,17 @@ def models_source(*, study: Study, job_id: int, model: int | None) -> Job:
             f"evaluation job {job_id} was labelled by {describe(theirs)}, this "
             f"job asks for {describe(ours)}"
         )
+    if spec is not None:
+        from learning.experiment import ExperimentSpec, check_reusable
+
+        try:
+            check_reusable(
+                source.work_dir,
+                ExperimentSpec.from_dict(spec),
+                study.dataset.file_path,
+            )
+        except ValueError as error:
+            raise ServiceError(str(error)) from error
     return source
 
 

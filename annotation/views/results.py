@@ -85,21 +85,15 @@ class EvaluateForm(forms.Form):
         data = super().clean()
         source = data.get("models_from")
         if source is not None and not self.errors:
-            from learning.experiment import ExperimentSpec, check_reusable
-
             model = data.get("model")
             try:
                 services.evaluation.models_source(
                     study=self.study,
                     job_id=source.pk,
                     model=model.pk if model else None,
+                    spec=self.spec(),
                 )
-                check_reusable(
-                    source.work_dir,
-                    ExperimentSpec.from_dict(self.spec()),
-                    self.study.dataset.file_path,
-                )
-            except (services.ServiceError, ValueError) as error:
+            except services.ServiceError as error:
                 self.add_error("models_from", str(error))
         return data
 

@@ -123,22 +123,14 @@ class Command(BaseCommand):
                 raise CommandError(str(error)) from error
             config = {"spec": spec, "model": options["model"]}
             if options["reuse_models"] is not None:
-                from learning.experiment import check_reusable
-
-                try:
-                    source = services.evaluation.models_source(
+                try:  # checked here too, so a mismatch creates no job
+                    services.evaluation.models_source(
                         study=study,
                         job_id=options["reuse_models"],
                         model=options["model"],
+                        spec=spec,
                     )
-                    # The training settings must match too: checked here, so
-                    # a mismatch creates no job.
-                    check_reusable(
-                        source.work_dir,
-                        ExperimentSpec.from_dict(spec),
-                        study.dataset.file_path,
-                    )
-                except (services.ServiceError, ValueError) as error:
+                except services.ServiceError as error:
                     raise CommandError(str(error)) from error
                 config["models_from"] = options["reuse_models"]
             if options["celery"] and options["robustness"]:
