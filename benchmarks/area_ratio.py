@@ -120,10 +120,11 @@ def measure_against(
         mine, their = ours["maes"][judge], theirs["maes"][judge]
         ratios = _ratios(mine, their, thresholds, draws)
         low, high = np.percentile(ratios, [2.5, 97.5])
+        area, other_area = mae_area(mine, thresholds), mae_area(their, thresholds)
         figures[judge] = {
-            "area": round(mae_area(mine, thresholds), 4),
-            "other_area": round(mae_area(their, thresholds), 4),
-            "ratio": round(mae_area(mine, thresholds) / mae_area(their, thresholds), 3),
+            "area": round(area, 4),
+            "other_area": round(other_area, 4),
+            "ratio": round(area / other_area, 3),
             "ratio_95": [round(float(low), 3), round(float(high), 3)],
             "share_above_one": round(float((ratios > 1).mean()), 3),
             "lower_mae_share": round(float((mine < their).mean()), 3),
