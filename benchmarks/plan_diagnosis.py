@@ -30,7 +30,8 @@ Two measurements on a finished evaluation run (``--run``, the job folder of
    and preferences for every policy) under both judges, for GC, the base
    setting and each variant: planner settings screened on the run's models
    without training again (about 7 minutes per AlignDiff setting for 32
-   trials).
+   trials), with each AlignDiff setting's shares of plans chosen with a
+   fallen planned state and of plans where every candidate had one.
 
 AlignDiff runs with 32 candidates, 5 DDIM steps and 4 actions a plan
 (``--base`` changes that); each ``--variant`` (planner settings over the
@@ -215,6 +216,8 @@ def matching(policies: dict, data, planning, scorer, *, trials: int, seed: int):
     ]
     figures = {}
     for name, policy in policies.items():
+        if isinstance(policy, AlignDiffPlanner):
+            policy.reset_timings()
         run = matching_trials(
             policy, data, planning, judges, MatchingSettings(n_trials=trials),
             seed=seed, progress=True,
@@ -223,6 +226,13 @@ def matching(policies: dict, data, planning, scorer, *, trials: int, seed: int):
             **{judge: round(area, 4) for judge, area in run.areas.items()},
             "decisions_per_second": round(run.decisions_per_second, 1),
         }
+        if isinstance(policy, AlignDiffPlanner):
+            # Shares of the plans made: chosen with a fallen planned state,
+            # and made where every candidate had one.
+            timings = policy.timings
+            for key in ("fallen_plans", "all_fallen"):
+                share = getattr(timings, key) / max(timings.plans, 1)
+                figures[name][key] = round(share, 4)
         print(name, figures[name], flush=True)
     return figures
 

@@ -47,6 +47,11 @@ PairLabel = Literal["left", "equal", "right"]
 # height or lower, i.e. sitting, kneeling or lying.
 WALKER_FALL_HEIGHT = 0.6  # m
 WALKER_UPRIGHT_MIN = 0.5  # cos(60 degrees) of the torso's tilt from vertical
+# Where dm_control's Walker observation (orientations 14, height 1, velocity 9)
+# holds the torso's tilt cosine and its height.
+WALKER_OBS_DIM = 24
+WALKER_OBS_UPRIGHT = 0
+WALKER_OBS_HEIGHT = 14
 
 
 @dataclass(frozen=True)
@@ -211,6 +216,23 @@ def walker_upright(quantities: dict[str, np.ndarray]) -> np.ndarray:
     """(T,) bool: Walker steps not fallen, from `segment_quantities` rows."""
     return (quantities["torso_z"] >= WALKER_FALL_HEIGHT) & (
         quantities["torso_upright"] >= WALKER_UPRIGHT_MIN
+    )
+
+
+def walker_fallen_observations(observations: np.ndarray) -> np.ndarray:
+    """(...,) bool: Walker observations (..., 24) that are fallen, by the same
+    test as `walker_upright` read off dm_control's observation instead of the
+    physics: ``orientations`` comes first and its first entry is the torso's
+    xx rotation entry, which for a planar walker equals zz, the cosine of the
+    tilt; ``height`` (the torso's z) follows the 14 orientation entries."""
+    observations = np.asarray(observations)
+    if observations.shape[-1] != WALKER_OBS_DIM:
+        raise ValueError(
+            f"Walker observations have {WALKER_OBS_DIM} entries, got "
+            f"{observations.shape[-1]}"
+        )
+    return (observations[..., WALKER_OBS_HEIGHT] < WALKER_FALL_HEIGHT) | (
+        observations[..., WALKER_OBS_UPRIGHT] < WALKER_UPRIGHT_MIN
     )
 
 

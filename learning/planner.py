@@ -42,6 +42,19 @@ Beyond the paper:
   scales its reverse-process noise by 0.5). The deterministic samplers then
   land nearer the modes of the conditional distribution: less of the data's
   action noise in the plan, and less diversity among the N candidates.
+* ``fall_guard`` ranks the candidates first on how many of their planned
+  states are fallen (Walker: torso below 0.6 m or tilted over 60 degrees, the
+  test the stride script and ``plan_diagnosis``'s upright check use) and only
+  then on (6): a plan that falls is chosen only when every candidate falls,
+  and then the one fallen least. About 6% of the demo data's steps are
+  fallen, so the model can plan falls, and a target the attribute model
+  scores as low torso height can be met best by falling. The elites are the
+  e first in the same order. Whether the guard is on or not, the planner
+  counts the chosen plans that fall and the decisions where every candidate
+  fell (`PlannerTimings`). On issue 5's Walker run it did not raise the MAE
+  area (3 planner seeds, 32 trials: 0.406 against 0.411 unguarded): in about
+  40% of the plans every candidate already falls, because the robot is down
+  or going down, and a guard can only choose among the plans it is given.
 
     planner = AlignDiffPlanner(trained, scorer, PlannerSettings(seed=0))
     planner.reset(n_trials=16)
@@ -59,6 +72,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from learning.attributes import walker_fallen_observations
 from learning.diffusion import TrainedDiffuser
 from learning.policy import StrengthScorer
 from learning.samplers import (
@@ -70,6 +84,8 @@ from learning.samplers import (
 )
 
 ACTION_SOURCES = ("plan", "inverse_dynamics")
+# Per env: planned observations (..., obs_dim) -> (...,) bool, fallen or not.
+FALL_TESTS = {"walker": walker_fallen_observations}
 
 
 @dataclass(frozen=True)
@@ -100,6 +116,8 @@ class PlannerSettings:
     # (1: the model's distribution; < 1 pulls the samples towards its modes,
     # as Diffuser's low-temperature sampling). See the module docstring.
     noise_scale: float = 1.0
+    # Prefer candidates that do not fall (Walker only). See the module docstring.
+    fall_guard: bool = False
 
     @classmethod
     def for_env(cls, env: str, **overrides) -> PlannerSettings:
@@ -176,6 +194,10 @@ class PlannerTimings:
     act_seconds: float = 0.0
     sampler_seconds: float = 0.0
     scorer_seconds: float = 0.0
+    # Plans chosen with a fallen planned state, and plans made where every
+    # candidate had one (envs with a fall test only; see the docstring).
+    fallen_plans: int = 0
+    all_fallen: int = 0
     history: list[float] = field(default_factory=list)  # seconds of each act call
 
 
@@ -211,6 +233,12 @@ class AlignDiffPlanner:
             raise ValueError(
                 f"actions_per_plan ({settings.actions_per_plan}) exceeds the plan "
                 f"horizon H = {trained.horizon}"
+            )
+        self._fallen = FALL_TESTS.get(trained.env)
+        if settings.fall_guard and self._fallen is None:
+            raise ValueError(
+                f"fall_guard needs a fall test for the env; {trained.env!r} has "
+                f"none (there is one for: {', '.join(sorted(FALL_TESTS))})"
             )
         self.trained, self.scorer, self.settings = trained, scorer, settings
         self.env = trained.env
@@ -453,13 +481,25 @@ class AlignDiffPlanner:
         plan_obs = trained.denormalise(candidates[..., :obs_dim])  # (b, N, H, obs)
         scores = self._score(plan_obs.reshape(b * n, h, obs_dim)).reshape(b, n, -1)
         error = (((target[rows, None, :] - scores) * mask[rows, None, :]) ** 2).sum(-1)
-        choice = error.argmin(axis=1)  # (b,)
-        choice[mask[rows].sum(axis=1) == 0] = 0  # "any": the first unconditional sample
+        fallen = (
+            None if self._fallen is None else self._fallen(plan_obs).sum(-1)
+        )  # (b, N) fallen planned states of each candidate
+        if self.settings.fall_guard:
+            # Fewest fallen states first, then (6); "any" rows have zero error,
+            # so they take the first candidate that falls least.
+            order = np.lexsort((error, fallen), axis=-1)  # (b, N)
+            choice = order[:, 0]
+        else:
+            choice = error.argmin(axis=1)  # (b,)
+            choice[mask[rows].sum(axis=1) == 0] = 0  # "any": the first sample
         picked = np.arange(b)
         plans = candidates[picked, choice]  # (b, H, D)
         best = choice[:, None]  # (b, e)
         if self._n_elites > 1:
-            best = np.argsort(error, axis=1, kind="stable")[:, : self._n_elites]
+            if self.settings.fall_guard:
+                best = order[:, : self._n_elites]
+            else:
+                best = np.argsort(error, axis=1, kind="stable")[:, : self._n_elites]
             plans[:, :, obs_dim:] = candidates[picked[:, None], best, :, obs_dim:].mean(
                 1
             )
@@ -475,6 +515,9 @@ class AlignDiffPlanner:
 
         timings = self.timings
         timings.sampler_calls += 1
+        if fallen is not None:
+            timings.fallen_plans += int((fallen[picked, choice] > 0).sum())
+            timings.all_fallen += int((fallen > 0).all(axis=1).sum())
         timings.plans += b
         timings.network_forwards += guided.forwards
         timings.sequences += guided.sequences

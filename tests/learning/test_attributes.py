@@ -237,3 +237,30 @@ def test_pair_labels_compare_two_segments():
         "stride": "equal",
         "leg_preference": "equal",
     }
+
+
+def test_walker_fallen_observations_agree_with_the_physics_test():
+    """The observation test gives what `walker_upright` gives from qpos, for
+    standing, tilted, low and lying Walker states."""
+    from learning.attributes import walker_fallen_observations, walker_upright
+    from learning.envs import make_env
+    from learning.quantities import segment_quantities
+
+    env = make_env("walker", seed=0)
+    env.reset(seed=0)
+    qpos, qvel = env.state()
+    states = []
+    # (rootz offset, torso pitch): upright, tilted 50 and 70 degrees, low, lying.
+    for dz, pitch in ((0.0, 0.0), (0.0, 0.87), (0.0, 1.22), (-0.8, 0.0), (-1.1, 1.5)):
+        q = qpos.copy()
+        q[0], q[2] = dz, pitch
+        states.append((q, env.set_state(q, qvel)))
+    qpos_rows = np.stack([q for q, _ in states])
+    observations = np.stack([obs for _, obs in states])
+    expected = ~walker_upright(segment_quantities("walker", qpos_rows))
+    np.testing.assert_array_equal(walker_fallen_observations(observations), expected)
+    assert expected.tolist() == [False, False, True, True, True]
+    # Any leading shape; a wrong width is refused.
+    assert walker_fallen_observations(observations[None]).shape == (1, 5)
+    with pytest.raises(ValueError, match="24 entries"):
+        walker_fallen_observations(observations[:, :15])

@@ -453,3 +453,66 @@ def test_inverse_dynamics_reads_the_action_off_the_next_planned_state(
     (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="not a readable inverse dynamics"):
         load_inverse_dynamics(tmp_path / "bad.pt")
+
+
+def test_fall_guard_chooses_the_candidates_that_fall_least(
+    trained, scorer, tiny_planning
+):
+    """Candidates are ranked on their fallen planned states first and the
+    masked error (6) second; the elites follow the same order, and the
+    counters say how many chosen plans fall."""
+    from learning.attributes import walker_fallen_observations
+
+    n, elites = 16, 3
+    planner = _planner(trained, scorer, n_candidates=n, elites=elites, fall_guard=True)
+    planner.sampler = RecordingSampler(planner.sampler)
+    observations, target, mask = _situation(tiny_planning, n=4, seed=3)
+    mask[0] = 0.0  # asks for nothing: the first of the least fallen
+    planner.act(observations, target, mask)
+    h, obs_dim = trained.horizon, trained.obs_dim
+    candidates = planner.sampler.last.numpy().reshape(4, n, h, -1)
+    states, raw_actions = trained.from_network(candidates)
+    scores = scorer(states.reshape(4 * n, h, obs_dim)).reshape(4, n, -1)
+    errors = (((target[:, None] - scores) * mask[:, None]) ** 2).sum(-1)  # (4, N)
+    fallen = walker_fallen_observations(states).sum(-1)  # (4, N)
+    # The tiny model plans falls in some candidates and not in others.
+    assert (fallen.min(axis=1) < fallen.max(axis=1)).any()
+    plans = planner.last_plans()
+    for row in range(4):
+        order = sorted(range(n), key=lambda i: (fallen[row, i], errors[row, i], i))
+        np.testing.assert_array_equal(plans.observations[row], states[row, order[0]])
+        np.testing.assert_allclose(
+            plans.actions[row],
+            raw_actions[row, order[:elites]].mean(axis=0),
+            rtol=1e-5,
+            atol=1e-6,
+        )
+    assert planner.timings.fallen_plans == int((fallen.min(axis=1) > 0).sum())
+    assert planner.timings.all_fallen == int((fallen > 0).all(axis=1).sum())
+    # Without the guard the choice is eq. (6) alone, and the counters still count.
+    plain = _planner(trained, scorer, n_candidates=n)
+    plain.sampler = RecordingSampler(plain.sampler)
+    plain.act(observations, target, mask)
+    again = plain.sampler.last.numpy().reshape(4, n, h, -1)
+    again_states, _ = trained.from_network(again)
+    again_fallen = walker_fallen_observations(again_states).sum(-1)
+    again_errors = (
+        (
+            (
+                target[:, None]
+                - scorer(again_states.reshape(4 * n, h, obs_dim)).reshape(4, n, -1)
+            )
+            * mask[:, None]
+        )
+        ** 2
+    ).sum(-1)
+    picked = again_errors.argmin(axis=1)
+    picked[0] = 0
+    assert plain.timings.fallen_plans == int((again_fallen[range(4), picked] > 0).sum())
+
+
+def test_fall_guard_needs_a_fall_test(trained, scorer):
+    hopper = dataclasses.replace(trained, env="hopper")
+    with pytest.raises(ValueError, match="fall_guard needs a fall test.*'hopper'"):
+        AlignDiffPlanner(hopper, scorer, dataclasses.replace(FAST, fall_guard=True))
+    AlignDiffPlanner(hopper, scorer, FAST)  # without the guard: no test needed
