@@ -484,22 +484,19 @@ class AlignDiffPlanner:
         fallen = (
             None if self._fallen is None else self._fallen(plan_obs).sum(-1)
         )  # (b, N) fallen planned states of each candidate
+        # Candidates best first: by (6), or with the guard by fewest fallen
+        # states and then (6). Both sorts are stable, so an "any" row (zero
+        # error everywhere) takes its first unconditional sample, or the first
+        # of those that fall least.
         if self.settings.fall_guard:
-            # Fewest fallen states first, then (6); "any" rows have zero error,
-            # so they take the first candidate that falls least.
             order = np.lexsort((error, fallen), axis=-1)  # (b, N)
-            choice = order[:, 0]
         else:
-            choice = error.argmin(axis=1)  # (b,)
-            choice[mask[rows].sum(axis=1) == 0] = 0  # "any": the first sample
+            order = np.argsort(error, axis=1, kind="stable")  # (b, N)
+        choice = order[:, 0]  # (b,)
         picked = np.arange(b)
         plans = candidates[picked, choice]  # (b, H, D)
-        best = choice[:, None]  # (b, e)
+        best = order[:, : self._n_elites]  # (b, e)
         if self._n_elites > 1:
-            if self.settings.fall_guard:
-                best = order[:, : self._n_elites]
-            else:
-                best = np.argsort(error, axis=1, kind="stable")[:, : self._n_elites]
             plans[:, :, obs_dim:] = candidates[picked[:, None], best, :, obs_dim:].mean(
                 1
             )
