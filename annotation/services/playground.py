@@ -27,12 +27,14 @@ MAX_SECONDS = 15 * 60  # and in any case after this long
 FRAME_EVERY = 2  # control steps between two published frames
 SEEN_EVERY_S = 2.0  # write last_seen_at at most this often
 MAX_INSTRUCTION_CHARS = 300
+# Planner settings over the evaluated ones (bundle.json) that keep a live run
+# fast on a CPU, so a planner evaluated with the paper's 256 plans still plays;
+# the rest (warm start, where the actions come from) stay as evaluated.
 DEFAULT_OPTIONS = {
     "n_candidates": 32,
     "sampler": "dpm",
     "steps": 3,
     "actions_per_plan": 4,
-    "warm_start": True,
 }
 
 

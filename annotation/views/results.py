@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 
 from django import forms
@@ -38,11 +39,25 @@ class EvaluateForm(forms.Form):
     planner = forms.ChoiceField(
         choices=[
             ("fast", "fast: 32 plans, 3 DPM-Solver steps, 4 actions a plan"),
+            (
+                "idm",
+                "fast, actions by inverse dynamics from the 4 best plans "
+                "(the README's measured runs)",
+            ),
             ("paper", "paper: 256 plans, 10 DDIM steps, a plan every step"),
         ],
         initial="fast",
         required=False,  # blank: fast
         label="Planner",
+    )
+    diffuser = forms.ChoiceField(
+        choices=[
+            ("", "the preset's (cpu-demo: 3,000 steps, noise prediction)"),
+            ("long", "12,000 steps, v-prediction (cpu-demo; the README's runs)"),
+        ],
+        initial="",
+        required=False,
+        label="AlignDiff training",
     )
     model = forms.ModelChoiceField(
         queryset=ModelArtifact.objects.none(),
@@ -83,6 +98,12 @@ class EvaluateForm(forms.Form):
 
     def clean(self):
         data = super().clean()
+        if data.get("diffuser") and data.get("preset") != "cpu-demo":
+            self.add_error(
+                "diffuser",
+                "the 12,000-step v-prediction training is the cpu-demo preset's; "
+                f"the {data.get('preset')} preset trains with its own settings",
+            )
         source = data.get("models_from")
         if source is not None and not self.errors:
             model = data.get("model")
@@ -108,6 +129,9 @@ class EvaluateForm(forms.Form):
             "labels": data["labels"],
             "seeds": list(range(data["seeds"])),
             "n_trials": data["trials"],
+            **copy.deepcopy(
+                services.evaluation.DIFFUSER_CHOICES[data.get("diffuser") or ""]
+            ),
         }
 
 

@@ -162,6 +162,30 @@ def test_the_playground_loop_follows_target_changes_and_stops(evaluated, owner):
     assert not worker.is_alive()
 
 
+def test_the_playground_runs_the_planner_as_it_was_evaluated(evaluated, owner):
+    """Only the speed settings are the playground's own; warm start and where
+    the actions come from stay as the evaluation ran them."""
+    import dataclasses
+
+    from django.conf import settings
+
+    from annotation.services.playground import DEFAULT_OPTIONS
+    from learning.experiment import load_planner_bundle
+    from learning.planner import PlannerSettings
+
+    study, _ = evaluated
+    planner = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
+    session = services.playground_start(study=study, artifact=planner, user=owner)
+    folder = settings.MEDIA_ROOT / planner.path
+    evaluated_with = json.loads((folder / "bundle.json").read_text())["planner"]
+    live = load_planner_bundle(folder, session.options)[0].settings
+    want = PlannerSettings.for_env("walker", **{**evaluated_with, **DEFAULT_OPTIONS})
+    assert live == want
+    assert live.warm_start == evaluated_with["warm_start"] is False
+    assert (live.n_candidates, live.steps) == (32, 3)  # the playground's, not 4, 2
+    assert {f.name for f in dataclasses.fields(live)} >= set(evaluated_with)
+
+
 def test_playground_rejects_bad_targets(evaluated, owner):
     study, _ = evaluated
     planner = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
@@ -203,7 +227,7 @@ def test_playground_instructions_change_the_target_or_are_refused(evaluated, own
 
 
 @pytest.mark.django_db
-@pytest.mark.parametrize("choice", ["fast", "paper", ""])
+@pytest.mark.parametrize("choice", ["fast", "idm", "paper", ""])
 def test_the_evaluate_forms_planner_choice_gives_real_planner_settings(owner, choice):
     from annotation.views.results import EvaluateForm
     from learning.experiment import ExperimentSpec, planner_settings
@@ -230,3 +254,67 @@ def test_the_evaluate_forms_planner_choice_gives_real_planner_settings(owner, ch
     else:  # blank means fast: what a CPU runs in minutes, not hours
         assert (chosen.n_candidates, chosen.sampler, chosen.steps) == (32, "dpm", 3)
         assert chosen.actions_per_plan == 4 and chosen.spacing == "logsnr"
+    if choice == "idm":  # the README's measured runs read actions off an IDM
+        assert chosen.action_source == "inverse_dynamics" and chosen.elites == 4
+        assert not chosen.warm_start
+    else:
+        assert chosen.action_source == "plan" and chosen.elites == 1
+
+
+def _evaluate_form(owner, **fields):
+    from annotation.views.results import EvaluateForm
+    from tests.annotation.factories import make_study
+
+    data = {
+        "algorithms": ["AlignDiff", "GC"],
+        "preset": "cpu-demo",
+        "planner": "idm",
+        "labels": "3200",
+        "seeds": "1",
+        "trials": "4",
+        **fields,
+    }
+    return EvaluateForm(data, study=make_study(owner=owner), user=owner)
+
+
+@pytest.mark.django_db
+def test_the_evaluate_forms_long_training_is_the_readme_runs_diffuser(owner):
+    from learning.diffusion import preset_for
+    from learning.experiment import ExperimentSpec, _with_overrides
+
+    form = _evaluate_form(owner, diffuser="long")
+    assert form.is_valid(), form.errors
+    spec = ExperimentSpec.from_dict(json.loads(json.dumps(form.spec())))
+    preset = preset_for("cpu-demo", "walker")
+    config = _with_overrides(preset, "AlignDiff", spec)
+    assert (config.steps, config.prediction) == (12000, "v")
+    assert (preset.steps, preset.prediction) == (3000, "epsilon")
+    # Only AlignDiff's training changes; without the choice nothing does.
+    assert _with_overrides(preset, "GC", spec) == preset
+    plain = _evaluate_form(owner)
+    assert plain.is_valid(), plain.errors
+    spec = ExperimentSpec.from_dict(plain.spec())
+    assert spec.train_steps == {} and spec.train_options == {}
+    # Each form gets its own copy: changing one spec leaves the next form's alone.
+    form.spec()["train_steps"]["AlignDiff"] = 5
+    assert _evaluate_form(owner, diffuser="long").is_valid()
+    assert services.evaluation.DIFFUSER_CHOICES["long"]["train_steps"] == {
+        "AlignDiff": 12000
+    }
+
+
+@pytest.mark.django_db
+@pytest.mark.parametrize(
+    "fields, field, words",
+    [
+        ({"diffuser": "long", "preset": "paper"}, "diffuser", "cpu-demo preset's"),
+        ({"diffuser": "longer"}, "diffuser", "not one of the available choices"),
+        ({"planner": "idm-ish"}, "planner", "not one of the available choices"),
+    ],
+)
+def test_the_evaluate_form_refuses_a_training_it_does_not_offer(
+    owner, fields, field, words
+):
+    form = _evaluate_form(owner, **fields)
+    assert not form.is_valid()
+    assert words in " ".join(form.errors[field])
