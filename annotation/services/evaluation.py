@@ -48,7 +48,7 @@ PLANNER_PRESETS = {
 }
 # AlignDiff's training on the form (ExperimentSpec fields): the preset's own,
 # or the README's measured runs, cpu-demo only: 12,000 steps predicting v
-# instead of the noise (about 42 minutes on 2 cores instead of about 10).
+# instead of the noise (about 42 minutes on 2 cores instead of about 8).
 DIFFUSER_CHOICES = {
     "": {},
     "long": {
