@@ -226,41 +226,6 @@ def test_playground_instructions_change_the_target_or_are_refused(evaluated, own
     assert not cannot["understood"] and "cannot control" in cannot["detail"]
 
 
-@pytest.mark.django_db
-@pytest.mark.parametrize("choice", ["fast", "idm", "paper", ""])
-def test_the_evaluate_forms_planner_choice_gives_real_planner_settings(owner, choice):
-    from annotation.views.results import EvaluateForm
-    from learning.experiment import ExperimentSpec, planner_settings
-    from learning.planner import PlannerSettings
-    from tests.annotation.factories import make_study
-
-    form = EvaluateForm(
-        {
-            "algorithms": ["AlignDiff"],
-            "preset": "cpu-demo",
-            "planner": choice,
-            "labels": "3200",
-            "seeds": "1",
-            "trials": "4",
-        },
-        study=make_study(owner=owner),
-        user=owner,
-    )
-    assert form.is_valid(), form.errors
-    spec = ExperimentSpec.from_dict(json.loads(json.dumps(form.spec())))
-    chosen = planner_settings(spec, "walker")
-    if choice == "paper":
-        assert chosen == PlannerSettings.for_env("walker")
-    else:  # blank means fast: what a CPU runs in minutes, not hours
-        assert (chosen.n_candidates, chosen.sampler, chosen.steps) == (32, "dpm", 3)
-        assert chosen.actions_per_plan == 4 and chosen.spacing == "logsnr"
-    if choice == "idm":  # the README's measured runs read actions off an IDM
-        assert chosen.action_source == "inverse_dynamics" and chosen.elites == 4
-        assert not chosen.warm_start
-    else:
-        assert chosen.action_source == "plan" and chosen.elites == 1
-
-
 def _evaluate_form(owner, **fields):
     from annotation.views.results import EvaluateForm
     from tests.annotation.factories import make_study
@@ -275,6 +240,28 @@ def _evaluate_form(owner, **fields):
         **fields,
     }
     return EvaluateForm(data, study=make_study(owner=owner), user=owner)
+
+
+@pytest.mark.django_db
+@pytest.mark.parametrize("choice", ["fast", "idm", "paper", ""])
+def test_the_evaluate_forms_planner_choice_gives_real_planner_settings(owner, choice):
+    from learning.experiment import ExperimentSpec, planner_settings
+    from learning.planner import PlannerSettings
+
+    form = _evaluate_form(owner, algorithms=["AlignDiff"], planner=choice)
+    assert form.is_valid(), form.errors
+    spec = ExperimentSpec.from_dict(json.loads(json.dumps(form.spec())))
+    chosen = planner_settings(spec, "walker")
+    if choice == "paper":
+        assert chosen == PlannerSettings.for_env("walker")
+    else:  # blank means fast: what a CPU runs in minutes, not hours
+        assert (chosen.n_candidates, chosen.sampler, chosen.steps) == (32, "dpm", 3)
+        assert chosen.actions_per_plan == 4 and chosen.spacing == "logsnr"
+    if choice == "idm":  # the README's measured runs read actions off an IDM
+        assert chosen.action_source == "inverse_dynamics" and chosen.elites == 4
+        assert not chosen.warm_start
+    else:
+        assert chosen.action_source == "plan" and chosen.elites == 1
 
 
 @pytest.mark.django_db
