@@ -11,10 +11,12 @@ Walker preset's, 32 samples and noise 0.3):
 * ``fallen``: share of steps with the torso below 0.6 m;
 * ``action_change``: mean |a_t+1 - a_t| (actions in [-1, 1]);
 * ``bc_unexplained`` / ``idm_unexplained``: held-out mean squared error over
-  the action variance of an MLP a = f(s) (behaviour cloning) and of an MLP
-  a = f(s, s') (inverse dynamics); every 8th 50-step chunk is held out. 1 is
-  no better than the mean action;
-* ``replay_error``: largest |qpos| difference after replaying 50 recorded
+  the action variance of an MLP a = f(s) (behaviour cloning) of the recorded
+  actions and of an MLP a = f(s, s') (inverse dynamics) of the executed ones
+  (they differ in a dataset made with action noise:
+  `learning.generate.executed_actions`); every 8th 50-step chunk is held
+  out. 1 is no better than the mean action;
+* ``replay_error``: largest |qpos| difference after replaying 50 executed
   actions from each of 50 recorded states (millimetres at most when the data
   is consistent with the simulator: float rounding grows along a contact-rich
   run; a misaligned action column gives errors of the size of the motion);
@@ -49,7 +51,7 @@ from learning.attributes import WALKER_FALL_HEIGHT  # noqa: E402
 from learning.behaviours import PLANNER_PRESETS  # noqa: E402
 from learning.datasets import concatenate, load_dataset  # noqa: E402
 from learning.envs import make_env  # noqa: E402
-from learning.generate import plan_episodes, run_episode  # noqa: E402
+from learning.generate import executed_actions, plan_episodes, run_episode  # noqa: E402
 from learning.quantities import segment_quantities  # noqa: E402
 
 CHUNK = 50  # steps per held-out chunk
@@ -122,6 +124,9 @@ def unexplained(inputs: np.ndarray, targets: np.ndarray, steps: int = 3000) -> f
 
 def measure(name: str, data, *, fit_steps: int = 3000, states: int = 50) -> dict:
     ids = data.episode_ids
+    # What the simulator ran: with action noise (DART) not the recorded action.
+    executed = executed_actions(data)
+    ran = data.actions if executed is None else executed
     same = ids[:-1] == ids[1:]  # (N-1,) step t+1 follows t
     torso = segment_quantities("walker", data.qpos)["torso_z"]
     env = make_env("walker")
@@ -132,9 +137,9 @@ def measure(name: str, data, *, fit_steps: int = 3000, states: int = 50) -> dict
             continue
         env.set_state(data.qpos[start], data.qvel[start])
         for t in range(CHUNK):
-            env.step(data.actions[start + t])
+            env.step(ran[start + t])
         replay.append(np.abs(env.state()[0] - data.qpos[start + CHUNK]).max())
-        action = data.actions[start].astype(np.float64)
+        action = ran[start].astype(np.float64)
 
         def next_observation(a, start=start):
             env.set_state(data.qpos[start], data.qvel[start])
@@ -160,7 +165,7 @@ def measure(name: str, data, *, fit_steps: int = 3000, states: int = 50) -> dict
             float(np.abs(np.diff(data.actions, axis=0))[same].mean()), 3
         ),
         "bc_unexplained": unexplained(data.observations, data.actions, fit_steps),
-        "idm_unexplained": unexplained(pairs[same], data.actions[:-1][same], fit_steps),
+        "idm_unexplained": unexplained(pairs[same], ran[:-1][same], fit_steps),
         "replay_error": float(np.max(replay)),
         "action_singular_values": np.round(np.median(singular, axis=0), 3).tolist(),
     }

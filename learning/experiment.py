@@ -267,8 +267,15 @@ def model_checkpoint(out_dir: str | os.PathLike, name: str) -> Path:
 
 
 def _with_overrides(config, name: str, spec: ExperimentSpec):
-    """``config`` with the spec's ``train_steps`` and ``train_options`` for ``name``."""
+    """``config`` with the spec's ``train_steps`` and ``train_options`` for ``name``.
+
+    AlignDiff's options named ``idm_<field>`` are its inverse dynamics model's
+    (`inverse_dynamics_config`), checked here and left out of ``config``.
+    """
     options = dict(spec.train_options.get(name, {}))
+    if name == "AlignDiff":
+        inverse_dynamics_config(spec)
+        options = {k: v for k, v in options.items() if not k.startswith(IDM_OPTION)}
     if spec.train_steps.get(name):
         options["steps"] = int(spec.train_steps[name])
     known = {f.name for f in dataclasses.fields(config)}
@@ -348,17 +355,60 @@ def planner_settings(spec: ExperimentSpec, env: str):
     return PlannerSettings.for_env(env, **spec.planner)
 
 
+IDM_OPTION = "idm_"
+
+
+def inverse_dynamics_config(spec: ExperimentSpec):
+    """AlignDiff's `InverseDynamicsConfig`: the defaults with the spec's
+    AlignDiff ``train_options`` named ``idm_<field>``, e.g. ``idm_steps``."""
+    from learning.inverse_dynamics import InverseDynamicsConfig
+
+    options = {
+        key.removeprefix(IDM_OPTION): value
+        for key, value in spec.train_options.get("AlignDiff", {}).items()
+        if key.startswith(IDM_OPTION)
+    }
+    known = {f.name for f in dataclasses.fields(InverseDynamicsConfig)}
+    unknown = sorted(IDM_OPTION + key for key in set(options) - known)
+    if unknown:
+        raise ValueError(
+            f"AlignDiff has no inverse dynamics settings {unknown}; they are "
+            f"{sorted(IDM_OPTION + key for key in known)}"
+        )
+    return InverseDynamicsConfig(**options)
+
+
 def inverse_dynamics_for(
-    planning: PlanningData, out_dir: str | os.PathLike, *, seed: int, progress: bool
+    planning: PlanningData,
+    out_dir: str | os.PathLike,
+    *,
+    seed: int,
+    progress: bool,
+    config=None,
 ):
-    """The run's inverse dynamics model (models/AlignDiff/idm.pt), trained once."""
-    from learning.inverse_dynamics import load_inverse_dynamics, train_inverse_dynamics
+    """The run's inverse dynamics model (models/AlignDiff/idm.pt), trained once.
+
+    With ``config``, a stored model trained with other settings (a copy from
+    a run with older defaults, say) is trained again with these; without,
+    the stored one is taken as it is.
+    """
+    from learning.inverse_dynamics import (
+        InverseDynamicsConfig,
+        load_inverse_dynamics,
+        train_inverse_dynamics,
+    )
 
     path = model_checkpoint(out_dir, "AlignDiff").parent / IDM_NAME
     if path.exists():
-        return load_inverse_dynamics(path)
+        stored = load_inverse_dynamics(path)
+        if config is None or stored.config == config:
+            return stored
     return train_inverse_dynamics(
-        planning, seed=seed, progress=progress, checkpoint_path=path
+        planning,
+        config or InverseDynamicsConfig(),
+        seed=seed,
+        progress=progress,
+        checkpoint_path=path,
     )
 
 
@@ -381,7 +431,11 @@ def _policy(
         idm = None
         if settings.action_source == "inverse_dynamics":
             idm = inverse_dynamics_for(
-                planning, out_dir, seed=spec.train_seed, progress=progress
+                planning,
+                out_dir,
+                seed=spec.train_seed,
+                progress=progress,
+                config=inverse_dynamics_config(spec),
             )
         return AlignDiffPlanner(trained, scorer, settings, inverse_dynamics=idm)
     from learning.baselines import baseline_policy

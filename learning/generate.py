@@ -44,6 +44,7 @@ from learning.datasets import (
     BehaviourData,
     DatasetError,
     concatenate,
+    episode_bounds,
     load_dataset,
     save_dataset,
 )
@@ -357,6 +358,51 @@ def run_episode(
         episode_ids=np.full(recorded, spec.index, np.int32),
         metadata=metadata,
     )
+
+
+def executed_actions(data: BehaviourData) -> np.ndarray | None:
+    """The actions the simulator executed at each step of a generated dataset.
+
+    With action noise (`run_episode`, DART) a row records the controller's
+    action, while the state after it came from that action plus noise. The
+    noise is not stored, but it is drawn from the episode's seed, so it can be
+    drawn again: executed = clip(recorded + noise). A model of the dynamics
+    (the planner's inverse dynamics) must learn from these, not the recorded
+    ones. Without noise they are the recorded actions. Episodes that the
+    generator did not make (the random episodes of a robustness mix, from
+    ``metadata["random_episodes_from"]`` on) keep theirs: they executed what
+    they record. Returns None for a dataset whose episodes cannot be matched
+    to the generator's metadata (an imported one, or one whose episode
+    lengths differ from what the metadata lists).
+    """
+    actions = np.asarray(data.actions, np.float32)
+    bounds = episode_bounds(data)
+    metadata = data.metadata
+    generated = metadata.get("random_episodes_from", len(bounds))
+    if "random_episodes_from" in metadata:  # the generated part's comes first
+        metadata = (metadata.get("concatenated_from") or [metadata])[0]
+    generator = metadata.get("generator")
+    if not isinstance(generator, dict):
+        return None
+    sigma = float(generator.get("action_noise", 0.0) or 0.0)
+    if sigma == 0.0:
+        return actions.copy()
+    episodes = metadata.get("episodes") or []
+    if generated > len(episodes) or any(
+        end - start != episodes[k].get("steps")
+        for k, (start, end) in enumerate(bounds[:generated])
+    ):
+        return None
+    env = make_env(data.env)
+    executed = actions.copy()
+    for k, (start, end) in enumerate(bounds[:generated]):
+        # run_episode draws one action-sized normal per step from this stream
+        rng = np.random.default_rng([episodes[k]["seed"], 1])
+        noise = rng.normal(0.0, sigma, (end - start, actions.shape[1]))
+        executed[start:end] = np.clip(
+            actions[start:end] + noise, env.action_low, env.action_high
+        )
+    return executed
 
 
 def shard_path(shard_dir: str | os.PathLike, index: int) -> Path:

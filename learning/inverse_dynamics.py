@@ -8,7 +8,12 @@ actions do not reproduce it in the simulator. Decision Diffuser (Ajay et al.
 2023) plans states only and reads the action off an inverse dynamics model;
 ``PlannerSettings(action_source="inverse_dynamics")`` does the same here: the
 action is f(current observation, the plan's next state). The model is a
-supervised MLP on the dataset's consecutive steps (minutes on a CPU).
+supervised MLP on the dataset's consecutive steps (about 2 minutes on 2 CPU
+cores). It learns the actions the simulator executed between them: in a
+dataset generated with action noise (DART) those are not the recorded ones,
+and a model of the recorded ones reproduces the planned step less well: it
+learns the controller's answer to s_t, not what moved the robot to s_t+1
+(`InverseDynamicsConfig.labels`; `benchmarks/inverse_dynamics.py`).
 
     idm = train_inverse_dynamics(planning, seed=0, checkpoint_path="idm.pt")
     idm = load_inverse_dynamics("idm.pt")
@@ -42,8 +47,15 @@ class InverseDynamicsConfig:
     n_hidden: int = 2  # hidden layers
     lr: float = 1e-3  # Adam
     batch_size: int = 256  # transitions per step
-    steps: int = 4000  # gradient steps
+    steps: int = 20000  # gradient steps
     held_out: float = 0.05  # share of transitions kept for the held-out error
+    # What a_t is learnt as: "executed", the action the simulator ran between
+    # s_t and s_t+1 (`PlanningData.executed_actions`, where known), or
+    # "recorded", the dataset's action column. They differ where the dataset
+    # was generated with action noise: the recorded one is the controller's
+    # answer, not what moved the robot (`benchmarks/inverse_dynamics.py`
+    # measures both).
+    labels: str = "executed"
 
     def __post_init__(self) -> None:
         for name in ("width", "n_hidden", "batch_size", "steps"):
@@ -51,6 +63,10 @@ class InverseDynamicsConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 <= self.held_out < 0.5:
             raise ValueError(f"held_out must be in [0, 0.5), got {self.held_out}")
+        if self.labels not in ("executed", "recorded"):
+            raise ValueError(
+                f"labels must be 'executed' or 'recorded', got {self.labels!r}"
+            )
 
 
 class InverseDynamicsNetwork(nn.Module):
@@ -127,6 +143,18 @@ def _transitions(data: PlanningData) -> np.ndarray:
     return np.flatnonzero(ids[:-1] == ids[1:])
 
 
+def split_transitions(
+    data: PlanningData, held_out: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """(held-out, training) steps t of ``data``'s transitions t -> t+1."""
+    steps = _transitions(data)
+    if len(steps) < 2:
+        raise ValueError("the dataset has no consecutive steps to learn from")
+    rng.shuffle(steps)
+    n_held = int(len(steps) * held_out)
+    return steps[:n_held], steps[n_held:]
+
+
 def train_inverse_dynamics(
     data: PlanningData,
     config: InverseDynamicsConfig = InverseDynamicsConfig(),
@@ -135,23 +163,26 @@ def train_inverse_dynamics(
     progress: bool = True,
     checkpoint_path: str | os.PathLike | None = None,
 ) -> TrainedInverseDynamics:
-    """Fit f(s_t, s_t+1) -> a_t by mean squared error on ``data``'s steps."""
+    """Fit f(s_t, s_t+1) -> a_t by mean squared error on ``data``'s steps.
+
+    a_t is the executed action where ``data`` knows it and ``config.labels``
+    asks for it, else the recorded one; ``metrics["labels"]`` says which.
+    """
     started = time.perf_counter()
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
-    steps = _transitions(data)
-    if len(steps) < 2:
-        raise ValueError("the dataset has no consecutive steps to learn from")
-    rng.shuffle(steps)
-    n_held = int(len(steps) * config.held_out)
-    held, train = steps[:n_held], steps[n_held:]
+    held, train = split_transitions(data, config.held_out, rng)
+    n_held = len(held)
     obs_mean = np.asarray(data.obs_mean, np.float32)
     obs_std = np.asarray(data.obs_std, np.float32)
     low = np.asarray(data.action_low, np.float32)
     high = np.asarray(data.action_high, np.float32)
     scale = np.maximum(np.maximum(np.abs(low), np.abs(high)), 1e-3).astype(np.float32)
     observations = torch.as_tensor((data.observations - obs_mean) / obs_std)
-    actions = torch.as_tensor(np.clip(data.actions / scale, -1.0, 1.0))
+    known = config.labels == "executed" and data.executed_actions is not None
+    labels = "executed" if known else "recorded"
+    targets = data.executed_actions if known else data.actions
+    actions = torch.as_tensor(np.clip(targets / scale, -1.0, 1.0))
     network = InverseDynamicsNetwork(
         data.observations.shape[1], actions.shape[1], config
     )
@@ -185,7 +216,8 @@ def train_inverse_dynamics(
         metrics={
             "train_mse_last_100": float(np.mean(losses[-100:])),
             "held_out_mse": held_mse,
-            "transitions": int(len(steps)),
+            "labels": labels,
+            "transitions": int(len(held) + len(train)),
             "seconds": round(time.perf_counter() - started, 1),
         },
     )
@@ -210,7 +242,8 @@ def load_inverse_dynamics(path: str | os.PathLike) -> TrainedInverseDynamics:
         ) from error
     if not isinstance(stored, dict) or stored.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not an inverse dynamics checkpoint")
-    config = InverseDynamicsConfig(**stored["config"])
+    # checkpoints from before `labels` existed learnt the recorded actions
+    config = InverseDynamicsConfig(**{"labels": "recorded", **stored["config"]})
     obs_mean = np.asarray(stored["obs_mean"], np.float32)
     act_dim = len(stored["action_scale"])
     network = InverseDynamicsNetwork(len(obs_mean), act_dim, config)

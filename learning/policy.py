@@ -67,6 +67,10 @@ class PlanningData:
     obs_std: np.ndarray  # (obs_dim,) float32, floored at 1e-3
     action_low: np.ndarray  # (act_dim,) float32
     action_high: np.ndarray  # (act_dim,) float32
+    # (N, act_dim) float32: what the simulator executed at each step, where it
+    # differs from `actions` (a generated dataset's DART noise; see
+    # learning.generate.executed_actions); None when unknown.
+    executed_actions: np.ndarray | None = None
 
     @classmethod
     def from_labels(
@@ -78,6 +82,8 @@ class PlanningData:
         action_high: np.ndarray | None = None,
     ) -> PlanningData:
         """Join ``data`` and the strength labels relabelled from it."""
+        from learning.generate import executed_actions  # loads the simulator
+
         if labels.env != data.env:
             raise ValueError(
                 f"strength labels are for env {labels.env!r}, "
@@ -111,6 +117,7 @@ class PlanningData:
             obs_std=std.astype(np.float32),
             action_low=np.asarray(low, dtype=np.float32),
             action_high=np.asarray(high, dtype=np.float32),
+            executed_actions=executed_actions(data),
         )
 
     @property

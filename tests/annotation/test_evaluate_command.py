@@ -70,14 +70,18 @@ def test_an_inverse_dynamics_planner_trains_its_model_into_the_run(study):
     at = args.index("--planner") + 1
     args[at:at] = ["action_source=inverse_dynamics", "elites=2"]
     call_command("evaluate", "--study", str(study.pk), "--algorithms", "AlignDiff",
-                 *args)  # fmt: skip
+                 "--option", "AlignDiff.idm_steps=200", *args)  # fmt: skip
     job = Job.objects.get(kind=Job.Kind.EVALUATE)
     assert job.status == Job.Status.DONE
     folder = job.work_dir / "models" / "AlignDiff"
     diffuser = json.loads((folder / "train.json").read_text())["seconds"]
     results = json.loads((job.work_dir / "results.json").read_text())
     (row,) = results["table"]
-    idm = torch.load(folder / "idm.pt", weights_only=False)["metrics"]["seconds"]
+    stored = torch.load(folder / "idm.pt", weights_only=False)
+    # Trained with the run's idm_* option, on the actions the simulator ran.
+    assert stored["config"]["steps"] == 200
+    assert stored["metrics"]["labels"] == "executed"
+    idm = stored["metrics"]["seconds"]
     assert row["train_seconds"] == pytest.approx(diffuser + idm, abs=0.11)
     assert results["spec"]["planner"]["action_source"] == "inverse_dynamics"
     # The published planner loads as evaluated (inverse dynamics, 2 elites),

@@ -350,3 +350,56 @@ def test_a_shard_of_another_mode_schedule_is_refused(tmp_path):
     plain = dataclasses.replace(spec, mode_steps=0, later_modes=())
     with pytest.raises(ValueError, match="its modes change as"):
         generate_shard("walker", plain, tmp_path)
+
+
+def test_executed_actions_are_drawn_again_from_each_episodes_seed(tmp_path):
+    """A noisy dataset's executed actions replay every transition exactly; the
+    recorded ones do not. Without noise they are the recorded actions, a
+    robustness mix's random episodes keep theirs, and a dataset whose episodes
+    do not match its metadata, or that no generator made, has none."""
+    from learning.generate import executed_actions
+    from learning.robustness import mixed_dataset
+
+    noisy = generate_dataset(
+        "walker", total_steps=24, episode_steps=8, out_path=tmp_path / "n.h5",
+        action_noise=0.3, progress=False,
+    )  # fmt: skip
+    executed = executed_actions(load_dataset(tmp_path / "n.h5"))
+    assert executed.shape == noisy.actions.shape
+    assert np.abs(executed).max() <= 1.0  # clipped to the walker's ctrlrange
+    env = make_env("walker")
+
+    def replay_gaps(actions):
+        gaps = []
+        for t in np.flatnonzero(noisy.episode_ids[:-1] == noisy.episode_ids[1:]):
+            env.set_state(noisy.qpos[t], noisy.qvel[t])
+            env.step(actions[t])
+            gaps.append(np.abs(env.state()[0] - noisy.qpos[t + 1]).max())
+        return np.array(gaps)
+
+    assert replay_gaps(executed).max() < 1e-5  # every step, every episode
+    assert np.median(replay_gaps(noisy.actions)) > 1e-3
+
+    clean = generate_dataset(
+        "walker", total_steps=8, episode_steps=8, out_path=tmp_path / "c.h5",
+        progress=False,
+    )  # fmt: skip
+    np.testing.assert_array_equal(executed_actions(clean), clean.actions)
+
+    mixed = mixed_dataset(noisy, 0.4, seed=1)
+    first_random = mixed.metadata["random_episodes_from"]
+    random_rows = mixed.episode_ids >= first_random
+    assert random_rows.any() and not random_rows.all()
+    mixed_executed = executed_actions(mixed)
+    np.testing.assert_array_equal(
+        mixed_executed[random_rows], mixed.actions[random_rows]
+    )
+    np.testing.assert_array_equal(
+        mixed_executed[~random_rows], executed[: int((~random_rows).sum())]
+    )
+
+    shifted = dataclasses.replace(noisy, metadata=dict(noisy.metadata))
+    shifted.metadata["episodes"] = noisy.metadata["episodes"][1:]
+    assert executed_actions(shifted) is None
+    imported = dataclasses.replace(noisy, metadata={"env": "walker"})
+    assert executed_actions(imported) is None

@@ -455,6 +455,97 @@ def test_inverse_dynamics_reads_the_action_off_the_next_planned_state(
         load_inverse_dynamics(tmp_path / "bad.pt")
 
 
+def test_inverse_dynamics_learns_the_executed_actions_where_they_are_known(
+    tiny_planning,
+):
+    """A dataset made with action noise records the controller's actions; the
+    model learns the ones that ran (`executed_actions`) unless told otherwise,
+    and the recorded ones where the executed are unknown."""
+    from learning.inverse_dynamics import InverseDynamicsConfig, train_inverse_dynamics
+
+    recorded = tiny_planning.actions
+    ran = np.clip(0.5 - recorded, tiny_planning.action_low, tiny_planning.action_high)
+    noisy = dataclasses.replace(tiny_planning, executed_actions=ran.astype(np.float32))
+    config = InverseDynamicsConfig(width=32, batch_size=64, steps=300)
+    obs, nxt = tiny_planning.observations[:-1], tiny_planning.observations[1:]
+
+    def fitted(data, **change):
+        idm = train_inverse_dynamics(
+            data, dataclasses.replace(config, **change), seed=0, progress=False
+        )
+        predicted = idm.predict(obs, nxt)
+        to_ran = float(np.mean((predicted - ran[:-1]) ** 2))
+        to_recorded = float(np.mean((predicted - recorded[:-1]) ** 2))
+        return idm.metrics["labels"], to_ran < to_recorded
+
+    assert fitted(noisy) == ("executed", True)
+    assert fitted(noisy, labels="recorded") == ("recorded", False)
+    unknown = dataclasses.replace(tiny_planning, executed_actions=None)
+    assert fitted(unknown) == ("recorded", False)
+    with pytest.raises(ValueError, match="labels must be 'executed' or 'recorded'"):
+        InverseDynamicsConfig(labels="imagined")
+
+
+def test_a_runs_inverse_dynamics_is_trained_again_only_for_other_settings(
+    tiny_planning, tmp_path
+):
+    from learning.experiment import (
+        ExperimentSpec,
+        _with_overrides,
+        inverse_dynamics_config,
+        inverse_dynamics_for,
+        model_checkpoint,
+    )
+    from learning.inverse_dynamics import InverseDynamicsConfig, load_inverse_dynamics
+
+    small = InverseDynamicsConfig(width=16, batch_size=32, steps=20)
+    first = inverse_dynamics_for(
+        tiny_planning, tmp_path, seed=0, progress=False, config=small
+    )
+    path = model_checkpoint(tmp_path, "AlignDiff").parent / "idm.pt"
+    stamp = path.stat().st_mtime_ns
+    again = inverse_dynamics_for(
+        tiny_planning, tmp_path, seed=0, progress=False, config=small
+    )
+    assert path.stat().st_mtime_ns == stamp and again.config == first.config
+    other = dataclasses.replace(small, steps=30)
+    # No settings: the run's model as it is (a finished run is not retrained).
+    assert (
+        inverse_dynamics_for(tiny_planning, tmp_path, seed=0, progress=False).config
+        == small
+    )
+    retrained = inverse_dynamics_for(
+        tiny_planning, tmp_path, seed=0, progress=False, config=other
+    )
+    assert retrained.config == other == load_inverse_dynamics(path).config
+    # A checkpoint from before `labels` existed learnt the recorded actions.
+    stored = torch.load(path, weights_only=True)
+    del stored["config"]["labels"]
+    torch.save(stored, path)
+    assert load_inverse_dynamics(path).config.labels == "recorded"
+
+    # The settings come from AlignDiff's idm_* training options.
+    spec = ExperimentSpec(
+        algorithms=("AlignDiff",),
+        train_options={"AlignDiff": {"idm_steps": 50, "idm_labels": "recorded"}},
+    )
+    assert inverse_dynamics_config(spec) == InverseDynamicsConfig(
+        steps=50, labels="recorded"
+    )
+    assert inverse_dynamics_config(ExperimentSpec()) == InverseDynamicsConfig()
+    diffuser = _with_overrides(DIFFUSION_PRESETS["cpu-demo"], "AlignDiff", spec)
+    assert diffuser == DIFFUSION_PRESETS["cpu-demo"]  # none of them is the diffuser's
+    bad = ExperimentSpec(train_options={"AlignDiff": {"idm_depth": 3}})
+    for call in (
+        lambda: inverse_dynamics_config(bad),
+        lambda: _with_overrides(DIFFUSION_PRESETS["cpu-demo"], "AlignDiff", bad),
+    ):
+        with pytest.raises(
+            ValueError, match=r"no inverse dynamics settings \['idm_depth'\]"
+        ):
+            call()
+
+
 def test_fall_guard_chooses_the_candidates_that_fall_least(
     trained, scorer, tiny_planning
 ):

@@ -1,0 +1,146 @@
+"""Does the planner's inverse dynamics model reproduce the step it is asked for?
+
+The planner executes f(s_t, planned s_t+1). In a dataset generated with
+action noise (DART: the simulator ran the controller's action plus noise, the
+row records the controller's), the recorded action is not what moved the
+robot from s_t to s_t+1; the executed one is drawn again from the episode's
+seed (`learning.generate.executed_actions`). This trains the model both ways
+on the same steps (``labels`` "recorded" and "executed", the settings of
+`InverseDynamicsConfig` otherwise) and, on held-out transitions of the
+dataset, puts the simulator in s_t, runs the model's action and compares the
+observation it reaches with the dataset's s_t+1:
+
+* ``next_state_error``: mean |reached - s_t+1| in units of each observation
+  dimension's standard deviation (0: the model reproduces the step);
+* ``held_out_mse``: the model's own held-out error against its labels.
+
+For reference, the same error of running the recorded action (``recorded``)
+and the executed one (``executed``, float rounding only). Ends with one JSON
+line ``{"dataset": ..., "steps": ..., "reference": {...}, "models": {...}}``.
+About 4 minutes on 2 cores at the default 20,000 training steps.
+
+    .venv/bin/python benchmarks/inverse_dynamics.py --dataset var/datasets/walker-dart.h5
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from learning.datasets import load_dataset  # noqa: E402
+from learning.envs import make_env  # noqa: E402
+from learning.generate import executed_actions  # noqa: E402
+from learning.inverse_dynamics import (  # noqa: E402
+    InverseDynamicsConfig,
+    split_transitions,
+    train_inverse_dynamics,
+)
+from learning.policy import PlanningData  # noqa: E402
+
+SEED = 0  # of both models' training and held-out split
+
+
+def _steps_data(data, executed) -> PlanningData:
+    """The dataset's steps as `PlanningData` (no windows: the model needs none)."""
+    observations = np.asarray(data.observations, np.float32)
+    env = make_env(data.env)
+    return PlanningData(
+        observations=observations,
+        actions=np.asarray(data.actions, np.float32),
+        episode_ids=np.asarray(data.episode_ids),
+        starts=np.zeros(0, np.int64),
+        strengths=np.zeros((0, 0), np.float32),
+        labelled=np.zeros(0, bool),
+        attributes=(),
+        horizon=1,
+        env=data.env,
+        obs_mean=observations.mean(0),
+        obs_std=np.maximum(observations.std(0), 1e-3).astype(np.float32),
+        action_low=env.action_low.astype(np.float32),
+        action_high=env.action_high.astype(np.float32),
+        executed_actions=executed,
+    )
+
+
+def measure(data, *, steps: int, checks: int, held_out: float | None = None) -> dict:
+    """The figures above for dataset ``data`` (BehaviourData)."""
+    executed = executed_actions(data)
+    if executed is None:
+        raise ValueError(
+            "the dataset's episodes do not match a generator's metadata, so the "
+            "executed actions are unknown"
+        )
+    planning = _steps_data(data, executed)
+    base = InverseDynamicsConfig(steps=steps)
+    if held_out is not None:
+        base = dataclasses.replace(base, held_out=held_out)
+    # The steps both models hold out (the same seed, so the same split).
+    held, _ = split_transitions(planning, base.held_out, np.random.default_rng(SEED))
+    held = held[:checks]
+    env = make_env(data.env)
+    std = planning.obs_std
+
+    def next_state_error(actions: np.ndarray, desc: str) -> float:
+        errors = []
+        for t, action in zip(tqdm(held, desc=desc), actions, strict=True):
+            env.set_state(data.qpos[t], data.qvel[t])
+            reached, _, _ = env.step(action)
+            errors.append(np.abs((reached - planning.observations[t + 1]) / std).mean())
+        return round(float(np.mean(errors)), 5)
+
+    reference = {
+        "recorded": next_state_error(planning.actions[held], "recorded actions"),
+        "executed": next_state_error(executed[held], "executed actions"),
+    }
+    models = {}
+    for labels in ("recorded", "executed"):
+        config = dataclasses.replace(base, labels=labels)
+        idm = train_inverse_dynamics(planning, config, seed=SEED, progress=True)
+        predicted = idm.predict(
+            planning.observations[held], planning.observations[held + 1]
+        )
+        models[labels] = {
+            "next_state_error": next_state_error(predicted, f"model ({labels})"),
+            "held_out_mse": round(idm.metrics["held_out_mse"], 5),
+            "seconds": idm.metrics["seconds"],
+        }
+    generator = data.metadata.get("generator", {})
+    return {
+        "action_noise": generator.get("action_noise"),
+        "steps": steps,
+        "checks": len(held),
+        "reference": reference,
+        "models": models,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", required=True, help="a generated HDF5 dataset")
+    parser.add_argument(
+        "--steps", type=int, default=InverseDynamicsConfig().steps, help="training"
+    )
+    parser.add_argument("--checks", type=int, default=1000, help="held-out steps")
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    try:
+        result = measure(
+            load_dataset(args.dataset), steps=args.steps, checks=args.checks
+        )
+    except ValueError as error:
+        raise SystemExit(f"{args.dataset}: {error}") from None
+    print(json.dumps({"dataset": str(args.dataset), **result}))
+
+
+if __name__ == "__main__":
+    main()
