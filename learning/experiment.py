@@ -765,6 +765,15 @@ def run_experiment(
         planning.env, 5 * planning.horizon
     )
     matching: dict[str, list[dict]] = {}
+    if (
+        "AlignDiff" in trained
+        and planner_settings(spec, planning.env).action_source == "inverse_dynamics"
+    ):  # trained (or loaded) in _policy: a couple of minutes the first time
+        stages.report(
+            f"evaluate {spec.algorithms[0]}",
+            0.0,
+            "training AlignDiff's inverse dynamics model",
+        )
     policies = {
         name: _policy(name, model, scorer, spec, planning, out_dir, progress)
         for name, model in trained.items()
