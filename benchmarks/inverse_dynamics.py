@@ -38,48 +38,49 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from learning.datasets import load_dataset  # noqa: E402
 from learning.envs import make_env  # noqa: E402
-from learning.generate import executed_actions  # noqa: E402
 from learning.inverse_dynamics import (  # noqa: E402
     InverseDynamicsConfig,
     split_transitions,
     train_inverse_dynamics,
 )
 from learning.policy import PlanningData  # noqa: E402
+from learning.relabel import StrengthLabels  # noqa: E402
 
 SEED = 0  # of both models' training and held-out split
 
 
-def _steps_data(data, executed) -> PlanningData:
-    """The dataset's steps as `PlanningData` (no windows: the model needs none)."""
-    observations = np.asarray(data.observations, np.float32)
-    env = make_env(data.env)
-    return PlanningData(
-        observations=observations,
-        actions=np.asarray(data.actions, np.float32),
-        episode_ids=np.asarray(data.episode_ids),
-        starts=np.zeros(0, np.int64),
-        strengths=np.zeros((0, 0), np.float32),
+def _steps_data(data) -> PlanningData:
+    """The dataset's steps as the run's `PlanningData` makes them (observation
+    statistics, action bounds, executed actions), with one dummy window: the
+    model needs no strengths."""
+    none = np.zeros((1, 0), np.float32)
+    labels = StrengthLabels(
+        window_starts=np.zeros(1, np.int64),
+        raw=none,
+        normalised=none,
+        std=none,
+        raw_min=np.zeros(0, np.float32),
+        raw_max=np.zeros(0, np.float32),
         labelled=np.zeros(0, bool),
         attributes=(),
         horizon=1,
+        stride=1,
+        model_version="",
+        dataset_sha256="",
         env=data.env,
-        obs_mean=observations.mean(0),
-        obs_std=np.maximum(observations.std(0), 1e-3).astype(np.float32),
-        action_low=env.action_low.astype(np.float32),
-        action_high=env.action_high.astype(np.float32),
-        executed_actions=executed,
     )
+    return PlanningData.from_labels(data, labels)
 
 
 def measure(data, *, steps: int, checks: int, held_out: float | None = None) -> dict:
     """The figures above for dataset ``data`` (BehaviourData)."""
-    executed = executed_actions(data)
+    planning = _steps_data(data)
+    executed = planning.executed_actions
     if executed is None:
         raise ValueError(
             "the dataset's episodes do not match a generator's metadata, so the "
             "executed actions are unknown"
         )
-    planning = _steps_data(data, executed)
     base = InverseDynamicsConfig(steps=steps)
     if held_out is not None:
         base = dataclasses.replace(base, held_out=held_out)
