@@ -385,12 +385,13 @@ def inverse_dynamics_for(
     seed: int,
     progress: bool,
     config=None,
+    on_train: Callable[[], None] | None = None,
 ):
     """The run's inverse dynamics model (models/AlignDiff/idm.pt), trained once.
 
     With ``config``, a stored model trained with other settings (a copy from
     a run with older defaults, say) is trained again with these; without,
-    the stored one is taken as it is.
+    the stored one is taken as it is. ``on_train`` is called before training.
     """
     from learning.inverse_dynamics import (
         InverseDynamicsConfig,
@@ -403,6 +404,8 @@ def inverse_dynamics_for(
         stored = load_inverse_dynamics(path)
         if config is None or stored.config == config:
             return stored
+    if on_train is not None:
+        on_train()
     return train_inverse_dynamics(
         planning,
         config or InverseDynamicsConfig(),
@@ -423,6 +426,7 @@ def _policy(
     planning: PlanningData,
     out_dir: Path,
     progress: bool = False,
+    on_idm_train: Callable[[], None] | None = None,
 ):
     if name == "AlignDiff":
         from learning.planner import AlignDiffPlanner
@@ -436,6 +440,7 @@ def _policy(
                 seed=spec.train_seed,
                 progress=progress,
                 config=inverse_dynamics_config(spec),
+                on_train=on_idm_train,
             )
         return AlignDiffPlanner(trained, scorer, settings, inverse_dynamics=idm)
     from learning.baselines import baseline_policy
@@ -765,17 +770,21 @@ def run_experiment(
         planning.env, 5 * planning.horizon
     )
     matching: dict[str, list[dict]] = {}
-    if (
-        "AlignDiff" in trained
-        and planner_settings(spec, planning.env).action_source == "inverse_dynamics"
-    ):  # trained (or loaded) in _policy: a couple of minutes the first time
-        stages.report(
-            f"evaluate {spec.algorithms[0]}",
-            0.0,
-            "training AlignDiff's inverse dynamics model",
-        )
     policies = {
-        name: _policy(name, model, scorer, spec, planning, out_dir, progress)
+        name: _policy(
+            name,
+            model,
+            scorer,
+            spec,
+            planning,
+            out_dir,
+            progress,
+            on_idm_train=lambda: stages.report(  # a couple of minutes
+                f"evaluate {spec.algorithms[0]}",
+                0.0,
+                "training AlignDiff's inverse dynamics model",
+            ),
+        )
         for name, model in trained.items()
     }
     idm = getattr(policies.get("AlignDiff"), "inverse_dynamics", None)

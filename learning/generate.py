@@ -377,16 +377,16 @@ def executed_actions(data: BehaviourData) -> np.ndarray | None:
     """
     actions = np.asarray(data.actions, np.float32)
     bounds = episode_bounds(data)
-    metadata = data.metadata
-    generated = metadata.get("random_episodes_from", len(bounds))
+    metadata, generated = data.metadata, len(bounds)
     if "random_episodes_from" in metadata:  # the generated part's comes first
+        generated = metadata["random_episodes_from"]
         metadata = (metadata.get("concatenated_from") or [metadata])[0]
     generator = metadata.get("generator")
     if not isinstance(generator, dict):
         return None
     sigma = float(generator.get("action_noise", 0.0) or 0.0)
     if sigma == 0.0:
-        return actions.copy()
+        return actions
     episodes = metadata.get("episodes") or []
     if generated > len(episodes) or any(
         end - start != episodes[k].get("steps")
