@@ -8,6 +8,15 @@ from pathlib import Path
 from django.conf import settings
 from django.db import models
 
+# Study and questionnaire codes travel in URLs and are typed in by hand: ten
+# characters of Crockford's base32 (no I, L, O or U to misread), 50 random bits.
+CODE_ALPHABET = "0123456789ABCDEFGHJKMNPQRSTVWXYZ"
+CODE_LENGTH = 10
+
+
+def public_code() -> str:
+    return "".join(secrets.choice(CODE_ALPHABET) for _ in range(CODE_LENGTH))
+
 
 class Role(models.TextChoices):
     ANNOTATOR = "annotator", "Annotator"
@@ -145,7 +154,7 @@ class Study(models.Model):
 
     def save(self, *args, **kwargs):
         if not self.code:
-            self.code = secrets.token_hex(4).upper()
+            self.code = public_code()
         super().save(*args, **kwargs)
 
     def get_absolute_url(self) -> str:
@@ -293,7 +302,13 @@ class Participation(models.Model):
         constraints = [
             models.UniqueConstraint(
                 fields=["user", "study"], name="participation_one_per_user_and_study"
-            )
+            ),
+            # A platform ID takes part once; a second browser is refused.
+            models.UniqueConstraint(
+                fields=["study", "prolific_pid"],
+                condition=~models.Q(prolific_pid=""),
+                name="participation_one_per_platform_id_and_study",
+            ),
         ]
 
     def __str__(self) -> str:
@@ -306,7 +321,11 @@ class Participation(models.Model):
 
 
 class Invitation(models.Model):
-    """A link that lets people join a study without an account."""
+    """A link that lets people join a study without an account.
+
+    Opening the link shows a start page; a slot is used (and an account made)
+    only when the visitor starts, so link previews and scanners use nothing.
+    """
 
     study = models.ForeignKey(
         Study, on_delete=models.CASCADE, related_name="invitations"
@@ -315,9 +334,31 @@ class Invitation(models.Model):
     max_uses = models.PositiveIntegerField(default=1000)
     uses = models.PositiveIntegerField(default=0)
     created_at = models.DateTimeField(auto_now_add=True)
+    # Null for links made before invitations expired; new ones always expire.
+    expires_at = models.DateTimeField(null=True, blank=True)
+    revoked_at = models.DateTimeField(null=True, blank=True)
+
+    class Meta:
+        ordering = ["-created_at"]
+        constraints = [
+            models.CheckConstraint(
+                condition=models.Q(uses__lte=models.F("max_uses")),
+                name="invitation_uses_within_max",
+            )
+        ]
 
     def __str__(self) -> str:
         return f"invitation to {self.study}"
+
+    def refusal(self, now) -> str:
+        """Why the link cannot be used now ('' when it can)."""
+        if self.revoked_at is not None:
+            return "this invitation link has been withdrawn by the researcher"
+        if self.expires_at is not None and self.expires_at <= now:
+            return "this invitation link has expired"
+        if self.uses >= self.max_uses:
+            return "this invitation link has been used up"
+        return ""
 
     def save(self, *args, **kwargs):
         if not self.token:
@@ -644,7 +685,7 @@ class Questionnaire(models.Model):
 
     def save(self, *args, **kwargs):
         if not self.code:
-            self.code = secrets.token_hex(4).upper()
+            self.code = public_code()
         super().save(*args, **kwargs)
 
     def get_absolute_url(self) -> str:
@@ -775,6 +816,11 @@ class Respondent(models.Model):
                 fields=["user", "questionnaire"],
                 name="respondent_one_per_user_and_questionnaire",
             ),
+            models.UniqueConstraint(
+                fields=["questionnaire", "prolific_pid"],
+                condition=~models.Q(prolific_pid=""),
+                name="respondent_one_per_platform_id_and_questionnaire",
+            ),
             models.CheckConstraint(
                 condition=models.Q(demographics_at__isnull=True)
                 | (
@@ -846,3 +892,42 @@ class Question(models.Model):
 
     def __str__(self) -> str:
         return f"{self.respondent} · question {self.position + 1}"
+
+
+class EntryRefusal(models.Model):
+    """A platform ID that arrived from a browser other than the one taking part
+    with it, and was refused (its resume link is the way to change browser)."""
+
+    study = models.ForeignKey(
+        Study,
+        null=True,
+        blank=True,
+        on_delete=models.CASCADE,
+        related_name="entry_refusals",
+    )
+    questionnaire = models.ForeignKey(
+        Questionnaire,
+        null=True,
+        blank=True,
+        on_delete=models.CASCADE,
+        related_name="entry_refusals",
+    )
+    prolific_pid = models.CharField(max_length=64)
+    entered_via = models.CharField(max_length=16)
+    user_agent = models.CharField(max_length=200, blank=True)
+    created_at = models.DateTimeField(auto_now_add=True)
+
+    class Meta:
+        ordering = ["-created_at"]
+        constraints = [
+            models.CheckConstraint(
+                condition=(
+                    models.Q(study__isnull=False, questionnaire__isnull=True)
+                    | models.Q(study__isnull=True, questionnaire__isnull=False)
+                ),
+                name="entry_refusal_for_a_study_or_a_questionnaire",
+            )
+        ]
+
+    def __str__(self) -> str:
+        return f"refused {self.prolific_pid} in {self.study or self.questionnaire}"

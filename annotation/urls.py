@@ -28,6 +28,11 @@ urlpatterns = [
         name="study_invitation_create",
     ),
     path(
+        "studies/<int:study_id>/invitations/<int:invitation_id>/revoke/",
+        views.study_invitation_revoke,
+        name="study_invitation_revoke",
+    ),
+    path(
         "studies/<int:study_id>/progress.json",
         views.study_progress,
         name="study_progress",

@@ -4,6 +4,15 @@ import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+@pytest.fixture(autouse=True)
+def _fresh_rate_limits():
+    """Each test starts with no entry or login counted (the rate limits'
+    counters live in the cache, shared by the whole session otherwise)."""
+    from django.core.cache import cache
+
+    cache.clear()
+
+
 # A two-episode Walker dataset plan, small enough to generate in seconds.
 TINY_STEPS = 600
 TINY_EPISODE = 300

@@ -39,21 +39,31 @@ from .jobs import (
 )
 from .labelling import (
     FPS,
+    INVITATION_DAYS,
+    INVITATION_MAX_DAYS,
     PLATFORM_PARAMS,
     TOKEN_PATTERN,
+    AlreadyTakingPart,
     Conflict,
     Next,
     NotYours,
     Submitted,
+    account_move_to_this_browser,
     assignment_next,
+    entry_refusal_record,
     invitation_accept,
     invitation_create,
+    invitation_open,
+    invitation_revoke,
     invitation_use,
     label_set_submit,
     participation_consent,
     participation_enter,
     participation_instructions_seen,
+    participation_own,
+    platform_fields,
     user_is_platform_worker,
+    user_opens_by_link,
 )
 from .playground import (
     playground_instruct,
@@ -76,8 +86,8 @@ from .questionnaires import (
     respondent_consent,
     respondent_demographics_set,
     respondent_enter,
+    respondent_own,
     run_video_sets,
-    user_opens_by_link,
     video_set_description,
 )
 from .training import run_relabel, run_train_asm  # importing registers the runners

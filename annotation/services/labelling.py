@@ -26,6 +26,7 @@ from django.utils import timezone
 
 from ..models import (
     Assignment,
+    EntryRefusal,
     Invitation,
     Label,
     Pair,
@@ -61,6 +62,41 @@ class Conflict(ServiceError):
 
 
 # --- entry -----------------------------------------------------------------
+#
+# Identity comes from the browser session, never from the URL: platform IDs
+# (PROLIFIC_PID) are not secrets. An account made here has no password, so the
+# only ways into it are the entry that made it (in the browser that made it)
+# and its participations' resume links. A platform ID takes part in a study
+# once: the same ID arriving from another browser is refused, and the refusal
+# is recorded for the quality page.
+
+# How long a new invitation link can be used, unless the admin says otherwise.
+INVITATION_DAYS = 14
+INVITATION_MAX_DAYS = 365
+
+
+class AlreadyTakingPart(Conflict):
+    """The platform ID takes part already, from another browser."""
+
+    def __init__(self, *, study=None, questionnaire=None, pid: str, via: str):
+        self.study, self.questionnaire = study, questionnaire
+        self.pid, self.via = pid, via
+        what = "study" if study is not None else "questionnaire"
+        super().__init__(
+            f"the platform ID {pid} is already taking part in this {what} from "
+            "another browser"
+        )
+
+
+def entry_refusal_record(*, refusal: AlreadyTakingPart, user_agent: str = "") -> None:
+    """Store a refused entry (outside the refused entry's transaction)."""
+    EntryRefusal.objects.create(
+        study=refusal.study,
+        questionnaire=refusal.questionnaire,
+        prolific_pid=refusal.pid,
+        entered_via=refusal.via,
+        user_agent=(user_agent or "")[:200],
+    )
 
 
 def _clean_platform_value(value: str) -> str:
@@ -73,6 +109,32 @@ def _clean_platform_value(value: str) -> str:
     return value
 
 
+def platform_fields(params: dict[str, str]) -> dict[str, str]:
+    """The platform parameters as model fields, checked."""
+    return {
+        field: _clean_platform_value(params.get(name, ""))
+        for name, field in PLATFORM_PARAMS.items()
+    }
+
+
+def platform_account_create(*, prefix: str, role: Role) -> User:
+    """A fresh account without a password for a platform worker."""
+    user = User.objects.create_user(username=f"{prefix}-{secrets.token_hex(6)}")
+    user.set_unusable_password()
+    user.save()
+    group, _ = Group.objects.get_or_create(name=role.value)
+    user.groups.add(group)
+    return user
+
+
+def another_person(user: User, pid: str, platform_ids) -> bool:
+    """Whether a platform worker's browser now brings a different platform ID
+    (someone else at the same computer): they get an account of their own."""
+    if not pid or not user_opens_by_link(user=user):
+        return False
+    return any(known and known != pid for known in platform_ids)
+
+
 def participation_enter(
     *,
     study: Study,
@@ -80,39 +142,50 @@ def participation_enter(
     params: dict[str, str],
     via: str,
 ) -> Participation:
-    """Join a study (creating an annotator account when none is logged in)."""
-    platform = {
-        field: _clean_platform_value(params.get(name, ""))
-        for name, field in PLATFORM_PARAMS.items()
-    }
+    """Join a study as ``user`` (the browser's session), or with a new account
+    when nobody is logged in. Raises AlreadyTakingPart when the platform ID
+    takes part already from another browser."""
+    platform = platform_fields(params)
+    pid = platform["prolific_pid"]
     with transaction.atomic():
-        if user is None or not user.is_authenticated:
-            pid = platform["prolific_pid"]
-            username = f"w-{pid}" if pid else f"w-{secrets.token_hex(6)}"
-            user = User.objects.filter(username=username).first()
-            if user is not None and not user_is_platform_worker(user=user):
-                # Never hand out an account with a password (an admin named
-                # "w-..."): this entry needs no credentials at all.
-                user = None
-                username = f"w-{secrets.token_hex(6)}"
-            if user is None:
-                user = User.objects.create_user(username=username)
-                user.set_unusable_password()
-                user.save()
-            group, _ = Group.objects.get_or_create(name=Role.ANNOTATOR.value)
-            user.groups.add(group)
-        participation, created = Participation.objects.get_or_create(
-            user=user, study=study, defaults={**platform, "entered_via": via}
-        )
-        if not created:
-            changed = [
-                f for f, v in platform.items() if v and getattr(participation, f) != v
-            ]
-            for field in changed:
-                setattr(participation, field, platform[field])
-            if changed:
-                participation.save(update_fields=changed)
-    return participation
+        if user is not None and not user.is_authenticated:
+            user = None
+        if user is not None:
+            own = Participation.objects.filter(user=user, study=study).first()
+            known = Participation.objects.filter(user=user).values_list(
+                "prolific_pid", flat=True
+            )
+            if another_person(user, pid, known):
+                user, own = None, None
+            if own is not None:
+                changed = [
+                    f
+                    for f, v in platform.items()
+                    if v and not getattr(own, f) and f != "prolific_pid"
+                ]
+                if pid and not own.prolific_pid:
+                    if Participation.objects.filter(
+                        study=study, prolific_pid=pid
+                    ).exists():
+                        raise AlreadyTakingPart(study=study, pid=pid, via=via)
+                    changed.append("prolific_pid")
+                for field in changed:
+                    setattr(own, field, platform[field])
+                if changed:
+                    own.save(update_fields=changed)
+                return own
+        if pid and Participation.objects.filter(study=study, prolific_pid=pid).exists():
+            raise AlreadyTakingPart(study=study, pid=pid, via=via)
+        if user is None:
+            user = platform_account_create(prefix="w", role=Role.ANNOTATOR)
+        try:
+            with transaction.atomic():
+                return Participation.objects.create(
+                    user=user, study=study, entered_via=via, **platform
+                )
+        except IntegrityError:
+            # The same ID entered at the same moment from two browsers.
+            raise AlreadyTakingPart(study=study, pid=pid, via=via) from None
 
 
 def user_is_platform_worker(*, user: User) -> bool:
@@ -125,18 +198,81 @@ def user_is_platform_worker(*, user: User) -> bool:
     )
 
 
-def invitation_use(*, token: str) -> Study:
+def user_opens_by_link(*, user: User) -> bool:
+    """An account made for a platform worker (no password, no privileges):
+    a resume link may open it."""
+    allowed = {Role.ANNOTATOR.value, Role.EVALUATOR.value}
+    return (
+        not user.has_usable_password()
+        and not user.is_staff
+        and not user.is_superuser
+        and not user.groups.exclude(name__in=allowed).exists()
+    )
+
+
+def account_move_to_this_browser(*, user: User) -> None:
+    """A resume link opened in another browser: the account's sessions
+    elsewhere end (a new unusable password changes the session hash that
+    Django checks on every request), so the work continues in one browser.
+    Call it before logging the new browser in."""
+    user.set_unusable_password()
+    user.save(update_fields=["password"])
+
+
+def _invitation(token: str) -> Invitation:
     if not isinstance(token, str) or not TOKEN_PATTERN.fullmatch(token):
         raise NotYours("this invitation link is not valid")
+    invitation = Invitation.objects.select_related("study").filter(token=token).first()
+    if invitation is None:
+        raise NotYours("this invitation link is not valid")
+    return invitation
+
+
+def participation_own(
+    *, study: Study, user: User | None, params: dict[str, str]
+) -> Participation | None:
+    """The participation the browser's session has in ``study`` already, if
+    the link it came back through is for the same person."""
+    pid = platform_fields(params)["prolific_pid"]  # refuses bad parameters
+    if user is None or not user.is_authenticated:
+        return None
+    own = Participation.objects.filter(user=user, study=study).first()
+    if own is None:
+        return None
+    return None if another_person(user, pid, [own.prolific_pid]) else own
+
+
+def invitation_open(
+    *, token: str, user: User | None, params: dict[str, str]
+) -> tuple[Invitation, Participation | None]:
+    """What opening a link (a GET) finds: the invitation, and the browser's
+    own participation when it takes part already (it continues, whatever the
+    link's state). Raises when a newcomer cannot use the link; uses nothing."""
+    invitation = _invitation(token)
+    own = participation_own(study=invitation.study, user=user, params=params)
+    if own is None:
+        refusal = invitation.refusal(timezone.now())
+        if refusal:
+            raise Conflict(refusal)
+    return invitation, own
+
+
+def invitation_use(*, token: str) -> Study:
+    """Take one slot of a usable invitation (a conditional UPDATE, so two
+    entries never take the last slot twice)."""
     with transaction.atomic():
-        invitation = (
-            Invitation.objects.select_related("study").filter(token=token).first()
+        invitation = _invitation(token)
+        now = timezone.now()
+        refusal = invitation.refusal(now)
+        if refusal:
+            raise Conflict(refusal)
+        updated = (
+            Invitation.objects.filter(
+                pk=invitation.pk, uses__lt=F("max_uses"), revoked_at__isnull=True
+            )
+            .exclude(expires_at__lte=now)
+            .update(uses=F("uses") + 1)
         )
-        if invitation is None:
-            raise NotYours("this invitation link is not valid")
-        updated = Invitation.objects.filter(
-            pk=invitation.pk, uses__lt=F("max_uses")
-        ).update(uses=F("uses") + 1)
         if not updated:
             raise Conflict("this invitation link has been used up")
     return invitation.study
@@ -146,18 +282,42 @@ def invitation_accept(
     *, token: str, user: User | None, params: dict[str, str]
 ) -> Participation:
     """Use an invitation link and enter its study, in one transaction: an entry
-    refused for its platform parameters does not use up the link."""
+    refused for its platform parameters does not use up the link, and a
+    browser that already takes part continues without using a slot."""
     with transaction.atomic():
-        study = invitation_use(token=token)
-        return participation_enter(
-            study=study, user=user, params=params, via="invitation"
+        invitation, own = invitation_open(token=token, user=user, params=params)
+        if own is not None:
+            return own
+        participation = participation_enter(
+            study=invitation.study, user=user, params=params, via="invitation"
         )
+        invitation_use(token=token)
+        return participation
 
 
-def invitation_create(*, study: Study, max_uses: int = 1000) -> Invitation:
+def invitation_create(
+    *, study: Study, max_uses: int = 1000, days: float = INVITATION_DAYS
+) -> Invitation:
     if max_uses < 1:
         raise ServiceError("max_uses must be at least 1")
-    return Invitation.objects.create(study=study, max_uses=max_uses)
+    if not 0 < days <= INVITATION_MAX_DAYS:
+        raise ServiceError(
+            f"an invitation is valid for more than 0 and at most "
+            f"{INVITATION_MAX_DAYS} days, got {days}"
+        )
+    return Invitation.objects.create(
+        study=study,
+        max_uses=max_uses,
+        expires_at=timezone.now() + timedelta(days=days),
+    )
+
+
+def invitation_revoke(*, invitation: Invitation) -> Invitation:
+    """Withdraw a link: nobody new enters through it; those who entered stay."""
+    if invitation.revoked_at is None:
+        invitation.revoked_at = timezone.now()
+        invitation.save(update_fields=["revoked_at"])
+    return invitation
 
 
 def participation_consent(*, participation: Participation) -> None:

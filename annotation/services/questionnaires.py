@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from django.conf import settings
-from django.contrib.auth.models import Group, User
+from django.contrib.auth.models import User
 from django.db import connection, transaction
 from django.db.models import Count
 from django.utils import timezone
@@ -46,7 +46,14 @@ from ..models import (
 )
 from .data import ServiceError
 from .jobs import ProgressReporter, job_create, job_log, runner
-from .labelling import PLATFORM_PARAMS, Conflict, NotYours, _clean_platform_value
+from .labelling import (
+    AlreadyTakingPart,
+    Conflict,
+    NotYours,
+    another_person,
+    platform_account_create,
+    platform_fields,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -450,30 +457,18 @@ def _render_sets(
 # --- entry ---------------------------------------------------------------------
 
 
-def user_opens_by_link(*, user: User) -> bool:
-    """An account made for a platform worker (no password, no privileges)."""
-    allowed = {Role.ANNOTATOR.value, Role.EVALUATOR.value}
-    return (
-        not user.has_usable_password()
-        and not user.is_staff
-        and not user.is_superuser
-        and not user.groups.exclude(name__in=allowed).exists()
-    )
-
-
-def _evaluator_account(pid: str) -> User:
-    username = f"e-{pid}" if pid else f"e-{secrets.token_hex(6)}"
-    user = User.objects.filter(username=username).first()
-    if user is not None and not user_opens_by_link(user=user):
-        # Never hand out an account with a password through a link.
-        user, username = None, f"e-{secrets.token_hex(6)}"
-    if user is None:
-        user = User.objects.create_user(username=username)
-        user.set_unusable_password()
-        user.save()
-    group, _ = Group.objects.get_or_create(name=Role.EVALUATOR.value)
-    user.groups.add(group)
-    return user
+def respondent_own(
+    *, questionnaire: Questionnaire, user: User | None, params: dict[str, str]
+) -> Respondent | None:
+    """The browser's session's respondent in ``questionnaire`` already, if the
+    link it came back through is for the same person."""
+    pid = platform_fields(params)["prolific_pid"]  # refuses bad parameters
+    if user is None or not user.is_authenticated:
+        return None
+    own = Respondent.objects.filter(user=user, questionnaire=questionnaire).first()
+    if own is None:
+        return None
+    return None if another_person(user, pid, [own.prolific_pid]) else own
 
 
 def respondent_enter(
@@ -483,12 +478,12 @@ def respondent_enter(
     params: dict[str, str],
     via: str = "link",
 ) -> Respondent:
-    """Join a questionnaire (an evaluator account is made when none is logged
-    in) and get its questions, once."""
-    platform = {
-        field: _clean_platform_value(params.get(name, ""))
-        for name, field in PLATFORM_PARAMS.items()
-    }
+    """Join a questionnaire as ``user`` (the browser's session), or with a new
+    evaluator account when nobody is logged in, and get its questions, once.
+    Raises AlreadyTakingPart when the platform ID takes part already from
+    another browser (see the entry rules in labelling.py)."""
+    platform = platform_fields(params)
+    pid = platform["prolific_pid"]
     if questionnaire.status != Questionnaire.Status.OPEN:
         raise Conflict(
             "this questionnaire is not open yet; its videos are still being made"
@@ -500,13 +495,28 @@ def respondent_enter(
         if connection.features.has_select_for_update:
             locked = locked.select_for_update()
         questionnaire = locked.get(pk=questionnaire.pk)  # one entry at a time
-        if user is None or not user.is_authenticated:
-            user = _evaluator_account(platform["prolific_pid"])
-        respondent, created = Respondent.objects.get_or_create(
-            user=user, questionnaire=questionnaire, defaults=platform
+        if user is not None and not user.is_authenticated:
+            user = None
+        if user is not None:
+            own = Respondent.objects.filter(
+                user=user, questionnaire=questionnaire
+            ).first()
+            known = Respondent.objects.filter(user=user).values_list(
+                "prolific_pid", flat=True
+            )
+            if another_person(user, pid, known):
+                user, own = None, None
+            if own is not None:
+                return own
+        taken = pid and questionnaire.respondents.filter(prolific_pid=pid).exists()
+        if taken:
+            raise AlreadyTakingPart(questionnaire=questionnaire, pid=pid, via=via)
+        if user is None:
+            user = platform_account_create(prefix="e", role=Role.EVALUATOR)
+        respondent = Respondent.objects.create(
+            user=user, questionnaire=questionnaire, **platform
         )
-        if created:
-            _assign_questions(respondent)
+        _assign_questions(respondent)
     return respondent
 
 

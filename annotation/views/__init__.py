@@ -2,6 +2,7 @@ from .admin_pages import (  # noqa: F401
     study_exclude_below,
     study_export,
     study_invitation_create,
+    study_invitation_revoke,
     study_new,
     study_quality,
     worker_exclusion,

@@ -183,6 +183,12 @@ class WorkerExclusionForm(forms.Form):
 
 class InvitationForm(forms.Form):
     max_uses = forms.IntegerField(min_value=1, max_value=1_000_000, initial=1000)
+    days = forms.IntegerField(
+        min_value=1,
+        max_value=services.INVITATION_MAX_DAYS,
+        initial=services.INVITATION_DAYS,
+        required=False,
+    )
     back = forms.ChoiceField(
         choices=[("detail", "detail"), ("quality", "quality")], required=False
     )
@@ -264,6 +270,7 @@ def _quality_page(request, study: Study, *, exclude_form=None, status=200):
             "exclude_form": exclude_form or ExcludeBelowForm(),
             "invitation_form": InvitationForm(initial={"back": "quality"}),
             "formats": export.FORMATS,
+            "refusals": study.entry_refusals.all()[:100],
         },
         status=status,
     )
@@ -362,20 +369,36 @@ def study_invitation_create(request, study_id: int):
     if not form.is_valid():
         return HttpResponse(
             f"no invitation created: {_field_errors(form)} "
-            "(max_uses is a whole number from 1 to 1000000)",
+            "(max_uses is a whole number from 1 to 1000000, days one from 1 to "
+            f"{services.INVITATION_MAX_DAYS})",
             status=400,
             content_type="text/plain",
         )
     invitation = services.invitation_create(
-        study=study, max_uses=form.cleaned_data["max_uses"]
+        study=study,
+        max_uses=form.cleaned_data["max_uses"],
+        days=form.cleaned_data["days"] or services.INVITATION_DAYS,
     )
     link = request.build_absolute_uri(
         reverse("join_invitation", args=[invitation.token])
     )
     messages.success(
         request,
-        f"Invitation link (up to {invitation.max_uses} uses): {link}",
+        f"Invitation link (up to {invitation.max_uses} uses, until "
+        f"{invitation.expires_at:%Y-%m-%d %H:%M} UTC): {link}",
     )
     if form.cleaned_data.get("back") == "quality":
         return redirect("study_quality", study_id=study.pk)
     return redirect(study.get_absolute_url())
+
+
+@login_required
+@require_POST
+def study_invitation_revoke(request, study_id: int, invitation_id: int):
+    study = _managed_study(request, study_id)
+    invitation = get_object_or_404(study.invitations, pk=invitation_id)
+    services.invitation_revoke(invitation=invitation)
+    messages.success(
+        request, f"Invitation link withdrawn after {invitation.uses} uses."
+    )
+    return redirect(f"{study.get_absolute_url()}#invitations")

@@ -13,10 +13,16 @@ from django.http import Http404, JsonResponse
 from django.shortcuts import redirect, render
 from django.urls import reverse
 from django.views.decorators.cache import never_cache
-from django.views.decorators.http import require_http_methods, require_POST
+from django.views.decorators.http import (
+    require_GET,
+    require_http_methods,
+    require_POST,
+)
+from django_ratelimit.decorators import ratelimit
 
 from .. import selectors, services
 from ..models import Participation, Questionnaire, Study
+from .common import join_rate
 
 logger = logging.getLogger("annotation.requests")
 
@@ -25,7 +31,10 @@ _CODE_MAX = Study._meta.get_field("code").max_length
 
 
 def _platform_params(request) -> dict[str, str]:
-    return {k: request.GET.get(k, "") for k in services.PLATFORM_PARAMS}
+    """The platform parameters from the query string, or from the start page's
+    form (which carries them over from the link)."""
+    source = request.POST if request.method == "POST" else request.GET
+    return {k: source.get(k, "") for k in services.PLATFORM_PARAMS}
 
 
 def _log_in_as_participant(request, participation: Participation):
@@ -43,12 +52,49 @@ def _plausible_code(code: str) -> bool:
     return 0 < len(code) <= _CODE_MAX and code.isprintable()
 
 
-@never_cache
-def join_invitation(request, token: str):
+def already_taking_part(request, refusal: services.AlreadyTakingPart):
+    """The page for a platform ID that takes part from another browser; the
+    attempt is stored for the admins."""
+    services.entry_refusal_record(
+        refusal=refusal, user_agent=request.headers.get("User-Agent", "")
+    )
+    logger.warning("refused entry: %s", refusal)
+    return render(
+        request,
+        "annotate/taken.html",
+        {
+            "pid": refusal.pid,
+            "what": "study" if refusal.study is not None else "questionnaire",
+        },
+        status=409,
+    )
+
+
+def _start_page(request, *, study: Study, action: str, code: str = ""):
+    """The page a link opens: it enters nobody, but refuses bad platform
+    parameters at once rather than after the click."""
     try:
-        participation = services.invitation_accept(
-            token=token, user=request.user, params=_platform_params(request)
-        )
+        services.platform_fields(_platform_params(request))
+    except services.ServiceError as exc:
+        return render(request, "annotate/error.html", {"message": str(exc)}, status=400)
+    return render(
+        request,
+        "annotate/start.html",
+        {
+            "study": study,
+            "action": action,
+            "code": code,
+            "params": {k: v for k, v in _platform_params(request).items() if v},
+        },
+    )
+
+
+def _enter(request, enter):
+    """Run an entry service and log the browser in, or show why not."""
+    try:
+        participation = enter()
+    except services.AlreadyTakingPart as exc:
+        return already_taking_part(request, exc)
     except (services.NotYours, services.Conflict) as exc:
         return render(request, "annotate/error.html", {"message": str(exc)}, status=404)
     except services.ServiceError as exc:
@@ -58,19 +104,53 @@ def join_invitation(request, token: str):
 
 @never_cache
 @require_http_methods(["GET", "POST"])
+@ratelimit(group="join", key="ip", rate=join_rate, block=True)
+def join_invitation(request, token: str):
+    """GET: the start page (nothing is used up); POST: enter the study."""
+    if request.method == "GET":
+        try:
+            invitation, own = services.invitation_open(
+                token=token, user=request.user, params=_platform_params(request)
+            )
+        except (services.NotYours, services.Conflict) as exc:
+            return render(
+                request, "annotate/error.html", {"message": str(exc)}, status=404
+            )
+        except services.ServiceError as exc:
+            return render(
+                request, "annotate/error.html", {"message": str(exc)}, status=400
+            )
+        if own is not None:
+            return _log_in_as_participant(request, own)
+        return _start_page(
+            request,
+            study=invitation.study,
+            action=reverse("join_invitation", args=[token]),
+        )
+    return _enter(
+        request,
+        lambda: services.invitation_accept(
+            token=token, user=request.user, params=_platform_params(request)
+        ),
+    )
+
+
+@never_cache
+@require_http_methods(["GET", "POST"])
+@ratelimit(group="join", key="ip", rate=join_rate, block=True)
 def join_code(request):
+    """The code form; with a code, GET shows the study's start page and POST
+    enters it. The platform parameters of the link travel through both."""
     code = (request.POST.get("code") or request.GET.get("code") or "").strip().upper()
+    params = {k: v for k, v in _platform_params(request).items() if v}
     if not code:
-        return render(request, "annotate/join.html", {})
+        return render(request, "annotate/join.html", {"params": params})
     study = Study.objects.filter(code=code).first() if _plausible_code(code) else None
     if study is None and _plausible_code(code):
         # An evaluator's code: the questionnaire's own entry takes it from here.
         if Questionnaire.objects.filter(code=code).exists():
             target = reverse("questionnaire_join", args=[code])
-            params = urlencode(
-                {k: v for k, v in _platform_params(request).items() if v}
-            )
-            return redirect(f"{target}?{params}" if params else target)
+            return redirect(f"{target}?{urlencode(params)}" if params else target)
     if study is None:
         logger.info("join with unknown study code %r", code[:32])
         return render(
@@ -79,20 +159,35 @@ def join_code(request):
             {
                 "error": "No study has that code. Check it and try again.",
                 "code": code[:_CODE_MAX],
+                "params": params,
             },
             status=404,
         )
-    try:
-        participation = services.participation_enter(
+    if request.method == "GET":
+        try:
+            own = services.participation_own(
+                study=study, user=request.user, params=_platform_params(request)
+            )
+        except services.ServiceError as exc:
+            return render(
+                request, "annotate/error.html", {"message": str(exc)}, status=400
+            )
+        if own is not None:
+            return _log_in_as_participant(request, own)
+        return _start_page(request, study=study, action=reverse("join"), code=code)
+    return _enter(
+        request,
+        lambda: services.participation_enter(
             study=study, user=request.user, params=_platform_params(request), via="code"
-        )
-    except services.ServiceError as exc:
-        return render(request, "annotate/error.html", {"message": str(exc)}, status=400)
-    return _log_in_as_participant(request, participation)
+        ),
+    )
 
 
 @never_cache
+@require_GET
+@ratelimit(group="join", key="ip", rate=join_rate, block=True)
 def resume(request, token: str):
+    """A personal resume link: the one way to continue in another browser."""
     participation = (
         Participation.objects.select_related("study", "user")
         .filter(resume_token=token)
@@ -107,12 +202,12 @@ def resume(request, token: str):
             {"message": "This resume link is not valid."},
             status=404,
         )
-    if request.user != participation.user and not services.user_is_platform_worker(
-        user=participation.user
-    ):
-        # An account with a password (an admin who joined a study) is never
-        # opened by a link: its owner logs in and comes back here.
-        return redirect_to_login(request.get_full_path())
+    if request.user != participation.user:
+        if not services.user_is_platform_worker(user=participation.user):
+            # An account with a password (an admin who joined a study) is
+            # never opened by a link: its owner logs in and comes back here.
+            return redirect_to_login(request.get_full_path())
+        services.account_move_to_this_browser(user=participation.user)
     return _log_in_as_participant(request, participation)
 
 
@@ -320,6 +415,25 @@ def api_submit(request, code: str):
             participation, services.assignment_next(participation=participation)
         )
     return JsonResponse(answer, status=201 if result.created else 200)
+
+
+def ratelimited(request, exception):
+    """RATELIMIT_VIEW: too many entry or login attempts from one client."""
+    message = (
+        "Too many attempts from your connection in a short time. Wait a minute, "
+        "then try again."
+    )
+    logger.warning(
+        "rate limited %s from %s", request.path, request.META.get("REMOTE_ADDR")
+    )
+    if "/api/" in request.path:
+        response = _json_error(429, message)
+    else:
+        response = render(
+            request, "annotate/error.html", {"message": message}, status=429
+        )
+    response["Retry-After"] = "60"
+    return response
 
 
 def csrf_failure(request, reason=""):

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from django.conf import settings
 from django.contrib.auth.decorators import login_required
 from django.core.exceptions import PermissionDenied
 from django.http import Http404, JsonResponse
 from django.shortcuts import get_object_or_404, render
+from django.utils import timezone
 from django.views.decorators.cache import never_cache
 from django.views.decorators.http import require_GET
 
@@ -13,6 +15,16 @@ from .. import selectors
 from ..health import health
 from ..media import media_response
 from ..models import Job, Study
+
+
+def join_rate(group, request) -> str:
+    """django-ratelimit's rate for entries and resume links, per client
+    address (read at request time, so tests and deployments can set it)."""
+    return settings.ALIGNDIFF_JOIN_RATE
+
+
+def login_rate(group, request) -> str:
+    return settings.ALIGNDIFF_LOGIN_RATE
 
 
 def _require_admin(request) -> None:
@@ -80,6 +92,8 @@ def _study_page(
             "jobs": selectors.study_jobs(study=study),
             "train_form": train_form or TrainASMForm(),
             "relabel_form": relabel_form or RelabelForm(study=study, user=request.user),
+            "invitations": study.invitations.all(),
+            "now": timezone.now(),
         },
         status=status,
     )

@@ -23,12 +23,18 @@ from django.shortcuts import get_object_or_404, redirect, render
 from django.urls import reverse
 from django.views.decorators.cache import never_cache
 from django.views.decorators.http import require_GET, require_http_methods, require_POST
+from django_ratelimit.decorators import ratelimit
 
 from .. import selectors, services
 from ..models import ModelArtifact, Questionnaire, Respondent
 from ..services.questionnaires import ALGORITHMS, ATTRIBUTE_EXPLANATIONS
-from .annotate import _json_error, _platform_params, _plausible_code
-from .common import _managed_study, _require_admin
+from .annotate import (
+    _json_error,
+    _platform_params,
+    _plausible_code,
+    already_taking_part,
+)
+from .common import _managed_study, _require_admin, join_rate
 
 logger = logging.getLogger("annotation.requests")
 
@@ -213,6 +219,7 @@ def questionnaire_detail(request, questionnaire_id: int):
             "started": respondents.count(),
             "completed": respondents.filter(completed_at__isnull=False).count(),
             "video_sets": questionnaire.video_sets.select_related("planner")[:60],
+            "refusals": questionnaire.entry_refusals.all()[:100],
         },
     )
 
@@ -410,8 +417,10 @@ def _log_in_as(request, respondent: Respondent):
 
 
 @never_cache
-@require_GET
+@require_http_methods(["GET", "POST"])
+@ratelimit(group="join", key="ip", rate=join_rate, block=True)
 def questionnaire_join(request, code: str):
+    """GET: the start page (no account is made); POST: enter."""
     questionnaire = (
         Questionnaire.objects.filter(code=code).first()
         if _plausible_code(code)
@@ -419,12 +428,42 @@ def questionnaire_join(request, code: str):
     )
     if questionnaire is None:
         return _error_page(request, "No questionnaire has this link.", 404)
+    if request.method == "GET":
+        try:
+            own = services.respondent_own(
+                questionnaire=questionnaire,
+                user=request.user,
+                params=_platform_params(request),
+            )
+        except services.ServiceError as exc:
+            return _error_page(request, str(exc), 400)
+        if own is not None:
+            return _log_in_as(request, own)
+        if questionnaire.status != Questionnaire.Status.OPEN:
+            return _error_page(
+                request,
+                "Sorry: this questionnaire is not open yet; its videos are still "
+                "being made."
+                if questionnaire.status == Questionnaire.Status.BUILDING
+                else "Sorry: this questionnaire is closed.",
+                409,
+            )
+        return render(
+            request,
+            "questionnaires/start.html",
+            {
+                "questionnaire": questionnaire,
+                "params": {k: v for k, v in _platform_params(request).items() if v},
+            },
+        )
     try:
         respondent = services.respondent_enter(
             questionnaire=questionnaire,
             user=request.user,
             params=_platform_params(request),
         )
+    except services.AlreadyTakingPart as exc:
+        return already_taking_part(request, exc)
     except services.Conflict as exc:
         return _error_page(request, f"Sorry: {exc}.", 409)
     except services.ServiceError as exc:
@@ -434,7 +473,9 @@ def questionnaire_join(request, code: str):
 
 @never_cache
 @require_GET
+@ratelimit(group="join", key="ip", rate=join_rate, block=True)
 def questionnaire_resume(request, token: str):
+    """A personal resume link: the one way to continue in another browser."""
     respondent = (
         Respondent.objects.select_related("questionnaire", "user")
         .filter(resume_token=token)
@@ -444,10 +485,10 @@ def questionnaire_resume(request, token: str):
     )
     if respondent is None:
         return _error_page(request, "This resume link is not valid.", 404)
-    if request.user != respondent.user and not services.user_opens_by_link(
-        user=respondent.user
-    ):
-        return redirect_to_login(request.get_full_path())
+    if request.user != respondent.user:
+        if not services.user_opens_by_link(user=respondent.user):
+            return redirect_to_login(request.get_full_path())
+        services.account_move_to_this_browser(user=respondent.user)
     return _log_in_as(request, respondent)
 
 

@@ -43,6 +43,8 @@ MIDDLEWARE = [
     "django.contrib.auth.middleware.AuthenticationMiddleware",
     "django.contrib.messages.middleware.MessageMiddleware",
     "django.middleware.clickjacking.XFrameOptionsMiddleware",
+    # Turns django-ratelimit's refusals into RATELIMIT_VIEW's 429 page.
+    "django_ratelimit.middleware.RatelimitMiddleware",
 ]
 
 ROOT_URLCONF = "config.urls"
@@ -168,6 +170,39 @@ DATASETS_ROOT = Path(os.environ.get("ALIGNDIFF_DATASETS_ROOT", VAR_DIR / "datase
 ALIGNDIFF_MAX_UPLOAD_BYTES = int(
     os.environ.get("ALIGNDIFF_MAX_UPLOAD_BYTES", str(2 * 1024**3))
 )
+
+# The cache holds django-ratelimit's counters, so it must be one every web
+# process shares. With Redis (the production layout) it is Redis, whose INCR
+# is atomic; the embedded default is a folder under VAR_DIR, shared by the
+# processes of one machine (an increment there is a read and a write, so two
+# requests at the same instant may count once: fine for a development server).
+_CACHE_URL = os.environ.get("ALIGNDIFF_CACHE_URL") or (
+    os.environ.get("CELERY_BROKER_URL", "")
+    if os.environ.get("CELERY_BROKER_URL", "").startswith(("redis://", "rediss://"))
+    else ""
+)
+CACHES = {
+    "default": (
+        {
+            "BACKEND": "django.core.cache.backends.redis.RedisCache",
+            "LOCATION": _CACHE_URL,
+        }
+        if _CACHE_URL
+        else {
+            "BACKEND": "django.core.cache.backends.filebased.FileBasedCache",
+            "LOCATION": str(VAR_DIR / "cache"),
+        }
+    )
+}
+# Entries (study code, invitation, questionnaire and resume links) and login
+# attempts allowed per client address; more get a 429 page. The address is
+# REMOTE_ADDR; behind a proxy set DJANGO_RATELIMIT_IP_META_KEY to the header
+# it writes (e.g. HTTP_X_REAL_IP).
+ALIGNDIFF_JOIN_RATE = os.environ.get("ALIGNDIFF_JOIN_RATE", "30/m")
+ALIGNDIFF_LOGIN_RATE = os.environ.get("ALIGNDIFF_LOGIN_RATE", "10/m")
+RATELIMIT_USE_CACHE = "default"
+RATELIMIT_VIEW = "annotation.views.annotate.ratelimited"
+RATELIMIT_IP_META_KEY = os.environ.get("DJANGO_RATELIMIT_IP_META_KEY") or None
 
 LOGIN_URL = "login"
 LOGIN_REDIRECT_URL = "home"

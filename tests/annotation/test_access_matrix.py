@@ -178,6 +178,23 @@ MATRIX: list[Case] = [
         data=lambda w: {"max_uses": "5"},
     ),
     Case("study_invitation_create", post_only(), kwargs=_study_id),
+    Case(
+        "study_invitation_revoke",
+        admin_page(302),
+        method="post",
+        kwargs=lambda w: {
+            "study_id": w["study"].pk,
+            "invitation_id": w["invitation"].pk,
+        },
+    ),
+    Case(
+        "study_invitation_revoke",
+        post_only(),
+        kwargs=lambda w: {
+            "study_id": w["study"].pk,
+            "invitation_id": w["invitation"].pk,
+        },
+    ),
     Case("study_progress", admin_page(200), kwargs=_study_id),
     Case(
         "job_train_asm",
@@ -248,10 +265,27 @@ MATRIX: list[Case] = [
     Case("playground_stop", admin_page(200), method="post", kwargs=_session_id),
     Case("playground_stop", post_only(), kwargs=_session_id),
     Case("join", everyone(200)),
-    Case("join", everyone(302), query="?code={code}", label="code"),
+    # Opening a study's link shows its start page (the worker who joined it
+    # goes straight on); starting enters.
+    Case(
+        "join", {**everyone(200), "annotator": 302}, query="?code={code}", label="code"
+    ),
+    Case(
+        "join",
+        everyone(302),
+        method="post",
+        data=lambda w: {"code": w["study"].code},
+        label="code",
+    ),
+    Case(
+        "join_invitation",
+        {**everyone(200), "annotator": 302},
+        kwargs=lambda w: {"token": w["invitation"].token},
+    ),
     Case(
         "join_invitation",
         everyone(302),
+        method="post",
         kwargs=lambda w: {"token": w["invitation"].token},
     ),
     # A worker's own resume link, for an account made with a password: only
@@ -325,8 +359,17 @@ MATRIX: list[Case] = [
         admin_page(200),
         kwargs=lambda w: {**_questionnaire_id(w), "fmt": "csv"},
     ),
-    # Anyone with the link joins (a platform account is made for the anonymous).
-    Case("questionnaire_join", everyone(302), kwargs=_questionnaire_code),
+    # Anyone with the link sees its start page (the evaluator who joined goes
+    # straight on) and joins by starting (a platform account is made for the
+    # anonymous).
+    Case(
+        "questionnaire_join",
+        {**everyone(200), "evaluator": 302},
+        kwargs=_questionnaire_code,
+    ),
+    Case(
+        "questionnaire_join", everyone(302), method="post", kwargs=_questionnaire_code
+    ),
     Case(
         "questionnaire_resume",
         {**everyone(LOGIN), "evaluator": 302},

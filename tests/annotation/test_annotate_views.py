@@ -11,8 +11,11 @@ from tests.annotation.factories import labels_for, make_study, make_worker
 
 
 def _join(client, study, **params):
+    """Open the study's link (its start page), then start."""
     query = "&".join(f"{k}={v}" for k, v in params.items())
-    return client.get(f"/join/?code={study.code}&{query}")
+    start = client.get(f"/join/?code={study.code}&{query}")
+    assert start.status_code == 200 and b'id="start"' in start.content
+    return client.post("/join/", {"code": study.code, **params})
 
 
 @pytest.mark.django_db
@@ -45,7 +48,8 @@ def test_entry_by_code_stores_platform_ids_and_leads_through_consent(client):
 def test_entry_by_invitation_link_and_unknown_codes(client):
     study = make_study()
     invitation = services.invitation_create(study=study, max_uses=1)
-    assert client.get(f"/join/{invitation.token}/").status_code == 302
+    assert client.get(f"/join/{invitation.token}/").status_code == 200  # start page
+    assert client.post(f"/join/{invitation.token}/").status_code == 302
     assert Client().get(f"/join/{invitation.token}/").status_code == 404  # used up
     assert Client().get("/join/not-a-token/").status_code == 404
     response = Client().get("/join/?code=NOPE")

@@ -311,6 +311,30 @@ BATTERY: list[Bad] = [
         data=lambda w: {"max_uses": "5", "back": "https://evil.example/"},
         says="back",
     ),
+    *[
+        Bad(
+            f"invitation-days-{label}",
+            "owner",
+            _study_url("study_invitation_create"),
+            data=lambda w, value=value: {"max_uses": "5", "days": value},
+            says="days",
+        )
+        for label, value in (("zero", "0"), ("too-many", "366"), ("text", "soon"))
+    ],
+    Bad(
+        "invitation-revoke-unknown",
+        "owner",
+        lambda w: reverse("study_invitation_revoke", args=[w["study"].pk, 999999]),
+        status=404,
+    ),
+    Bad(
+        "invitation-revoke-other-studys",
+        "other_admin",
+        lambda w: reverse(
+            "study_invitation_revoke", args=[w["other_study"].pk, w["invitation"].pk]
+        ),
+        status=404,
+    ),
     Bad(
         "invitation-unknown-study",
         "owner",

@@ -265,8 +265,14 @@ def test_platform_parameters_are_stored_and_bad_ones_refused():
         "se.1",
     )
     assert p.user.groups.filter(name="annotator").exists()
+    # The same ID from another browser (nobody logged in) does not get it; the
+    # browser that has it (its user) continues.
+    with pytest.raises(services.AlreadyTakingPart, match="5f1a2b"):
+        services.participation_enter(
+            study=study, user=None, params={"PROLIFIC_PID": "5f1a2b"}, via="code"
+        )
     again = services.participation_enter(
-        study=study, user=None, params={"PROLIFIC_PID": "5f1a2b"}, via="code"
+        study=study, user=p.user, params={"PROLIFIC_PID": "5f1a2b"}, via="code"
     )
     assert again.pk == p.pk
     with pytest.raises(services.ServiceError, match="PROLIFIC_PID"):

@@ -158,8 +158,8 @@ def test_admin_builds_a_questionnaire_from_a_trained_planner(tiny_dataset, clien
 
     # An evaluator answers one question; the results page counts it.
     evaluator = Client()
-    entry = evaluator.get(
-        reverse("questionnaire_join", args=[questionnaire.code]) + "?PROLIFIC_PID=p1"
+    entry = evaluator.post(
+        reverse("questionnaire_join", args=[questionnaire.code]), {"PROLIFIC_PID": "p1"}
     )
     assert entry["Location"] == reverse(
         "questionnaire_consent", args=[questionnaire.code]
@@ -176,7 +176,7 @@ def test_admin_builds_a_questionnaire_from_a_trained_planner(tiny_dataset, clien
     )
     page = evaluator.get(reverse("questionnaire_question", args=[questionnaire.code]))
     assert page.status_code == 200
-    question = Question.objects.get(respondent__user__username="e-p1", position=0)
+    question = Question.objects.get(respondent__prolific_pid="p1", position=0)
     assert (
         _answer(evaluator, questionnaire.code, question.pk, [0, 1, 2]).status_code
         == 201
@@ -309,10 +309,14 @@ def test_evaluator_flow_answers_once_each_and_gets_a_code(db):
     )
     code = questionnaire.code
     client = Client()
-    entry = client.get(reverse("questionnaire_join", args=[code]) + "?PROLIFIC_PID=ab1")
+    join_url = reverse("questionnaire_join", args=[code])
+    start = client.get(join_url + "?PROLIFIC_PID=ab1")
+    assert start.status_code == 200 and not questionnaire.respondents.exists()
+    assert 'name="PROLIFIC_PID" value="ab1"' in start.content.decode()
+    entry = client.post(join_url, {"PROLIFIC_PID": "ab1"})
     assert entry.status_code == 302
     respondent = questionnaire.respondents.get()
-    assert respondent.user.username == "e-ab1" and respondent.prolific_pid == "ab1"
+    assert respondent.user.username.startswith("e-") and respondent.prolific_pid == "ab1"
     assert respondent.user.groups.filter(name=Role.EVALUATOR.value).exists()
     assert respondent.questions.count() == 2
 
@@ -399,7 +403,8 @@ def test_evaluator_flow_answers_once_each_and_gets_a_code(db):
     assert respondent.completion_code and respondent.completed_at
     page = elsewhere.get(reverse("questionnaire_done", args=[code])).content.decode()
     assert respondent.completion_code in page
-    assert client.get(question_url)["Location"].endswith("/done/")
+    # The resume link moved the work: the first browser is logged out.
+    assert client.get(question_url)["Location"].startswith(reverse("login"))
 
 
 def test_an_answer_to_someone_elses_question_is_refused(db):
