@@ -307,7 +307,8 @@ class Browser:
 
     def join(self, code: str) -> None:
         """Enter with the study code, consent and read the instructions."""
-        _expect("join", self.request("GET", f"/join/?code={code}")[0], 302)
+        _expect("start page", self.request("GET", f"/join/?code={code}")[0], 200)
+        _expect("join", self.form_post("/join/", {"code": code}), 302)
         _expect("consent page", self.request("GET", f"/s/{code}/consent/")[0], 200)
         consent = self.form_post(f"/s/{code}/consent/", {"agree": "yes"})
         _expect("consent", consent, 302)
@@ -575,7 +576,8 @@ def main(argv: list[str] | None = None) -> dict:
     # Nobody may finish or run out of pairs: at most one submit per 0.8 s.
     labels_per_worker = math.ceil(args.seconds / 0.8) + 10
     with tempfile.TemporaryDirectory(prefix="aligndiff-load-") as var_dir:
-        env = app_env(Path(var_dir))
+        # The whole crowd comes from one address: no entry limit for it.
+        env = app_env(Path(var_dir), ALIGNDIFF_JOIN_RATE="1000000/m")
         print("[annotate_load] migrating and making the study", file=sys.stderr)
         migrate(env)
         study = django_call(

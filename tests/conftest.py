@@ -4,6 +4,7 @@ import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+
 @pytest.fixture(autouse=True)
 def _fresh_rate_limits():
     """Each test starts with no entry or login counted (the rate limits'

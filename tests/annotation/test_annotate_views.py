@@ -14,7 +14,7 @@ def _join(client, study, **params):
     """Open the study's link (its start page), then start."""
     query = "&".join(f"{k}={v}" for k, v in params.items())
     start = client.get(f"/join/?code={study.code}&{query}")
-    assert start.status_code == 200 and b'id="start"' in start.content
+    assert start.status_code == 200 and b'id="enter-study"' in start.content
     return client.post("/join/", {"code": study.code, **params})
 
 

@@ -234,7 +234,7 @@ def test_an_invitation_link_is_used_on_start_not_on_open():
     users = User.objects.count()
     for _ in range(3):  # a link preview, a scanner, the worker
         page = Client().get(url, PLATFORM)
-        assert page.status_code == 200 and 'id="start"' in page.content.decode()
+        assert page.status_code == 200 and 'id="enter-study"' in page.content.decode()
     invitation.refresh_from_db()
     assert invitation.uses == 0 and User.objects.count() == users
 

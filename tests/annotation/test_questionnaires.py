@@ -316,7 +316,9 @@ def test_evaluator_flow_answers_once_each_and_gets_a_code(db):
     entry = client.post(join_url, {"PROLIFIC_PID": "ab1"})
     assert entry.status_code == 302
     respondent = questionnaire.respondents.get()
-    assert respondent.user.username.startswith("e-") and respondent.prolific_pid == "ab1"
+    assert (
+        respondent.user.username.startswith("e-") and respondent.prolific_pid == "ab1"
+    )
     assert respondent.user.groups.filter(name=Role.EVALUATOR.value).exists()
     assert respondent.questions.count() == 2
 

@@ -11,6 +11,7 @@ from django.conf import settings
 from annotation import services
 from annotation.models import Assignment, Label, Participation
 from tests.annotation.factories import make_study
+from tests.browser.conftest import ARTIFACTS
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -60,6 +61,10 @@ def test_worker_labels_by_keyboard_resumes_after_reload_and_gets_code(
         f"{live_server.url}/join/{invitation.token}/"
         "?PROLIFIC_PID=pid42&STUDY_ID=st7&SESSION_ID=se9"
     )
+    # The link's start page (opening it uses nothing); Enter starts.
+    page.wait_for_selector("#enter-study:focus")
+    screenshot("start")
+    page.keyboard.press("Enter")
     # Consent, keyboard only: the checkbox has focus.
     page.wait_for_selector("#agree:focus")
     screenshot("consent")
@@ -141,3 +146,48 @@ def test_worker_labels_by_keyboard_resumes_after_reload_and_gets_code(
     assert choices[first] == {"speed": "left", "torso_height": "right"}
     assert choices[second] == {"speed": "equal", "torso_height": "equal"}
     assert all(a.time_on_task_ms and a.time_on_task_ms > 0 for a in submitted)
+
+
+def test_a_second_browser_with_the_same_platform_id_is_refused_until_it_resumes(
+    live_server, browser, study_with_videos
+):
+    """Two browser contexts (two people, or one person on two devices): the
+    platform ID in the link does not carry the work over; the resume link does."""
+    study = study_with_videos
+    invitation = services.invitation_create(study=study)
+    link = f"{live_server.url}/join/{invitation.token}/?PROLIFIC_PID=pid77"
+    first = browser.new_context().new_page()
+    second = browser.new_context().new_page()
+    try:
+        first.goto(link)
+        first.click("#enter-study")
+        first.check("#agree")
+        first.click("#consent-continue")
+        first.click("#start")
+        first.wait_for_selector("#pair-video")
+        assignment = _assignment_id(first)
+        first.click("#save-stop")
+        resume_url = first.input_value("input.copy")
+
+        second.goto(link)
+        second.click("#enter-study")
+        message = second.text_content("#taken-message")
+        assert "pid77" in message and "already taking part" in message
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        second.screenshot(path=str(ARTIFACTS / "second-browser-refused.png"))
+        second.goto(f"{live_server.url}/s/{study.code}/annotate/")
+        assert "/accounts/login/" in second.url
+        assert Participation.objects.filter(study=study).count() == 1
+        refusal = study.entry_refusals.get()
+        assert (refusal.prolific_pid, refusal.entered_via) == ("pid77", "invitation")
+
+        # The resume link moves the work: the same pair, now in the second
+        # browser; the first one is logged out.
+        second.goto(resume_url)
+        second.wait_for_selector("#pair-video")
+        assert _assignment_id(second) == assignment
+        first.goto(f"{live_server.url}/s/{study.code}/annotate/")
+        assert "/accounts/login/" in first.url
+    finally:
+        first.context.close()
+        second.context.close()

@@ -64,6 +64,7 @@ def test_evaluator_sorts_two_sets_and_the_admin_sees_the_results(
 ):
     code = questionnaire.code
     page.goto(f"{live_server.url}/q/{code}/?PROLIFIC_PID=browser7")
+    page.click("#enter-study")  # the link's start page
 
     # Consent, then the four questions about the evaluator.
     page.wait_for_selector("#agree:focus")
@@ -125,13 +126,25 @@ def test_evaluator_sorts_two_sets_and_the_admin_sees_the_results(
     page.wait_for_selector("#completion-code")
     screenshot("done")
 
-    respondent = Respondent.objects.get(user__username="e-browser7")
+    respondent = Respondent.objects.get(prolific_pid="browser7")
     assert page.text_content("#completion-code") == respondent.completion_code
     assert (respondent.gender, respondent.ai_experience) == ("male", "studied")
     one, two = Question.objects.get(pk=first), Question.objects.get(pk=second)
     assert one.answer == [1, 0, 2] and two.answer == [None, 2, 0]
     assert two.correct is False and None in two.ranks
     assert one.time_on_task_ms > 0 and two.server_time_ms >= 0
+
+    # The same platform ID from a second browser does not get the evaluator's
+    # questionnaire (or their code).
+    other = page.context.browser.new_context().new_page()
+    try:
+        other.goto(f"{live_server.url}/q/{code}/?PROLIFIC_PID=browser7")
+        other.click("#enter-study")
+        assert "already taking part" in other.text_content("#taken-message")
+        assert respondent.completion_code not in other.content()
+        assert questionnaire.respondents.filter(prolific_pid="browser7").count() == 1
+    finally:
+        other.context.close()
 
     # The admin's results page: the accuracy table and the t-test rows.
     page.context.clear_cookies()
