@@ -3,16 +3,36 @@
 Django's static serve view answers every request with the whole file; a
 browser that seeks or loops a video asks for byte ranges and expects 206.
 
-With a remote media storage (ALIGNDIFF_MEDIA_STORAGE=s3), the pair videos are
-published to it after rendering and a request for one is redirected to a
-signed URL of the bucket, which answers the range requests itself.
+Ranges follow RFC 9110 (section 14): one byte range gets 206; a header this
+server does not use (another unit, bad syntax, several ranges, a number of
+more than 18 digits) is ignored and the whole file is sent with 200; a single
+range that starts past the end (or a suffix of zero bytes) gets 416.
+
+Validators. Every file has a strong ``ETag``: a keyed hash (SECRET_KEY) of its
+path, size and modification time, so it changes with the file and tells
+nothing about it. Files other than the questionnaire videos also get a
+``Last-Modified``. The questionnaire videos (`QUESTIONNAIRE_VIDEOS`) get no
+date at all: the three videos of a set are rendered one after another, and
+their dates would rank them. ``If-Range`` is honoured with either validator
+the file has: a matching ETag, or a date equal to the ``Last-Modified`` of a
+file last changed more than a second ago (RFC 9110 8.8.2.2: a date within the
+current second may cover two versions, so it is weak); anything else, a date
+for a questionnaire video included, gets the whole file. ``If-None-Match``
+and ``If-Modified-Since`` get 304 in the same way (Django's
+`get_conditional_response`).
+
+With a remote media storage (ALIGNDIFF_MEDIA_STORAGE=s3), the pair and
+questionnaire videos are published to it after rendering and a request for
+one is redirected to a signed URL of the bucket, which answers the range
+requests itself. The bucket dates each object by its upload, so a video set's
+files are uploaded in a random order (`annotation.services.questionnaires`).
 """
 
 from __future__ import annotations
 
 import mimetypes
-import os
 import re
+import time
 from pathlib import Path
 
 from django.conf import settings
@@ -26,12 +46,19 @@ from django.http import (
     StreamingHttpResponse,
 )
 from django.utils._os import safe_join
-from django.utils.http import http_date
+from django.utils.cache import get_conditional_response
+from django.utils.crypto import salted_hmac
+from django.utils.http import http_date, parse_http_date_safe
 
-_RANGE = re.compile(r"^bytes=(\d*)-(\d*)$")
+# One range-spec (RFC 9110 14.1.1): "first-last", "first-" or "-suffix". ASCII
+# digits only (``\d`` would take other scripts' digits), and at most 18 of
+# them: no file here is an exabyte, and int() refuses numbers of thousands.
+_RANGE_SPEC = re.compile(r"([0-9]{0,18})-([0-9]{0,18})")
 _CHUNK = 64 * 1024
 # What a remote media storage holds; the rest of MEDIA_ROOT stays local.
 PUBLISHED = ("videos/",)
+# The questionnaires' videos: served with no date (see the module docstring).
+QUESTIONNAIRE_VIDEOS = "videos/questionnaires/"
 
 
 def _remote_storage():
@@ -50,6 +77,60 @@ def media_publish(*, relative_path: str) -> None:
         stored = storage.save(relative_path, File(handle))
     if stored != relative_path:
         raise RuntimeError(f"the media storage stored {relative_path} as {stored}")
+
+
+class _Unsatisfiable(Exception):
+    """A single byte range that selects nothing of the file (416)."""
+
+
+def _requested_range(header: str, size: int) -> tuple[int, int] | None:
+    """(first, last) byte of the one range a Range header asks for, or None
+    when the header is to be ignored and the whole file sent.
+
+    Raises `_Unsatisfiable` for a single range that starts at or past ``size``
+    or asks for the last 0 bytes.
+    """
+    unit, equals, ranges = header.strip().partition("=")
+    if not equals or unit.lower() != "bytes":
+        return None  # not a byte range: RFC 9110 says to ignore it
+    # A list may have empty elements and spaces around its commas (5.6.1).
+    specs = [spec.strip(" \t") for spec in ranges.split(",")]
+    specs = [spec for spec in specs if spec]
+    if len(specs) != 1:
+        return None  # several ranges (or none): the whole file instead
+    match = _RANGE_SPEC.fullmatch(specs[0])
+    if match is None:
+        return None
+    first, last = match.groups()
+    if first:
+        start = int(first)
+        if last and int(last) < start:
+            return None  # an invalid range-spec
+        if start >= size:
+            raise _Unsatisfiable
+        return start, min(int(last), size - 1) if last else size - 1
+    if not last:
+        return None  # "bytes=-"
+    suffix = int(last)
+    if suffix == 0 or size == 0:
+        raise _Unsatisfiable
+    return max(size - suffix, 0), size - 1
+
+
+def _etag(path: Path, stat) -> str:
+    value = f"{path}:{stat.st_size}:{stat.st_mtime_ns}"
+    return '"' + salted_hmac("annotation.media.etag", value).hexdigest()[:32] + '"'
+
+
+def _if_range_holds(if_range: str, *, etag: str, last_modified: float | None) -> bool:
+    """Whether an If-Range validator matches the file (RFC 9110 13.1.5)."""
+    if if_range.startswith('"'):
+        return if_range == etag  # strong comparison; W/"..." never matches
+    if last_modified is None:
+        return False
+    date = parse_http_date_safe(if_range)
+    # A date is a strong validator only once its second is over (8.8.2.2).
+    return date == int(last_modified) and time.time() >= int(last_modified) + 1
 
 
 class _RangeFile:
@@ -87,29 +168,34 @@ def media_response(request, relative_path: str) -> HttpResponse | StreamingHttpR
         raise Http404("no such media file") from exc
     if not path.is_file():
         raise Http404("no such media file")
-    size = path.stat().st_size
+    stat = path.stat()
+    size = stat.st_size
+    # As the file was found: "videos/./questionnaires/x" is a questionnaire video.
+    inside = path.relative_to(Path(safe_join(settings.MEDIA_ROOT))).as_posix()
+    last_modified = None if inside.startswith(QUESTIONNAIRE_VIDEOS) else stat.st_mtime
+    etag = _etag(path, stat)
+    conditional = get_conditional_response(
+        request,
+        etag=etag,
+        last_modified=int(last_modified) if last_modified is not None else None,
+    )
+    if conditional is not None:  # 304, or 412 for a failed If-Match
+        return _with_validators(conditional, etag, last_modified)
     content_type = mimetypes.guess_type(path.name)[0] or "application/octet-stream"
     header = request.headers.get("Range", "")
-    match = _RANGE.match(header.strip()) if header else None
-    if header and not match:
+    if_range = request.headers.get("If-Range")
+    if if_range is not None and not _if_range_holds(
+        if_range.strip(), etag=etag, last_modified=last_modified
+    ):
+        header = ""  # the client's part is of another version: send it all
+    try:
+        byte_range = _requested_range(header, size) if header else None
+    except _Unsatisfiable:
         response = HttpResponse(status=416)
         response["Content-Range"] = f"bytes */{size}"
         return response
-    if match:
-        first, last = match.groups()
-        if first == "" and last == "":
-            response = HttpResponse(status=416)
-            response["Content-Range"] = f"bytes */{size}"
-            return response
-        if first == "":  # the last N bytes
-            start, end = max(size - int(last), 0), size - 1
-        else:
-            start = int(first)
-            end = min(int(last), size - 1) if last else size - 1
-        if start >= size or start > end:
-            response = HttpResponse(status=416)
-            response["Content-Range"] = f"bytes */{size}"
-            return response
+    if byte_range is not None:
+        start, end = byte_range
         length = end - start + 1
         response = StreamingHttpResponse(
             _RangeFile(path, start, length), status=206, content_type=content_type
@@ -120,6 +206,12 @@ def media_response(request, relative_path: str) -> HttpResponse | StreamingHttpR
         response = FileResponse(open(path, "rb"), content_type=content_type)
         response["Content-Length"] = str(size)
     response["Accept-Ranges"] = "bytes"
+    return _with_validators(response, etag, last_modified)
+
+
+def _with_validators(response, etag: str, last_modified: float | None):
     response["Cache-Control"] = "private, max-age=3600"
-    response["Last-Modified"] = http_date(os.path.getmtime(path))
+    response["ETag"] = etag
+    if last_modified is not None:
+        response["Last-Modified"] = http_date(last_modified)
     return response

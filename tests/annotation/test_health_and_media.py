@@ -1,4 +1,6 @@
 import json
+import os
+import re
 from pathlib import Path
 
 import pytest
@@ -78,13 +80,80 @@ def test_media_serves_whole_file_and_ranges(logged_in, media_file):
     assert open_ended["Content-Range"] == "bytes 10200-10239/10240"
 
 
-@pytest.mark.parametrize(
-    "header", ["bytes=99999-", "bytes=50-10", "items=1-2", "bytes=-"]
-)
-def test_media_refuses_bad_ranges(logged_in, media_file, header):
+@pytest.mark.parametrize("header", ["bytes=10240-", "bytes=99999-199999", "bytes=-0"])
+def test_media_refuses_a_range_past_the_end(logged_in, media_file, header):
     response = logged_in.get("/media/videos/range-test.mp4", HTTP_RANGE=header)
     assert response.status_code == 416
     assert response["Content-Range"] == "bytes */10240"
+
+
+@pytest.mark.parametrize(
+    "header",
+    [
+        "bytes=50-10",  # last before first: an invalid range-spec
+        "items=1-2",  # a unit this server does not know
+        "bytes=-",
+        "bytes=",
+        "bytes = 0-9",
+        "bytes=0-9,20-29",  # several ranges: the whole file instead
+        "bytes=0-0,-1",
+        "bytes=1-2-3",
+        "bytes=\u0661-\u0669",  # digits, but not ASCII ones
+        "bytes=" + "9" * 5000 + "-",  # int() refuses to read 5,000 digits
+        "bytes=0-" + "9" * 5000,
+        "bytes=-" + "1" * 19,
+    ],
+)
+def test_media_ignores_ranges_it_does_not_serve(logged_in, media_file, header):
+    response = logged_in.get("/media/videos/range-test.mp4", HTTP_RANGE=header)
+    assert response.status_code == 200, header
+    assert "Content-Range" not in response
+    assert response["Content-Length"] == "10240"
+    assert b"".join(response.streaming_content) == media_file.read_bytes()
+
+
+@pytest.mark.parametrize(
+    "header, first, last",
+    [("BYTES=0-9", 0, 9), ("bytes=0-9, ,", 0, 9), ("bytes=-99999", 0, 10239)],
+)
+def test_media_reads_a_range_as_rfc_9110_allows(
+    logged_in, media_file, header, first, last
+):
+    response = logged_in.get("/media/videos/range-test.mp4", HTTP_RANGE=header)
+    assert response.status_code == 206
+    assert response["Content-Range"] == f"bytes {first}-{last}/10240"
+    content = media_file.read_bytes()[first : last + 1]
+    assert b"".join(response.streaming_content) == content
+
+
+def test_media_honours_if_range(logged_in, media_file):
+    os.utime(media_file, (1_700_000_000, 1_700_000_000))
+    url = "/media/videos/range-test.mp4"
+    whole = logged_in.get(url)
+    etag, date = whole["ETag"], whole["Last-Modified"]
+    assert date == "Tue, 14 Nov 2023 22:13:20 GMT"
+    assert re.fullmatch(r'"[0-9a-f]{32}"', etag), etag
+
+    for validator in (etag, date):
+        part = logged_in.get(url, HTTP_RANGE="bytes=0-9", HTTP_IF_RANGE=validator)
+        assert part.status_code == 206, validator
+        assert b"".join(part.streaming_content) == media_file.read_bytes()[:10]
+    for stale in ('"0123456789abcdef0123456789abcdef"', "W/" + etag, "yesterday"):
+        response = logged_in.get(url, HTTP_RANGE="bytes=0-9", HTTP_IF_RANGE=stale)
+        assert response.status_code == 200, stale
+        assert b"".join(response.streaming_content) == media_file.read_bytes()
+    # Another version of the file has another ETag and date.
+    os.utime(media_file, (1_700_000_100, 1_700_000_100))
+    for old in (etag, date):
+        response = logged_in.get(url, HTTP_RANGE="bytes=0-9", HTTP_IF_RANGE=old)
+        assert response.status_code == 200, old
+    # Unsatisfiable, but for another version: the whole file, not 416.
+    stale = logged_in.get(url, HTTP_RANGE="bytes=99999-", HTTP_IF_RANGE=etag)
+    assert stale.status_code == 200
+    # A cached copy is still good while the ETag is the same.
+    current = logged_in.get(url)["ETag"]
+    assert current != etag
+    assert logged_in.get(url, HTTP_IF_NONE_MATCH=current).status_code == 304
 
 
 @pytest.mark.parametrize(
