@@ -212,10 +212,14 @@ def render_video_set(
     *,
     width: int = 320,
     height: int = 240,
+    rng: np.random.Generator | None = None,
 ) -> list[Path]:
-    """Write one mp4 per level (in level order), and the before-video if any.
+    """Write one mp4 per level, and the before-video if any; return their paths
+    in level order (the before-video last).
 
-    The videos carry no caption: nothing in them tells the level.
+    The videos carry no caption, and the levels are rendered in a random order
+    (``rng``; by default one seeded from the OS), so neither a video nor the
+    time its file was written tells the level.
     """
     from rendering.pipeline import render_single_video
 
@@ -223,22 +227,22 @@ def render_video_set(
         raise ValueError(
             f"{len(rollouts.levels)} levels need as many paths, got {len(level_paths)}"
         )
-    written = []
-    for i, path in enumerate(level_paths):
-        written.append(
-            render_single_video(
-                rollouts.env,
-                (rollouts.qpos[i], rollouts.qvel[i]),
-                path,
-                width=width,
-                height=height,
-                fps=rollouts.fps,
-            )
+    if rollouts.before_qpos is not None and before_path is None:
+        raise ValueError("this set has motion before the change: give its path")
+    rng = np.random.default_rng() if rng is None else rng
+    written: dict[int, Path] = {}
+    for i in [int(i) for i in rng.permutation(len(level_paths))]:
+        written[i] = render_single_video(
+            rollouts.env,
+            (rollouts.qpos[i], rollouts.qvel[i]),
+            level_paths[i],
+            width=width,
+            height=height,
+            fps=rollouts.fps,
         )
+    paths = [written[i] for i in range(len(level_paths))]
     if rollouts.before_qpos is not None:
-        if before_path is None:
-            raise ValueError("this set has motion before the change: give its path")
-        written.append(
+        paths.append(
             render_single_video(
                 rollouts.env,
                 (rollouts.before_qpos, rollouts.before_qvel),
@@ -248,4 +252,4 @@ def render_video_set(
                 fps=rollouts.fps,
             )
         )
-    return written
+    return paths

@@ -133,9 +133,19 @@ def test_a_video_set_is_three_levels_from_one_recorded_state(tiny_behaviour, tmp
 
     paths = [tmp_path / f"level-{i}.mp4" for i in range(3)]
     written = render_video_set(
-        rollouts, paths, tmp_path / "before.mp4", width=64, height=48
+        rollouts,
+        paths,
+        tmp_path / "before.mp4",
+        width=64,
+        height=48,
+        rng=np.random.default_rng(3),
     )
-    assert written == [*paths, tmp_path / "before.mp4"]
+    assert written == [*paths, tmp_path / "before.mp4"]  # in level order
+    # Rendered in the order the generator drew (0.9 first here), not by level:
+    # the files' times tell nothing about the levels.
+    assert list(np.random.default_rng(3).permutation(3)) == [2, 1, 0]
+    by_time = sorted(range(3), key=lambda i: paths[i].stat().st_mtime_ns)
+    assert by_time == [2, 1, 0]
     for path in paths:
         assert imageio_ffmpeg.count_frames_and_secs(str(path))[0] == steps + 1
     assert imageio_ffmpeg.count_frames_and_secs(str(tmp_path / "before.mp4"))[0] == 5
