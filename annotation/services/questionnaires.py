@@ -8,7 +8,10 @@ videos shuffled and give each a rank 0, 1 or 2 (each once) or None.
   ``video_sets`` job; its runner (`run_video_sets`) rolls out AlignDiff and the
   chosen baselines of each planner's evaluation run and renders every set
   (`learning.video_sets`). Sets already rendered are kept, so a resumed job
-  continues; the questionnaire opens when the last set is stored.
+  continues; the questionnaire opens when the last set is stored. A set's
+  videos have random names and are rendered, and published to a remote media
+  storage, in random orders (`video_set_files_render`), so nothing the
+  evaluator's browser gets of them tells the level (`annotation.media`).
 * **Handing out.** `respondent_enter` gives a new evaluator
   ``sets_per_evaluator`` questions, balanced: the conditions (planner,
   algorithm, attribute) are taken round-robin, least-asked first, and within a
@@ -27,6 +30,7 @@ import random
 import secrets
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from django.conf import settings
 from django.contrib.auth.models import Group, User
@@ -34,6 +38,7 @@ from django.db import connection, transaction
 from django.db.models import Count
 from django.utils import timezone
 
+from ..media import QUESTIONNAIRE_VIDEOS, media_publish
 from ..models import (
     Job,
     ModelArtifact,
@@ -48,6 +53,9 @@ from .data import ServiceError
 from .jobs import ProgressReporter, job_create, job_log, runner
 from .labelling import PLATFORM_PARAMS, Conflict, NotYours, _clean_platform_value
 
+if TYPE_CHECKING:
+    from learning.video_sets import LevelRollouts
+
 logger = logging.getLogger(__name__)
 
 ALGORITHMS = ("AlignDiff", "GC", "SM", "TDL")
@@ -56,7 +64,7 @@ MAX_SETS_PER_CELL = 100
 MAX_TIME_ON_TASK_MS = 24 * 3600 * 1000
 # Where the videos go: under videos/, which every logged-in user may read; the
 # names are random, so a URL tells nothing about the level or the algorithm.
-VIDEO_FOLDER = "videos/questionnaires"
+VIDEO_FOLDER = QUESTIONNAIRE_VIDEOS.rstrip("/")
 
 # The paper's texts (appendix "Human Evaluation Details"), with the videos'
 # real durations filled in.
@@ -296,6 +304,46 @@ def _video_path() -> str:
     return f"{VIDEO_FOLDER}/{secrets.token_urlsafe(12)}.mp4"
 
 
+@dataclass(frozen=True)
+class VideoSetFiles:
+    clips: list[str]  # relative to MEDIA_ROOT, in level order
+    before_clip: str  # "" when the set shows no motion before the change
+
+
+def video_set_files_render(
+    *, rollouts: LevelRollouts, width: int, height: int
+) -> VideoSetFiles:
+    """Render a video set's videos under VIDEO_FOLDER and publish them to the
+    media storage.
+
+    Every file has a random name; the levels are rendered in a random order
+    and the files published in another (a bucket dates each object by its
+    upload), so neither a name, a file's time nor the order of the files
+    tells the level. Files of a failed render are removed from MEDIA_ROOT.
+    """
+    from learning.video_sets import render_video_set
+
+    media = Path(settings.MEDIA_ROOT)
+    clips = [_video_path() for _ in rollouts.levels]
+    before_clip = _video_path() if rollouts.before_qpos is not None else ""
+    files = [*clips, before_clip] if before_clip else list(clips)
+    try:
+        render_video_set(
+            rollouts,
+            [media / clip for clip in clips],
+            media / before_clip if before_clip else None,
+            width=width,
+            height=height,
+        )
+        for relative in random.SystemRandom().sample(files, len(files)):
+            media_publish(relative_path=relative)
+    except BaseException:
+        for relative in files:
+            (media / relative).unlink(missing_ok=True)
+        raise
+    return VideoSetFiles(clips=clips, before_clip=before_clip)
+
+
 def _policies(planner: ModelArtifact, algorithms: list[str], options: dict):
     """(policies by algorithm, dataset, planning data) of one planner's run."""
     from learning.baselines import baseline_policy, load_baseline
@@ -345,7 +393,6 @@ def _render_sets(
     from learning.video_sets import (
         VideoSetSettings,
         current_strength,
-        render_video_set,
         rollout_levels,
         start_steps,
         steps_for,
@@ -372,7 +419,6 @@ def _render_sets(
         f"{done} already rendered",
     )
     report(done, total, f"{done} of {total} video sets", force=True)
-    media = Path(settings.MEDIA_ROOT)
     for planner in planners:
         attributes = sorted({a for p, _, a in cells if p == planner})
         if not attributes:
@@ -414,14 +460,8 @@ def _render_sets(
                     rollouts = rollout_levels(
                         policies[algorithm], data, int(start), attribute, video
                     )
-                    clips = [_video_path() for _ in rollouts.levels]
-                    before_clip = _video_path() if before else ""
-                    render_video_set(
-                        rollouts,
-                        [media / clip for clip in clips],
-                        media / before_clip if before_clip else None,
-                        width=video.width,
-                        height=video.height,
+                    files = video_set_files_render(
+                        rollouts=rollouts, width=video.width, height=video.height
                     )
                     VideoSet.objects.create(
                         **cell,
@@ -429,8 +469,8 @@ def _render_sets(
                         label_type=label_type,
                         start_step=int(start),
                         levels=list(rollouts.levels),
-                        clips=clips,
-                        before_clip=before_clip,
+                        clips=files.clips,
+                        before_clip=files.before_clip,
                         current_strength=strength,
                         seconds=video.seconds,
                         before_seconds=before * dt,
@@ -540,11 +580,18 @@ def _assign_questions(respondent: Respondent) -> None:
                 respondent=respondent,
                 video_set=video_set,
                 position=position,
-                order=rng.sample(range(len(video_set.clips)), len(video_set.clips)),
+                order=_shown_order(len(video_set.clips)),
             )
             for position, video_set in enumerate(chosen)
         ]
     )
+
+
+def _shown_order(n: int) -> list[int]:
+    """The order a question shows its ``n`` videos in, from the OS's randomness:
+    never from a seed an evaluator could know (the questionnaire's code is in
+    their link), which would tell them the levels."""
+    return random.SystemRandom().sample(range(n), n)
 
 
 def respondent_consent(*, respondent: Respondent) -> Respondent:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 from django.conf import settings
+from django.test import Client
 
 from annotation.media import media_publish
 from annotation.models import Role, Video
@@ -118,6 +119,40 @@ def test_rendering_uploads_the_video_to_the_bucket(bucket, tiny_dataset):
     local = (Path(settings.MEDIA_ROOT) / video.file).read_bytes()
     remote = bucket.get_object(Bucket=BUCKET, Key=video.file)["Body"].read()
     assert remote == local and local[4:8] == b"ftyp"
+
+
+def test_questionnaire_videos_are_uploaded_and_play_from_the_bucket(
+    bucket, db, tiny_shards, tmp_path
+):
+    from learning.generate import merge_shards
+    from tests.annotation.questionnaire_factories import make_respondent
+    from tests.annotation.test_questionnaire_clips import rendered_questionnaire
+
+    data = merge_shards(tiny_shards, tmp_path / "tiny.h5")
+    questionnaire = rendered_questionnaire(data)
+    video_set = questionnaire.video_sets.get()
+    files = [*video_set.clips, video_set.before_clip]
+    keys = {o["Key"] for o in bucket.list_objects_v2(Bucket=BUCKET)["Contents"]}
+    assert keys == set(files)
+    for relative in files:
+        local = (Path(settings.MEDIA_ROOT) / relative).read_bytes()
+        remote = bucket.get_object(Bucket=BUCKET, Key=relative)["Body"].read()
+        assert remote == local and local[4:8] == b"ftyp"
+
+    # The evaluator's browser is sent to the bucket, which plays the clip.
+    evaluator = make_respondent(questionnaire).user
+    client = Client()
+    client.force_login(evaluator)
+    for clip, url in zip(video_set.clips, video_set.urls, strict=True):
+        response = client.get(url)
+        assert response.status_code == 302, url
+        signed = response["Location"]
+        assert signed.startswith(bucket.meta.endpoint_url + f"/{BUCKET}/{clip}?")
+        request = urllib.request.Request(signed, headers={"Range": "bytes=0-99"})
+        with urllib.request.urlopen(request, timeout=10) as part:
+            assert part.status == 206
+            local = (Path(settings.MEDIA_ROOT) / clip).read_bytes()
+            assert part.read() == local[:100]
 
 
 def test_s3_storage_needs_a_bucket(monkeypatch):
