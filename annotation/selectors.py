@@ -60,8 +60,8 @@ def model_artifacts_usable_by(*, user: User):
 def media_visible_to(*, user: User, path: str) -> bool:
     """Whether a logged-in user may read a file under MEDIA_ROOT.
 
-    Pair videos (``videos/``) are for everyone logged in: annotators watch
-    them. Job folders (``jobs/<id>-<stamp>/``) and model versions
+    Pair and questionnaire videos (``videos/``) are for everyone logged in:
+    annotators and evaluators watch them. Job folders (``jobs/<id>-<stamp>/``) and model versions
     (``models/<kind>/<env>/<folder>/``) belong to their study's admins.
     Anything else is for superusers only.
     """
