@@ -217,11 +217,13 @@ def render_video_set(
     """Write one mp4 per level, and the before-video if any; return their paths
     in level order (the before-video last).
 
-    The videos carry no caption, and the levels are rendered in a random order
-    (``rng``; by default one seeded from the OS), so neither a video nor the
-    time its file was written tells the level.
+    The videos carry no caption, the levels are rendered in a random order
+    (``rng``; by default one seeded from the OS), and their files are padded
+    to one size (`rendering.video.pad_mp4`), so neither a video, the time its
+    file was written nor its length tells the level.
     """
     from rendering.pipeline import render_single_video
+    from rendering.video import pad_mp4
 
     if len(level_paths) != len(rollouts.levels):
         raise ValueError(
@@ -230,8 +232,9 @@ def render_video_set(
     if rollouts.before_qpos is not None and before_path is None:
         raise ValueError("this set has motion before the change: give its path")
     rng = np.random.default_rng() if rng is None else rng
+    order = [int(i) for i in rng.permutation(len(level_paths))]
     written: dict[int, Path] = {}
-    for i in [int(i) for i in rng.permutation(len(level_paths))]:
+    for i in order:
         written[i] = render_single_video(
             rollouts.env,
             (rollouts.qpos[i], rollouts.qvel[i]),
@@ -240,6 +243,10 @@ def render_video_set(
             height=height,
             fps=rollouts.fps,
         )
+    # A faster or livelier motion encodes to a larger file: pad them all.
+    size = max(path.stat().st_size for path in written.values()) + 8
+    for i in order:
+        pad_mp4(written[i], size)
     paths = [written[i] for i in range(len(level_paths))]
     if rollouts.before_qpos is not None:
         paths.append(

@@ -155,3 +155,49 @@ def write_mp4(
         for frame in iterator:
             writer.write(frame)
     return Path(path)
+
+
+_FREE_BOX_HEADER = 8  # a 32-bit size and the type "free"
+
+
+def pad_mp4(path: str | os.PathLike[str], size: int) -> Path:
+    """Make an mp4 ``size`` bytes long with a top-level ``free`` box at its end.
+
+    Players skip free boxes (ISO/IEC 14496-12, 8.1.2), so the video plays as
+    before; videos padded to one size cannot be told apart by their length.
+    The padding is at least 8 bytes (a box header). The file is rewritten under
+    a temporary name and renamed, like a new video.
+    """
+    path = Path(path)
+    data = path.read_bytes()
+    offset = 0
+    while offset < len(data):  # the boxes must end where the file ends
+        box = int.from_bytes(data[offset : offset + 4], "big")
+        if box == 1:  # a 64-bit size follows the type
+            box = int.from_bytes(data[offset + 8 : offset + 16], "big")
+        if box < _FREE_BOX_HEADER or offset + box > len(data):
+            raise ValueError(
+                f"{path} has a box of size {box} at byte {offset} (0 means 'to "
+                "the end of the file'); it cannot be padded"
+            )
+        offset += box
+    padding = size - len(data)
+    if not _FREE_BOX_HEADER <= padding < 2**32:
+        raise ValueError(
+            f"{path} is {len(data)} bytes; padding it to {size} bytes needs 8 "
+            "bytes or more (a box header) and under 4 GiB"
+        )
+    free = padding.to_bytes(4, "big") + b"free" + bytes(padding - _FREE_BOX_HEADER)
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{path.stem}.", suffix=".tmp.mp4", dir=path.parent
+    )
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.write(free)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

@@ -30,9 +30,9 @@ from tests.learning.test_video_sets import LevelSeekingPolicy
 
 torch.set_num_threads(1)
 CLIP_URL = re.compile(r"/media/videos/questionnaires/[A-Za-z0-9_-]{16}\.mp4")
-# What may differ between the clips of a set: the bytes they hold, and their
-# random names.
-PER_FILE = {"Content-Length", "ETag", "Content-Disposition"}
+# What may differ between the clips of a set: their random names (and the
+# validator made from them); their lengths are the same.
+PER_FILE = {"ETag", "Content-Disposition"}
 
 
 @pytest.fixture(scope="module")

@@ -146,6 +146,8 @@ def test_a_video_set_is_three_levels_from_one_recorded_state(tiny_behaviour, tmp
     assert list(np.random.default_rng(3).permutation(3)) == [2, 1, 0]
     by_time = sorted(range(3), key=lambda i: paths[i].stat().st_mtime_ns)
     assert by_time == [2, 1, 0]
+    # Nor do their lengths: the files are padded to one size.
+    assert len({path.stat().st_size for path in paths}) == 1
     for path in paths:
         assert imageio_ffmpeg.count_frames_and_secs(str(path))[0] == steps + 1
     assert imageio_ffmpeg.count_frames_and_secs(str(tmp_path / "before.mp4"))[0] == 5

@@ -10,7 +10,7 @@ import pytest
 from rendering import cache
 from rendering.compose import CAPTION_BAND_PX, SEPARATOR_PX
 from rendering.pipeline import render_pair_video, render_single_video
-from rendering.video import Mp4Writer, write_mp4
+from rendering.video import Mp4Writer, pad_mp4, write_mp4
 from tests.rendering.states import walker_segment
 
 
@@ -90,6 +90,31 @@ def test_write_mp4_encodes_an_array_of_frames(tmp_path):
     frames = np.random.default_rng(0).integers(0, 255, (5, 64, 96, 3), np.uint8)
     path = write_mp4(frames, tmp_path / "noise.mp4", fps=10)
     assert imageio_ffmpeg.count_frames_and_secs(str(path)) == (5, 0.5)
+
+
+def test_a_padded_video_plays_the_same_frames(tmp_path):
+    frames = np.random.default_rng(1).integers(0, 255, (4, 32, 48, 3), np.uint8)
+    path = write_mp4(frames, tmp_path / "a.mp4", fps=10)
+    size = path.stat().st_size
+    with iio.get_reader(path) as reader:
+        before = [reader.get_data(i) for i in range(4)]
+
+    assert pad_mp4(path, size + 1000) == path
+    assert path.stat().st_size == size + 1000
+    assert top_level_boxes(path)[-1] == "free"
+    assert imageio_ffmpeg.count_frames_and_secs(str(path)) == (4, 0.4)
+    with iio.get_reader(path) as reader:
+        after = [reader.get_data(i) for i in range(4)]
+    np.testing.assert_array_equal(np.stack(after), np.stack(before))
+    assert list(tmp_path.iterdir()) == [path]  # no temporary file left
+
+    with pytest.raises(ValueError, match="needs 8 bytes or more"):
+        pad_mp4(path, size + 1003)
+    broken = tmp_path / "broken.mp4"
+    broken.write_bytes(b"\0\0\0\0mdat" + bytes(20))  # a box "to the end"
+    with pytest.raises(ValueError, match="cannot be padded"):
+        pad_mp4(broken, 100)
+    assert broken.stat().st_size == 28
 
 
 @pytest.fixture
