@@ -22,13 +22,14 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 @pytest.fixture(scope="session")
 def real_clip(tmp_path_factory) -> Path:
-    """One small clip rendered by the real pipeline."""
+    """One small clip rendered by the real pipeline, padded as a video set's
+    clips are (the browser must play it all the same)."""
     from rendering.pipeline import render_single_video
+    from rendering.video import pad_mp4
 
     out = tmp_path_factory.mktemp("clip") / "clip.mp4"
-    return Path(
-        render_single_video("walker", walker_segment(40), out, width=160, height=120)
-    )
+    render_single_video("walker", walker_segment(40), out, width=160, height=120)
+    return pad_mp4(out, out.stat().st_size + 4096)
 
 
 @pytest.fixture
