@@ -155,6 +155,21 @@ def test_questionnaire_videos_are_uploaded_and_play_from_the_bucket(
             assert part.read() == local[:100]
 
 
+def test_a_set_whose_upload_fails_leaves_no_videos_behind(
+    bucket, db, tiny_shards, tmp_path
+):
+    from learning.generate import merge_shards
+    from tests.annotation.test_questionnaire_clips import rendered_questionnaire
+
+    data = merge_shards(tiny_shards, tmp_path / "tiny.h5")
+    folder = Path(settings.MEDIA_ROOT) / "videos" / "questionnaires"
+    before = set(folder.iterdir()) if folder.is_dir() else set()
+    bucket.delete_bucket(Bucket=BUCKET)  # every upload now fails
+    with pytest.raises(Exception, match="NoSuchBucket"):
+        rendered_questionnaire(data)
+    assert set(folder.iterdir()) == before
+
+
 def test_s3_storage_needs_a_bucket(monkeypatch):
     from django.core.exceptions import ImproperlyConfigured
 
