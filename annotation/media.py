@@ -8,18 +8,22 @@ server does not use (another unit, bad syntax, several ranges, a number of
 more than 18 digits) is ignored and the whole file is sent with 200; a single
 range that starts past the end (or a suffix of zero bytes) gets 416.
 
-Validators. Every file has a strong ``ETag``: a keyed hash (SECRET_KEY) of its
-path, size and modification time, so it changes with the file and tells
+Validators. Every file has a strong ``ETag``: a keyed hash (SECRET_KEY) of
+its path, size and modification time, so it changes with the file and tells
 nothing about it. Files other than the questionnaire videos also get a
 ``Last-Modified``. The questionnaire videos (`QUESTIONNAIRE_VIDEOS`) get no
-date at all: the three videos of a set are rendered one after another, and
-their dates would rank them. ``If-Range`` is honoured with either validator
-the file has: a matching ETag, or a date equal to the ``Last-Modified`` of a
-file last changed more than a second ago (RFC 9110 8.8.2.2: a date within the
-current second may cover two versions, so it is weak); anything else, a date
-for a questionnaire video included, gets the whole file. ``If-None-Match``
-and ``If-Modified-Since`` get 304 in the same way (Django's
-`get_conditional_response`).
+date at all: the three videos of a set are written one after another, so
+their dates differ, and an evaluator must not be able to rank them by
+anything but the motion (the set's videos are also written in a random order
+and padded to one size, `learning.video_sets.render_video_set`; their names
+are random, and the ETag is opaque). ``If-Range`` is honoured with either
+validator the file has: a matching ETag, or a date equal to the
+``Last-Modified`` of a file last changed more than a second ago (RFC 9110
+8.8.2.2: a date within the current second may cover two versions, so it is
+weak); anything else, a date for a questionnaire video included, gets the
+whole file. ``If-None-Match`` and ``If-Modified-Since`` get 304 in the same
+way (Django's `get_conditional_response`); for an undated video a date is
+never compared, so no conditional header can tell its time either.
 
 With a remote media storage (ALIGNDIFF_MEDIA_STORAGE=s3), the pair and
 questionnaire videos are published to it after rendering and a request for
