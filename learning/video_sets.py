@@ -212,33 +212,44 @@ def render_video_set(
     *,
     width: int = 320,
     height: int = 240,
+    rng: np.random.Generator | None = None,
 ) -> list[Path]:
-    """Write one mp4 per level (in level order), and the before-video if any.
+    """Write one mp4 per level, and the before-video if any; return their paths
+    in level order (the before-video last).
 
-    The videos carry no caption: nothing in them tells the level.
+    The videos carry no caption, the levels are rendered in a random order
+    (``rng``; by default one seeded from the OS), and their files are padded
+    to one size (`rendering.video.pad_mp4`), so neither a video, the time its
+    file was written nor its length tells the level.
     """
     from rendering.pipeline import render_single_video
+    from rendering.video import pad_mp4
 
     if len(level_paths) != len(rollouts.levels):
         raise ValueError(
             f"{len(rollouts.levels)} levels need as many paths, got {len(level_paths)}"
         )
-    written = []
-    for i, path in enumerate(level_paths):
-        written.append(
-            render_single_video(
-                rollouts.env,
-                (rollouts.qpos[i], rollouts.qvel[i]),
-                path,
-                width=width,
-                height=height,
-                fps=rollouts.fps,
-            )
+    if rollouts.before_qpos is not None and before_path is None:
+        raise ValueError("this set has motion before the change: give its path")
+    rng = np.random.default_rng() if rng is None else rng
+    order = [int(i) for i in rng.permutation(len(level_paths))]
+    written: dict[int, Path] = {}
+    for i in order:
+        written[i] = render_single_video(
+            rollouts.env,
+            (rollouts.qpos[i], rollouts.qvel[i]),
+            level_paths[i],
+            width=width,
+            height=height,
+            fps=rollouts.fps,
         )
+    # A faster or livelier motion encodes to a larger file: pad them all.
+    size = max(path.stat().st_size for path in written.values()) + 8
+    for i in order:
+        pad_mp4(written[i], size)
+    paths = [written[i] for i in range(len(level_paths))]
     if rollouts.before_qpos is not None:
-        if before_path is None:
-            raise ValueError("this set has motion before the change: give its path")
-        written.append(
+        paths.append(
             render_single_video(
                 rollouts.env,
                 (rollouts.before_qpos, rollouts.before_qvel),
@@ -248,4 +259,4 @@ def render_video_set(
                 fps=rollouts.fps,
             )
         )
-    return written
+    return paths
