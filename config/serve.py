@@ -12,10 +12,23 @@ and runs, with config.settings.production:
 * Celery beat, which sends the sweep that queues lost work again.
 
 A process that exits is started again, as a supervisor would; Ctrl-C (or
-SIGTERM) stops them all. The secret key is made once and kept in
-var/serve/secret-key; an admin login is made on the first start, its password
-written to var/serve/admin-password (both readable by the owner only, never
-printed).
+SIGTERM) stops them all.
+
+Nothing is open to the machine's other users. Its secrets are made once,
+each in a file under var/serve/ readable by its owner only, and never
+printed nor put on a command line (where `ps` shows it to everyone): the
+Django secret key (secret-key), the PostgreSQL superuser's password
+(postgres-password; scram-sha-256 over TCP and the socket alike), the Redis
+password (redis-password; Redis reads it from its configuration file,
+redis/redis.conf) and the password of the admin login made on the first start
+(admin-password). The processes get the first three in their environment
+(DJANGO_SECRET_KEY, DATABASE_URL, CELERY_BROKER_URL), the admin login's
+maker the last. Every folder is its owner's only (0700; var/serve/ itself
+0710, group postgres, when run as root: PostgreSQL then runs as the postgres
+user, which must pass through it to its own folder) and every file it or its
+processes write is mode 0600 (umask 077). A PostgreSQL cluster an earlier
+version made with trust authentication keeps its data and is given the
+password on its next start (config.servers.Postgres).
 
 Environment (all optional):
 
@@ -67,13 +80,14 @@ PG_PORT = 54329
 REDIS_PORT = 63799
 
 
-def _secret(path: Path, make) -> str:
+def _secret(path: Path, make=secrets.token_urlsafe) -> str:
     """A secret made once and kept in a file only its owner can read."""
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         with os.fdopen(fd, "w") as handle:
             handle.write(make())
+    os.chmod(path, 0o600)
     return path.read_text().strip()
 
 
@@ -115,29 +129,46 @@ def layout(env: dict, serve_dir: Path, port: int) -> list[Process]:
     return processes
 
 
+# The password comes in the environment: a command line is public.
 _ADMIN = """
+import os
 from annotation.models import Role
 from annotation.services import roles_ensure, user_create_with_role
 from django.contrib.auth.models import User
 roles_ensure()
 if not User.objects.filter(username="admin").exists():
-    user_create_with_role(username="admin", password={password!r}, role=Role.ADMIN)
+    user_create_with_role(
+        username="admin",
+        password=os.environ["ALIGNDIFF_ADMIN_PASSWORD"],
+        role=Role.ADMIN,
+    )
 """
 
 
 def main() -> None:
+    # Every file and folder made from here on, by this process or a child,
+    # is its owner's only.
+    os.umask(0o077)
     serve_dir = Path(
         os.environ.get("ALIGNDIFF_SERVE_DIR", REPO / "var" / "serve")
     ).resolve()
     port = int(os.environ.get("PORT", "8000"))
     postgres = Postgres(
-        serve_dir / "postgres", int(os.environ.get("ALIGNDIFF_PG_PORT", PG_PORT))
+        serve_dir / "postgres",
+        int(os.environ.get("ALIGNDIFF_PG_PORT", PG_PORT)),
+        password=_secret(serve_dir / "postgres-password"),
     )
     redis = Redis(
         serve_dir / "redis",
         int(os.environ.get("ALIGNDIFF_REDIS_PORT", REDIS_PORT)),
+        password=_secret(serve_dir / "redis-password"),
         durable=True,
     )
+    # Folders an earlier version left open become their owner's only.
+    postgres.pass_through(serve_dir)
+    for folder in (serve_dir / "app", serve_dir / "logs"):
+        folder.mkdir(exist_ok=True)
+        os.chmod(folder, 0o700)
     print(f"[serve] PostgreSQL and Redis, data in {serve_dir}", flush=True)
     postgres.start()
     processes: list[Process] = []
@@ -164,18 +195,13 @@ def main() -> None:
                 env=env,
                 check=True,
             )
-        password = _secret(serve_dir / "admin-password", secrets.token_urlsafe)
         subprocess.run(
-            [
-                sys.executable,
-                "manage.py",
-                "shell",
-                "--no-imports",
-                "-c",
-                _ADMIN.format(password=password),
-            ],
+            [sys.executable, "manage.py", "shell", "--no-imports", "-c", _ADMIN],
             cwd=REPO,
-            env=env,
+            env={
+                **env,
+                "ALIGNDIFF_ADMIN_PASSWORD": _secret(serve_dir / "admin-password"),
+            },
             check=True,
         )
         if os.environ.get("ALIGNDIFF_SERVE_DEMO") == "1":

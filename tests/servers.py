@@ -1,9 +1,12 @@
-"""Real servers for tests: Redis from Debian's packages, Celery workers."""
+"""Real servers for tests: Redis from Debian's packages, Celery workers, and
+what any user of the machine sees of them (command lines, file modes)."""
 
 from __future__ import annotations
 
 import os
 import signal
+import socket
+import stat
 import subprocess
 from contextlib import contextmanager
 from pathlib import Path
@@ -23,6 +26,9 @@ __all__ = [
     "postgres_server",
     "start_worker",
     "stop_worker",
+    "command_lines",
+    "file_mode",
+    "redis_answers",
 ]
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -98,3 +104,31 @@ def postgres_server():
     finally:
         server.stop()
         shutil.rmtree(directory, ignore_errors=True)
+
+
+def command_lines() -> list[str]:
+    """Every process's command line, as `ps -eo args` shows them to anyone."""
+    lines = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                lines.append((entry / "cmdline").read_bytes().replace(b"\0", b" "))
+            except OSError:  # gone meanwhile
+                pass
+    return [line.decode(errors="replace") for line in lines]
+
+
+def file_mode(path: Path) -> int:
+    """The permission bits of ``path``: 0o700, 0o600..."""
+    return stat.S_IMODE(path.stat().st_mode)
+
+
+def redis_answers(port: int, *commands: bytes) -> list[bytes]:
+    """What a Redis server on ``port`` answers to each command, in one
+    connection (one line each: PING, AUTH...)."""
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as client:
+        answers = []
+        for command in commands:
+            client.sendall(command + b"\r\n")
+            answers.append(client.recv(1024).strip())
+        return answers

@@ -38,9 +38,9 @@ def _wait_for_line(log: Path, pattern: str, process, timeout: float) -> str:
 
 @pytest.fixture
 def serve_dir():
-    # Under /tmp: PostgreSQL runs as its own user and must reach the folder.
+    # Under /tmp: as root, PostgreSQL runs as its own user and must pass
+    # through the folder (serve lets it); pytest's folders are root's only.
     path = Path(tempfile.mkdtemp(prefix="aligndiff-serve-"))
-    path.chmod(0o755)
     yield path
     if (path / "postgres" / "data" / "postmaster.pid").exists():
         Postgres(path / "postgres", 0).stop()  # serve did not get to stop it

@@ -1,0 +1,186 @@
+"""`make serve` (config/serve.py) keeps its layout to its owner: passwords on
+PostgreSQL and Redis, owner-only folders and files, and no secret on any
+process's command line."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import os
+import pwd
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.parse
+from http.cookies import SimpleCookie
+from pathlib import Path
+
+import psycopg
+import pytest
+
+from config.servers import Postgres, free_port
+from tests.servers import command_lines, file_mode, redis_answers
+
+pytestmark = [pytest.mark.redis, pytest.mark.slow]
+ROOT = Path(__file__).resolve().parents[2]
+SECRETS = ("secret-key", "admin-password", "postgres-password", "redis-password")
+
+
+def _wait_for_line(log: Path, pattern: str, process, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if re.search(pattern, log.read_text()):
+            return
+        assert process.poll() is None, log.read_text()
+        time.sleep(0.5)
+    raise AssertionError(f"no {pattern!r} in:\n{log.read_text()}")
+
+
+@pytest.fixture
+def serve_dir():
+    # Under /tmp: as root, PostgreSQL runs as its own user and must pass
+    # through the folder (serve lets it); pytest's folders are root's only.
+    path = Path(tempfile.mkdtemp(prefix="aligndiff-serve-"))
+    yield path
+    if (path / "postgres" / "data" / "postmaster.pid").exists():
+        Postgres(path / "postgres", 0).stop()  # serve did not get to stop it
+    shutil.rmtree(path, ignore_errors=True)
+
+
+@pytest.fixture
+def serve(serve_dir):
+    """`python -m config.serve`, small, until it serves; stopped after."""
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if not k.startswith(("DJANGO_", "DATABASE_URL", "CELERY_", "ALIGNDIFF_"))
+    }
+    env.update(
+        ALIGNDIFF_SERVE_DIR=str(serve_dir),
+        PORT=str(free_port()),
+        ALIGNDIFF_PG_PORT=str(free_port()),
+        ALIGNDIFF_REDIS_PORT=str(free_port()),
+        ALIGNDIFF_WEB_WORKERS="1",
+        ALIGNDIFF_RENDER_CONCURRENCY="1",
+    )
+    log = serve_dir / "serve.out"
+    with open(log, "wb") as out:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "config.serve"],
+            cwd=ROOT,
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    try:
+        _wait_for_line(log, r"\[serve\] http://127\.0\.0\.1:\d+/", process, 300)
+        yield env, log
+    finally:
+        process.send_signal(signal.SIGTERM)
+        try:
+            process.wait(timeout=60)
+        finally:
+            if process.poll() is None:
+                os.killpg(process.pid, signal.SIGKILL)
+    assert "[serve] stopped" in log.read_text()
+
+
+def _log_in(port: int, password: str) -> http.client.HTTPResponse:
+    """The login form, posted as a browser does (without following the
+    redirect)."""
+    connection = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
+    connection.request("GET", "/accounts/login/")
+    page = connection.getresponse()
+    body = page.read().decode()
+    csrf = SimpleCookie(page.headers["Set-Cookie"])["csrftoken"].value
+    token = re.search(r'name="csrfmiddlewaretoken" value="([^"]+)"', body).group(1)
+    form = {"username": "admin", "password": password, "csrfmiddlewaretoken": token}
+    connection.request(
+        "POST",
+        "/accounts/login/",
+        body=urllib.parse.urlencode(form),
+        headers={
+            "Content-Type": "application/x-www-form-urlencoded",
+            "Cookie": f"csrftoken={csrf}",
+        },
+    )
+    answer = connection.getresponse()
+    answer.read()
+    connection.close()
+    return answer
+
+
+def test_serve_needs_passwords_keeps_to_its_owner_and_shows_no_secret(serve, serve_dir):
+    env, log = serve
+    secrets = {name: (serve_dir / name).read_text().strip() for name in SECRETS}
+    assert all(len(secret) >= 32 for secret in secrets.values())
+
+    # No secret on a command line, while every process of the layout runs.
+    lines = command_lines()
+    redis_port = int(env["ALIGNDIFF_REDIS_PORT"])
+    for process in (
+        "config.wsgi:application",
+        "-A config worker -Q render",
+        "-A config worker -Q train",
+        "-A config worker -Q default",
+        "-A config beat",
+        f"redis-server 127.0.0.1:{redis_port}",  # its title replaces argv
+        f"-D {serve_dir / 'postgres' / 'data'}",
+    ):
+        assert [line for line in lines if process in line], process
+    for name, secret in secrets.items():
+        assert not [line for line in lines if secret in line], name
+        assert secret not in log.read_text(), name
+
+    # PostgreSQL: nobody in without the password, over TCP or its socket.
+    pg_port = int(env["ALIGNDIFF_PG_PORT"])
+    for host in ("127.0.0.1", str(serve_dir / "postgres" / "sock")):
+        with pytest.raises(psycopg.OperationalError, match="no password supplied"):
+            psycopg.connect(
+                host=host, port=pg_port, user="postgres", dbname="aligndiff"
+            )
+    with psycopg.connect(
+        host="127.0.0.1",
+        port=pg_port,
+        user="postgres",
+        dbname="aligndiff",
+        password=secrets["postgres-password"],
+    ) as connection:
+        assert connection.execute("SELECT count(*) FROM auth_user").fetchone() == (1,)
+
+    # Redis: nothing before AUTH.
+    (refused,) = redis_answers(redis_port, b"PING")
+    assert refused.startswith(b"-NOAUTH"), refused
+    password = secrets["redis-password"].encode()
+    assert redis_answers(redis_port, b"AUTH " + password, b"PING") == [b"+OK", b"+PONG"]
+
+    # The layout reaches both with the passwords from its environment.
+    port = int(env["PORT"])
+    connection = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
+    connection.request("GET", "/healthz")
+    health = json.load(connection.getresponse())
+    assert health["database"] == {"ok": True, "detail": "postgresql"}
+    assert health["broker"] == {"ok": True, "detail": "redis"}
+    # The admin login was made with the password in its file.
+    assert _log_in(port, "guessed").status == 200
+    logged_in = _log_in(port, secrets["admin-password"])
+    assert logged_in.status == 302 and logged_in.headers["Location"] == "/"
+
+    # Folders are their owner's only, files too.
+    if os.geteuid() == 0:
+        # PostgreSQL runs as postgres, who may pass through, not list or read.
+        assert file_mode(serve_dir) == 0o710
+        assert serve_dir.stat().st_gid == pwd.getpwnam("postgres").pw_gid
+    else:
+        assert file_mode(serve_dir) == 0o700
+    for folder in ("postgres", "postgres/data", "postgres/sock", "redis"):
+        assert file_mode(serve_dir / folder) == 0o700, folder
+    for folder in ("app", "app/staticfiles", "logs"):
+        assert file_mode(serve_dir / folder) == 0o700, folder
+    for name in (*SECRETS, "redis/redis.conf", "logs/web.log", "logs/train.log"):
+        assert file_mode(serve_dir / name) == 0o600, name
