@@ -14,21 +14,23 @@ and runs, with config.settings.production:
 A process that exits is started again, as a supervisor would; Ctrl-C (or
 SIGTERM) stops them all.
 
-Nothing is open to the machine's other users. Its secrets are made once,
-each in a file under var/serve/ readable by its owner only, and never
-printed nor put on a command line (where `ps` shows it to everyone): the
-Django secret key (secret-key), the PostgreSQL superuser's password
-(postgres-password; scram-sha-256 over TCP and the socket alike), the Redis
-password (redis-password; Redis reads it from its configuration file,
-redis/redis.conf) and the password of the admin login made on the first start
-(admin-password). The processes get the first three in their environment
-(DJANGO_SECRET_KEY, DATABASE_URL, CELERY_BROKER_URL), the admin login's
-maker the last. Every folder is its owner's only (0700; var/serve/ itself
-0710, group postgres, when run as root: PostgreSQL then runs as the postgres
-user, which must pass through it to its own folder) and every file it or its
-processes write is mode 0600 (umask 077). A PostgreSQL cluster an earlier
-version made with trust authentication keeps its data and is given the
-password on its next start (config.servers.Postgres).
+Nothing in it is open to the machine's other users. Its secrets are made on
+the first start, each in a file of var/serve/ only its owner can read, and
+are never printed nor put on a command line (which `ps` shows to everyone):
+the Django secret key (secret-key), the PostgreSQL superuser's password
+(postgres-password; scram-sha-256 over TCP and the socket alike, no
+connection trusted), the Redis password (redis-password; Redis reads it from
+its configuration file, redis/redis.conf) and the admin login's
+(admin-password). The processes get them in their environment only
+(DJANGO_SECRET_KEY, DATABASE_URL, CELERY_BROKER_URL; the admin password only
+the command that makes the login). Every folder is its owner's only (0700;
+run as root, var/serve/ itself is 0710 with group postgres: PostgreSQL then
+runs as the postgres user, who must pass through it to its own folder), and
+the umask is 077, so what is made in them is its owner's too (the secrets
+and the logs 0600). A var/serve/ an earlier version made keeps its data: its
+folders are closed, and its PostgreSQL cluster, made with trust
+authentication, gets the password and a pg_hba.conf that requires it on the
+next start (config.servers.Postgres).
 
 Environment (all optional):
 
