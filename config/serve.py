@@ -148,12 +148,14 @@ if not User.objects.filter(username="admin").exists():
 
 
 def main() -> None:
-    # Every file and folder made from here on, by this process or a child,
-    # is its owner's only.
-    os.umask(0o077)
     serve_dir = Path(
         os.environ.get("ALIGNDIFF_SERVE_DIR", REPO / "var" / "serve")
     ).resolve()
+    # Its parents as any folder (as root, PostgreSQL's user passes through
+    # them); every file and folder made from here on, by this process or a
+    # child, is its owner's only.
+    serve_dir.parent.mkdir(parents=True, exist_ok=True)
+    os.umask(0o077)
     port = int(os.environ.get("PORT", "8000"))
     postgres = Postgres(
         serve_dir / "postgres",

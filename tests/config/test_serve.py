@@ -42,13 +42,17 @@ def _wait_for_line(log: Path, pattern: str, process, timeout: float) -> None:
 
 @pytest.fixture
 def serve_dir():
-    # Under /tmp: as root, PostgreSQL runs as its own user and must pass
-    # through the folder (serve lets it); pytest's folders are root's only.
-    path = Path(tempfile.mkdtemp(prefix="aligndiff-serve-"))
+    """var/serve/ of a fresh checkout: var/ does not exist yet."""
+    # Under /tmp and open like a checkout: as root, PostgreSQL runs as its
+    # own user and must pass through every folder above its own (pytest's
+    # folders are root's only).
+    checkout = Path(tempfile.mkdtemp(prefix="aligndiff-serve-"))
+    checkout.chmod(0o755)
+    path = checkout / "var" / "serve"
     yield path
     if (path / "postgres" / "data" / "postmaster.pid").exists():
         Postgres(path / "postgres", 0).stop()  # serve did not get to stop it
-    shutil.rmtree(path, ignore_errors=True)
+    shutil.rmtree(checkout, ignore_errors=True)
 
 
 @pytest.fixture
@@ -67,7 +71,7 @@ def serve(serve_dir):
         ALIGNDIFF_WEB_WORKERS="1",
         ALIGNDIFF_RENDER_CONCURRENCY="1",
     )
-    log = serve_dir / "serve.out"
+    log = serve_dir.parent.parent / "serve.out"
     with open(log, "wb") as out:
         process = subprocess.Popen(
             [sys.executable, "-m", "config.serve"],
