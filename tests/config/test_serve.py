@@ -137,9 +137,14 @@ def test_serve_needs_passwords_keeps_to_its_owner_and_shows_no_secret(serve, ser
         f"-D {serve_dir / 'postgres' / 'data'}",
     ):
         assert [line for line in lines if process in line], process
+    logs = [log, *serve_dir.rglob("*.log")]
+    assert {"web.log", "render.log", "beat.log", "redis.log", "postgres.log"} <= {
+        path.name for path in logs
+    }
     for name, secret in secrets.items():
         assert not [line for line in lines if secret in line], name
-        assert secret not in log.read_text(), name
+        for path in logs:
+            assert secret not in path.read_text(errors="replace"), (name, path)
 
     # PostgreSQL: nobody in without the password, over TCP or its socket.
     pg_port = int(env["ALIGNDIFF_PG_PORT"])
