@@ -75,6 +75,7 @@ from config.servers import (
     gunicorn,
     wait_for_http,
     web_layout,
+    write_private,
 )
 
 QUEUES = {"render": 2, "train": 1, "default": 1}
@@ -86,9 +87,7 @@ def _secret(path: Path, make=secrets.token_urlsafe) -> str:
     """A secret made once and kept in a file only its owner can read."""
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        with os.fdopen(fd, "w") as handle:
-            handle.write(make())
+        write_private(path, make())
     os.chmod(path, 0o600)
     return path.read_text().strip()
 
