@@ -14,6 +14,7 @@ from pathlib import Path
 from config.servers import (
     Postgres,
     Redis,
+    _as_postgres,
     celery_worker_command,
     free_port,
     wait_for_port,
@@ -29,6 +30,7 @@ __all__ = [
     "command_lines",
     "file_mode",
     "redis_answers",
+    "trust_cluster",
 ]
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -132,3 +134,40 @@ def redis_answers(port: int, *commands: bytes) -> list[bytes]:
             client.sendall(command + b"\r\n")
             answers.append(client.recv(1024).strip())
         return answers
+
+
+def trust_cluster(directory: Path, port: int) -> None:
+    """A PostgreSQL cluster in ``directory`` as config.servers made them
+    before they required passwords (initdb -A trust, open folders), with a
+    database aligndiff holding a table ``kept`` of one row; stopped."""
+    old = Postgres(directory, port, durable=False)
+    bindir = old._bindir()
+    directory.mkdir(parents=True, exist_ok=True)
+    os.chmod(directory, 0o777)
+    subprocess.run(
+        _as_postgres(
+            [str(bindir / "initdb"), "-D", str(old.data), "-A", "trust"]
+            + ["-U", "postgres", "--no-sync"]
+        ),
+        check=True,
+        stdout=subprocess.DEVNULL,
+    )
+    old.socket_dir.mkdir()
+    os.chmod(old.socket_dir, 0o777)
+    old._server_start(f"-p {port} -k {old.socket_dir} -c fsync=off")
+    try:
+        for database, sql in (
+            ("postgres", "CREATE DATABASE aligndiff"),
+            ("aligndiff", "CREATE TABLE kept (word text)"),
+            ("aligndiff", "INSERT INTO kept VALUES ('still here')"),
+        ):
+            subprocess.run(
+                _as_postgres(
+                    [str(bindir / "psql"), *("-h", "127.0.0.1", "-p", str(port))]
+                    + ["-U", "postgres", "-d", database, "-c", sql]
+                ),
+                check=True,
+                capture_output=True,
+            )
+    finally:
+        old.stop()

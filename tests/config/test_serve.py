@@ -16,6 +16,7 @@ import sys
 import tempfile
 import time
 import urllib.parse
+from contextlib import contextmanager
 from http.cookies import SimpleCookie
 from pathlib import Path
 
@@ -23,7 +24,7 @@ import psycopg
 import pytest
 
 from config.servers import Postgres, free_port
-from tests.servers import command_lines, file_mode, redis_answers
+from tests.servers import command_lines, file_mode, redis_answers, trust_cluster
 
 pytestmark = [pytest.mark.redis, pytest.mark.slow]
 ROOT = Path(__file__).resolve().parents[2]
@@ -55,9 +56,10 @@ def serve_dir():
     shutil.rmtree(checkout, ignore_errors=True)
 
 
-@pytest.fixture
-def serve(serve_dir):
-    """`python -m config.serve`, small, until it serves; stopped after."""
+@contextmanager
+def serving(serve_dir: Path):
+    """`python -m config.serve`, small, until it serves; yields its
+    environment and output file, and stops it."""
     env = {
         k: v
         for k, v in os.environ.items()
@@ -92,6 +94,38 @@ def serve(serve_dir):
             if process.poll() is None:
                 os.killpg(process.pid, signal.SIGKILL)
     assert "[serve] stopped" in log.read_text()
+
+
+@pytest.fixture
+def serve(serve_dir):
+    with serving(serve_dir) as started:
+        yield started
+
+
+def _connect(env: dict, **credentials) -> psycopg.Connection:
+    return psycopg.connect(
+        host=credentials.pop("host", "127.0.0.1"),
+        port=int(env["ALIGNDIFF_PG_PORT"]),
+        user="postgres",
+        dbname="aligndiff",
+        **credentials,
+    )
+
+
+def _assert_closed(serve_dir: Path) -> None:
+    """Folders their owner's only, files too."""
+    if os.geteuid() == 0:
+        # PostgreSQL runs as postgres, who may pass through, not list or read.
+        assert file_mode(serve_dir) == 0o710
+        assert serve_dir.stat().st_gid == pwd.getpwnam("postgres").pw_gid
+    else:
+        assert file_mode(serve_dir) == 0o700
+    for folder in ("postgres", "postgres/data", "postgres/sock", "redis"):
+        assert file_mode(serve_dir / folder) == 0o700, folder
+    for folder in ("app", "app/staticfiles", "logs"):
+        assert file_mode(serve_dir / folder) == 0o700, folder
+    for name in (*SECRETS, "redis/redis.conf", "logs/web.log", "logs/train.log"):
+        assert file_mode(serve_dir / name) == 0o600, name
 
 
 def _log_in(port: int, password: str) -> http.client.HTTPResponse:
@@ -147,19 +181,10 @@ def test_serve_needs_passwords_keeps_to_its_owner_and_shows_no_secret(serve, ser
             assert secret not in path.read_text(errors="replace"), (name, path)
 
     # PostgreSQL: nobody in without the password, over TCP or its socket.
-    pg_port = int(env["ALIGNDIFF_PG_PORT"])
     for host in ("127.0.0.1", str(serve_dir / "postgres" / "sock")):
         with pytest.raises(psycopg.OperationalError, match="no password supplied"):
-            psycopg.connect(
-                host=host, port=pg_port, user="postgres", dbname="aligndiff"
-            )
-    with psycopg.connect(
-        host="127.0.0.1",
-        port=pg_port,
-        user="postgres",
-        dbname="aligndiff",
-        password=secrets["postgres-password"],
-    ) as connection:
+            _connect(env, host=host)
+    with _connect(env, password=secrets["postgres-password"]) as connection:
         assert connection.execute("SELECT count(*) FROM auth_user").fetchone() == (1,)
 
     # Redis: nothing before AUTH.
@@ -180,16 +205,36 @@ def test_serve_needs_passwords_keeps_to_its_owner_and_shows_no_secret(serve, ser
     logged_in = _log_in(port, secrets["admin-password"])
     assert logged_in.status == 302 and logged_in.headers["Location"] == "/"
 
-    # Folders are their owner's only, files too.
-    if os.geteuid() == 0:
-        # PostgreSQL runs as postgres, who may pass through, not list or read.
-        assert file_mode(serve_dir) == 0o710
-        assert serve_dir.stat().st_gid == pwd.getpwnam("postgres").pw_gid
-    else:
-        assert file_mode(serve_dir) == 0o700
-    for folder in ("postgres", "postgres/data", "postgres/sock", "redis"):
-        assert file_mode(serve_dir / folder) == 0o700, folder
-    for folder in ("app", "app/staticfiles", "logs"):
-        assert file_mode(serve_dir / folder) == 0o700, folder
-    for name in (*SECRETS, "redis/redis.conf", "logs/web.log", "logs/train.log"):
-        assert file_mode(serve_dir / name) == 0o600, name
+    _assert_closed(serve_dir)
+
+
+def test_serve_carries_an_earlier_var_serve_over(serve_dir):
+    """A var/serve/ as an earlier version left it: open folders, a PostgreSQL
+    cluster that trusted every connection, the secret key and the admin
+    password made then."""
+    serve_dir.mkdir(parents=True)
+    trust_cluster(serve_dir / "postgres", free_port())
+    for folder in (serve_dir, serve_dir / "redis", serve_dir / "app"):
+        folder.mkdir(exist_ok=True)
+        folder.chmod(0o755)
+    earlier = {"secret-key": "k" * 60, "admin-password": "earlier-admin-password"}
+    for name, secret in earlier.items():
+        (serve_dir / name).write_text(secret)
+        (serve_dir / name).chmod(0o600)
+
+    with serving(serve_dir) as (env, log):
+        password = (serve_dir / "postgres-password").read_text().strip()
+        with _connect(env, password=password) as connection:
+            assert connection.execute("SELECT word FROM kept").fetchall() == [
+                ("still here",)
+            ]
+        for host in ("127.0.0.1", str(serve_dir / "postgres" / "sock")):
+            with pytest.raises(psycopg.OperationalError, match="no password"):
+                _connect(env, host=host)
+        logged_in = _log_in(int(env["PORT"]), earlier["admin-password"])
+        assert logged_in.status == 302 and logged_in.headers["Location"] == "/"
+    for name, secret in earlier.items():
+        assert (serve_dir / name).read_text() == secret
+    hba = (serve_dir / "postgres" / "data" / "pg_hba.conf").read_text()
+    assert "trust" not in hba.split()
+    _assert_closed(serve_dir)

@@ -7,15 +7,14 @@ from __future__ import annotations
 
 import os
 import shutil
-import subprocess
 import tempfile
 from pathlib import Path
 
 import psycopg
 import pytest
 
-from config.servers import Postgres, Redis, _as_postgres, free_port
-from tests.servers import command_lines, file_mode, redis_answers
+from config.servers import Postgres, Redis, free_port
+from tests.servers import command_lines, file_mode, redis_answers, trust_cluster
 
 pytestmark = [pytest.mark.slow]
 
@@ -81,48 +80,12 @@ def test_postgres_lets_nobody_in_without_the_password(pg_directory):
     ]
 
 
-def _psql_as_server(server: Postgres, *args: str) -> str:
-    bindir = server._bindir()
-    return subprocess.run(
-        _as_postgres(
-            [str(bindir / "psql"), "-h", "127.0.0.1", "-p", str(server.port), *args]
-        ),
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout
-
-
 def test_a_cluster_made_with_trust_keeps_its_data_and_requires_the_password(
     pg_directory,
 ):
-    # The cluster as this module made it before it required passwords.
-    old = Postgres(pg_directory, free_port(), durable=False)
-    bindir = old._bindir()
-    os.chmod(pg_directory, 0o777)
-    subprocess.run(
-        _as_postgres(
-            [str(bindir / "initdb"), "-D", str(old.data), "-A", "trust"]
-            + ["-U", "postgres", "--no-sync"]
-        ),
-        check=True,
-        stdout=subprocess.DEVNULL,
-    )
-    old.socket_dir.mkdir()
-    os.chmod(old.socket_dir, 0o777)
-    old._server_start(f"-p {old.port} -k {old.socket_dir} -c fsync=off")
-    try:
-        _psql_as_server(old, "-U", "postgres", "-c", "CREATE DATABASE aligndiff")
-        _psql_as_server(
-            old,
-            *("-U", "postgres", "-d", "aligndiff"),
-            "-c",
-            "CREATE TABLE kept (word text); INSERT INTO kept VALUES ('still here')",
-        )
-    finally:
-        old.stop()
-
-    server = Postgres(pg_directory, old.port, durable=False)
+    port = free_port()
+    trust_cluster(pg_directory, port)
+    server = Postgres(pg_directory, port, durable=False)
     server.start()
     try:
         server.create_database()
