@@ -31,8 +31,8 @@ done).
 Ends with one JSON line on stdout (progress goes to stderr):
 labels_sent, labels_stored, lost, duplicated, jobs_total, jobs_done, then
 faults (when each was done, seconds into the labelling), broker_outage,
-job_attempts, secret_in_logs (whether the secret key shows in any process's
-log), errors (requests that failed, most of them then sent again), workers,
+job_attempts, secret_in_logs (whether the secret key or a server's password
+shows in any process's log), errors (requests that failed, most of them then sent again), workers,
 seconds, database.
 
     .venv/bin/python benchmarks/faults.py [--workers 50 --seconds 60]
@@ -548,9 +548,10 @@ def main(argv: list[str] | None = None) -> dict:
         postgres.stop()
         shutil.rmtree(postgres.directory, ignore_errors=True)
 
-    # Every process's log, whole: the secret key must be in none of them.
+    # Every process's log, whole: no secret may be in any of them.
     secret_in_logs = any(
-        env["DJANGO_SECRET_KEY"] in path.read_text(errors="replace")
+        secret in path.read_text(errors="replace")
+        for secret in (env["DJANGO_SECRET_KEY"], postgres.password, redis.password)
         for path in (var_dir / "logs").glob("*.log")
     )
     finished = [s for s, _ in states["videos"].values() if s == "ready"] + [
