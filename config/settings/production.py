@@ -1,5 +1,8 @@
 """Production: everything that differs comes from the environment.
 
+config.wsgi and config.celery (gunicorn, the Celery workers and beat) use
+these settings unless DJANGO_SETTINGS_MODULE names others.
+
 Required: DJANGO_SECRET_KEY (50 or more random characters),
 DJANGO_ALLOWED_HOSTS (comma-separated), DATABASE_URL (PostgreSQL) and
 CELERY_BROKER_URL (Redis).
