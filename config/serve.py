@@ -12,10 +12,25 @@ and runs, with config.settings.production:
 * Celery beat, which sends the sweep that queues lost work again.
 
 A process that exits is started again, as a supervisor would; Ctrl-C (or
-SIGTERM) stops them all. The secret key is made once and kept in
-var/serve/secret-key; an admin login is made on the first start, its password
-written to var/serve/admin-password (both readable by the owner only, never
-printed).
+SIGTERM) stops them all.
+
+Nothing in it is open to the machine's other users. Its secrets are made on
+the first start, each in a file of var/serve/ only its owner can read, and
+are never printed nor put on a command line (which `ps` shows to everyone):
+the Django secret key (secret-key), the PostgreSQL superuser's password
+(postgres-password; scram-sha-256 over TCP and the socket alike, no
+connection trusted), the Redis password (redis-password; Redis reads it from
+its configuration file, redis/redis.conf) and the admin login's
+(admin-password). The processes get them in their environment only
+(DJANGO_SECRET_KEY, DATABASE_URL, CELERY_BROKER_URL; the admin password only
+the command that makes the login). Every folder is its owner's only (0700;
+run as root, var/serve/ itself is 0710 with group postgres: PostgreSQL then
+runs as the postgres user, who must pass through it to its own folder), and
+the umask is 077, so what is made in them is its owner's too (the secrets
+and the logs 0600). A var/serve/ an earlier version made keeps its data: its
+folders are closed, and its PostgreSQL cluster, made with trust
+authentication, gets the password and a pg_hba.conf that requires it on the
+next start (config.servers.Postgres).
 
 Environment (all optional):
 
@@ -60,6 +75,7 @@ from config.servers import (
     gunicorn,
     wait_for_http,
     web_layout,
+    write_private,
 )
 
 QUEUES = {"render": 2, "train": 1, "default": 1}
@@ -67,13 +83,12 @@ PG_PORT = 54329
 REDIS_PORT = 63799
 
 
-def _secret(path: Path, make) -> str:
+def _secret(path: Path, make=secrets.token_urlsafe) -> str:
     """A secret made once and kept in a file only its owner can read."""
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        with os.fdopen(fd, "w") as handle:
-            handle.write(make())
+        write_private(path, make())
+    os.chmod(path, 0o600)
     return path.read_text().strip()
 
 
@@ -115,13 +130,19 @@ def layout(env: dict, serve_dir: Path, port: int) -> list[Process]:
     return processes
 
 
+# The password comes in the environment: a command line is public.
 _ADMIN = """
+import os
 from annotation.models import Role
 from annotation.services import roles_ensure, user_create_with_role
 from django.contrib.auth.models import User
 roles_ensure()
 if not User.objects.filter(username="admin").exists():
-    user_create_with_role(username="admin", password={password!r}, role=Role.ADMIN)
+    user_create_with_role(
+        username="admin",
+        password=os.environ["ALIGNDIFF_ADMIN_PASSWORD"],
+        role=Role.ADMIN,
+    )
 """
 
 
@@ -129,15 +150,28 @@ def main() -> None:
     serve_dir = Path(
         os.environ.get("ALIGNDIFF_SERVE_DIR", REPO / "var" / "serve")
     ).resolve()
+    # Its parents as any folder (as root, PostgreSQL's user passes through
+    # them); every file and folder made from here on, by this process or a
+    # child, is its owner's only.
+    serve_dir.parent.mkdir(parents=True, exist_ok=True)
+    os.umask(0o077)
     port = int(os.environ.get("PORT", "8000"))
     postgres = Postgres(
-        serve_dir / "postgres", int(os.environ.get("ALIGNDIFF_PG_PORT", PG_PORT))
+        serve_dir / "postgres",
+        int(os.environ.get("ALIGNDIFF_PG_PORT", PG_PORT)),
+        password=_secret(serve_dir / "postgres-password"),
     )
     redis = Redis(
         serve_dir / "redis",
         int(os.environ.get("ALIGNDIFF_REDIS_PORT", REDIS_PORT)),
+        password=_secret(serve_dir / "redis-password"),
         durable=True,
     )
+    # Folders an earlier version left open become their owner's only.
+    postgres.pass_through(serve_dir)
+    for folder in (serve_dir / "app", serve_dir / "logs"):
+        folder.mkdir(exist_ok=True)
+        os.chmod(folder, 0o700)
     print(f"[serve] PostgreSQL and Redis, data in {serve_dir}", flush=True)
     postgres.start()
     processes: list[Process] = []
@@ -164,18 +198,13 @@ def main() -> None:
                 env=env,
                 check=True,
             )
-        password = _secret(serve_dir / "admin-password", secrets.token_urlsafe)
         subprocess.run(
-            [
-                sys.executable,
-                "manage.py",
-                "shell",
-                "--no-imports",
-                "-c",
-                _ADMIN.format(password=password),
-            ],
+            [sys.executable, "manage.py", "shell", "--no-imports", "-c", _ADMIN],
             cwd=REPO,
-            env=env,
+            env={
+                **env,
+                "ALIGNDIFF_ADMIN_PASSWORD": _secret(serve_dir / "admin-password"),
+            },
             check=True,
         )
         if os.environ.get("ALIGNDIFF_SERVE_DEMO") == "1":
