@@ -94,6 +94,9 @@ class WorkerQuality:
     flagged_fast: int
     excluded: bool
     excluded_reason: str
+    # Dawid-Skene's estimate of the chance that the worker gives the true
+    # class (learning.aggregation), from every label set; None without labels.
+    skill: float | None = None
 
     @property
     def median_time_s(self) -> float | None:
@@ -110,6 +113,7 @@ class WorkerQuality:
             "flagged_fast": self.flagged_fast,
             "excluded": self.excluded,
             "excluded_reason": self.excluded_reason,
+            "skill": self.skill,
         }
 
 
@@ -263,6 +267,28 @@ def _gold_share(sets: list[_LabelSet], attributes: list[str]) -> Share:
     return Share(sum(h == g for h, g in judged), len(judged))
 
 
+def worker_skills(sets: list[_LabelSet], names: list[str]) -> dict[int, float]:
+    """Each worker's Dawid-Skene skill over the label sets that judge every
+    attribute, gold pairs' script labels fixed (see learning.aggregation)."""
+    from learning.aggregation import dawid_skene
+
+    whole = [s for s in sets if all(n in s.preferences for n in names)]
+    if not whole or not names:
+        return {}
+    gold = {
+        s.pair_id: np.array([SCRIPT_PREFERENCE[s.synthetic[n]] for n in names])
+        for s in whole
+        if s.is_gold and all(s.synthetic.get(n) in SCRIPT_PREFERENCE for n in names)
+    }
+    fitted = dawid_skene(
+        np.array([s.pair_id for s in whole]),
+        np.array([s.participation_id for s in whole]),
+        np.array([[s.preferences[n] for n in names] for s in whole], dtype=np.int8),
+        gold=gold,
+    )
+    return fitted.worker_skill
+
+
 def worker_quality(*, study: Study) -> list[WorkerQuality]:
     """One row per worker in the study, excluded or not, in joining order."""
     return _workers(study, _label_sets(study))
@@ -291,6 +317,7 @@ def _workers(study: Study, sets: list[_LabelSet]) -> list[WorkerQuality]:
         .select_related("user")
         .order_by("created_at", "pk")
     )
+    skills = worker_skills(sets, names)
     for p in participations:
         mine = by_worker.get(p.pk, [])
         workers.append(
@@ -306,6 +333,7 @@ def _workers(study: Study, sets: list[_LabelSet]) -> list[WorkerQuality]:
                 flagged_fast=fast[p.pk],
                 excluded=p.excluded,
                 excluded_reason=p.excluded_reason,
+                skill=skills.get(p.pk),
             )
         )
     return workers

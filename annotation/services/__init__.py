@@ -90,4 +90,8 @@ from .questionnaires import (
     run_video_sets,
     video_set_description,
 )
-from .training import run_relabel, run_train_asm  # importing registers the runners
+from .training import (  # importing registers the runners
+    run_relabel,
+    run_train_asm,
+    study_feedback_pairs,
+)

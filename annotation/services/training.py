@@ -25,12 +25,39 @@ HELD_OUT_SHARE = 0.2
 CHECKPOINT_NAME = "asm.pt"
 
 
-def _study_feedback(study: Study, *, include_excluded: bool):
-    """The study's label sets as training pairs (labels +1 = first stronger)."""
+def _gold_truth(study: Study, pairs: dict[int, int], names) -> dict[int, np.ndarray]:
+    """The script's labels of the study's gold pairs (``pairs``: pair id to
+    item), in learning.feedback's pref convention."""
+    from learning.feedback import PREF_OF_WORD
+
+    word = {"left": "first", "equal": "equal", "right": "second"}
+    truth = {}
+    for pair_id, synthetic in study.pairs.filter(
+        is_gold=True, pk__in=list(pairs)
+    ).values_list("pk", "synthetic"):
+        labels = (synthetic or {}).get("labels") or {}
+        if all(labels.get(n) in word for n in names):
+            truth[pairs[pair_id]] = np.array(
+                [PREF_OF_WORD[word[labels[n]]] for n in names], dtype=np.int8
+            )
+    return truth
+
+
+def study_feedback_pairs(
+    *, study: Study, include_excluded: bool, aggregation: str = "all"
+):
+    """The study's label sets as training pairs (labels +1 = first stronger),
+    combined per pair by ``aggregation`` (see learning.aggregation)."""
+    from learning.aggregation import AGGREGATIONS, aggregate
     from learning.asm import FeedbackPairs
 
     from .. import export
 
+    if aggregation not in AGGREGATIONS:
+        raise ServiceError(
+            f"unknown label aggregation {aggregation!r}; choose one of "
+            f"{', '.join(AGGREGATIONS)}"
+        )
     rows = export.feedback_rows(study=study, include_excluded=include_excluded)
     if len(rows) < MIN_TRAINING_LABELS:
         raise ServiceError(
@@ -40,11 +67,25 @@ def _study_feedback(study: Study, *, include_excluded: bool):
     data = export.feedback_arrays(
         study=study, rows=rows, include_excluded=include_excluded
     )
+    items_of = {}
+    items = np.array([items_of.setdefault(r["pair_id"], len(items_of)) for r in rows])
+    combined = aggregate(
+        aggregation,
+        items,
+        data.participation_id,
+        data.pref,
+        gold=(
+            _gold_truth(study, items_of, data.attributes)
+            if aggregation == "dawid_skene"
+            else None
+        ),
+    )
+    keep = combined.rows
     # learning.feedback's pref follows the authors' code (-1: obs1 stronger).
-    labels = -data.pref.astype(np.int8)
+    labels = -combined.labels.astype(np.int8)
     return FeedbackPairs(
-        obs1=data.obs1,
-        obs2=data.obs2,
+        obs1=data.obs1[keep],
+        obs2=data.obs2[keep],
         labels=labels,
         mask=np.ones_like(labels, dtype=bool),
         attributes=tuple(data.attributes),
@@ -141,8 +182,10 @@ def run_train_asm(job: Job, report: ProgressReporter) -> dict:
             data, n + n_held, length=study.segment_length, seed=seed, progress=False
         )
     else:
-        pairs = _study_feedback(
-            study, include_excluded=not options.get("exclude_flagged", True)
+        pairs = study_feedback_pairs(
+            study=study,
+            include_excluded=not options.get("exclude_flagged", True),
+            aggregation=options.get("aggregation") or "all",
         )
         _check_attributes_known(study, pairs.attributes)
         n_held = max(1, int(len(pairs) * HELD_OUT_SHARE))
@@ -204,6 +247,11 @@ def run_train_asm(job: Job, report: ProgressReporter) -> dict:
         "train_seconds": asm.metrics.get("train_seconds"),
         "steps": asm.step,
         "source": options.get("source", "study"),
+        "aggregation": (
+            options.get("aggregation") or "all"
+            if options.get("source") != "synthetic"
+            else None
+        ),
         "model_version": asm.version,
     }
     (job.work_dir / "job-metrics.json").write_text(json.dumps(metrics, indent=2))

@@ -10,6 +10,8 @@ from django.shortcuts import redirect, render
 from django.views.decorators.cache import never_cache
 from django.views.decorators.http import require_POST
 
+from learning.aggregation import AGGREGATIONS
+
 from .. import selectors, services
 from ..models import Job, ModelArtifact, Study
 from .common import _managed_job, _managed_study, _study_page
@@ -27,6 +29,13 @@ class TrainASMForm(forms.Form):
     )
     exclude_flagged = forms.BooleanField(
         required=False, initial=True, label="Leave out excluded workers"
+    )
+    aggregation = forms.ChoiceField(
+        choices=list(AGGREGATIONS.items()),
+        initial="all",
+        required=False,
+        label="Overlapping labels",
+        help_text="how a pair labelled by several workers enters training",
     )
     preset = forms.ChoiceField(
         choices=[(p, p) for p in ASM_PRESETS], initial="cpu-demo"
