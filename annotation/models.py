@@ -186,6 +186,12 @@ class Video(models.Model):
     file = models.CharField(max_length=255, blank=True)
     duration_s = models.FloatField(null=True, blank=True)
     error = models.TextField(blank=True)
+    # Renders started (a claim each, annotation/services/data.py); a video
+    # whose renders all died is failed once they reach ALIGNDIFF_JOB_MAX_ATTEMPTS.
+    render_attempts = models.PositiveSmallIntegerField(default=0)
+    # When the running render claimed it: one older than the render queue's
+    # time limit lost its worker.
+    claimed_at = models.DateTimeField(null=True, blank=True)
     created_at = models.DateTimeField(auto_now_add=True)
     rendered_at = models.DateTimeField(null=True, blank=True)
 
@@ -490,9 +496,16 @@ class Job(models.Model):
     )
     created_at = models.DateTimeField(auto_now_add=True)
     started_at = models.DateTimeField(null=True, blank=True)
-    # Updated with every progress report: a running job whose heartbeat is old
-    # lost its worker and can be resumed from its last checkpoint.
+    # Stamped every few seconds by a thread of the running process: a running
+    # job whose heartbeat is old lost its worker and can be resumed from its
+    # last checkpoint.
     heartbeat_at = models.DateTimeField(null=True, blank=True)
+    # The runner's last progress report (the heartbeat thread beats on while
+    # the runner hangs): a job without one for ALIGNDIFF_JOB_NO_PROGRESS_S is
+    # failed and its process terminated.
+    progress_at = models.DateTimeField(null=True, blank=True)
+    # The Celery task running the current attempt, to terminate it.
+    task_id = models.CharField(max_length=64, blank=True)
     finished_at = models.DateTimeField(null=True, blank=True)
 
     class Meta:

@@ -1,8 +1,12 @@
 """Celery tasks: thin wrappers that load rows and call a service.
 
 Each task is safe to run twice (acks_late re-delivers a task whose worker
-died): shards already on disk are skipped, a rendered video is found in the
-cache.
+died): shards already on disk are skipped, a video is rendered by the one
+delivery that claims it, a job by the one that claims it. Videos and jobs
+count their attempts on their rows and end failed once their worker died
+ALIGNDIFF_JOB_MAX_ATTEMPTS times. Each queue has a hard time limit
+(ALIGNDIFF_QUEUE_TIME_LIMITS_S, config/settings/base.py); nothing reads the
+tasks' results, so none are stored.
 """
 
 from __future__ import annotations
@@ -11,10 +15,11 @@ from celery import shared_task
 
 from . import services
 from .models import BehaviourDataset, Video
+from .services.jobs import kill_this_process
 
 
-@shared_task(bind=True, max_retries=3, default_retry_delay=5)
-def generate_dataset_shard(self, dataset_id: int, index: int) -> str:
+@shared_task
+def generate_dataset_shard(dataset_id: int, index: int) -> str:
     dataset = BehaviourDataset.objects.get(pk=dataset_id)
     path = services.dataset_generate_shard(dataset=dataset, index=index)
     if services.dataset_merge(dataset=dataset):
@@ -31,8 +36,8 @@ def merge_dataset(dataset_id: int) -> bool:
     return grew
 
 
-@shared_task(bind=True, max_retries=2, default_retry_delay=2)
-def render_video(self, video_id: int) -> str:
+@shared_task
+def render_video(video_id: int) -> str:
     video = Video.objects.select_related("dataset").get(pk=video_id)
     video = services.video_render(video=video)
     return video.file
@@ -42,7 +47,11 @@ def render_video(self, video_id: int) -> str:
 def run_job(self, job_id: int) -> str:
     from .models import Job
 
-    job = services.job_run(job=Job.objects.get(pk=job_id))
+    job = services.job_run(
+        job=Job.objects.get(pk=job_id),
+        task_id=self.request.id or "",
+        terminate=kill_this_process,
+    )
     return job.status
 
 

@@ -8,6 +8,7 @@ import logging
 from collections.abc import Iterable
 from contextlib import contextmanager
 from dataclasses import dataclass
+from datetime import datetime, timedelta
 from pathlib import Path
 
 import numpy as np
@@ -583,21 +584,105 @@ def video_get_or_queue(
             )
     except IntegrityError:  # a concurrent request created it first
         video, created = Video.objects.get(key=key), False
-    if created or video.status == Video.Status.FAILED:
+    if created or (
+        video.status == Video.Status.FAILED
+        and video.render_attempts < settings.ALIGNDIFF_JOB_MAX_ATTEMPTS
+    ):
         # Robust: with the broker away the video stays queued and the sweep
         # (services/jobs.py, lost_work_requeue) sends it once it is back.
         transaction.on_commit(lambda: tasks.render_video.delay(video.pk), robust=True)
     return video
 
 
+def time_limit_reason(*, queue: str) -> str:
+    """Why a task stopped at its queue's time limit (a SoftTimeLimitExceeded)."""
+    limit = settings.ALIGNDIFF_QUEUE_TIME_LIMITS_S[queue]
+    return f"it ran past the {queue} queue's time limit of {limit:g} s"
+
+
+def _render_claim_lost_before() -> datetime:
+    """A render claimed before this has lost its worker: no render outlives
+    the render queue's hard time limit."""
+    limit = settings.ALIGNDIFF_QUEUE_TIME_LIMITS_S["render"]
+    return timezone.now() - timedelta(seconds=limit)
+
+
+def _rendering_lost() -> models.Q:
+    return models.Q(status=Video.Status.RENDERING) & (
+        models.Q(claimed_at__lt=_render_claim_lost_before())
+        | models.Q(claimed_at__isnull=True)
+    )
+
+
+def _video_claim(video: Video) -> bool:
+    """Take the video for this render: queued, failed, or rendering by a
+    worker that is gone, with attempts left. One conditional UPDATE, so of two
+    deliveries (or a delivery and the sweep's) at most one renders it."""
+    return bool(
+        Video.objects.filter(
+            models.Q(status__in=[Video.Status.QUEUED, Video.Status.FAILED])
+            | _rendering_lost(),
+            pk=video.pk,
+            render_attempts__lt=settings.ALIGNDIFF_JOB_MAX_ATTEMPTS,
+        ).update(
+            status=Video.Status.RENDERING,
+            claimed_at=timezone.now(),
+            render_attempts=models.F("render_attempts") + 1,
+            error="",
+        )
+    )
+
+
+def video_fail_if_used_up(*, video: Video) -> bool:
+    """Fail a video whose render workers all died and whose attempts are used
+    up (it would otherwise be rendered again for ever). True if it failed."""
+    attempts = settings.ALIGNDIFF_JOB_MAX_ATTEMPTS
+    return bool(
+        Video.objects.filter(
+            _rendering_lost(),
+            pk=video.pk,
+            render_attempts__gte=attempts,
+        ).update(
+            status=Video.Status.FAILED,
+            error=f"its render worker died {attempts} times",
+        )
+    )
+
+
+def video_requeue_lost() -> list[int]:
+    """Videos whose render lost its worker, back to queued (their attempts
+    were counted when claimed), or failed once their attempts are used up.
+    Returns the ids queued again; the caller sends them."""
+    requeued = []
+    for video in Video.objects.filter(_rendering_lost()):
+        if video_fail_if_used_up(video=video):
+            logger.warning("video %s failed: its render workers died", video.pk)
+        elif (
+            Video.objects.filter(_rendering_lost(), pk=video.pk)
+            .filter(render_attempts__lt=settings.ALIGNDIFF_JOB_MAX_ATTEMPTS)
+            .update(status=Video.Status.QUEUED)
+        ):
+            requeued.append(video.pk)
+    return requeued
+
+
 def video_render(*, video: Video) -> Video:
-    """Render a queued video into MEDIA_ROOT (or find it in the cache)."""
+    """Render a queued video into MEDIA_ROOT (or find it in the cache).
+
+    Does nothing when the video is ready, being rendered by another worker,
+    or failed with its attempts used up."""
+    from celery.exceptions import SoftTimeLimitExceeded
+
     from learning.datasets import load_dataset
     from rendering.cache import render_pair_cached
 
     if video.status == Video.Status.READY and video.file:
         return video
-    Video.objects.filter(pk=video.pk).update(status=Video.Status.RENDERING)
+    if not _video_claim(video):
+        video_fail_if_used_up(video=video)
+        video.refresh_from_db()
+        logger.info("video %s is %s; not rendering it here", video.pk, video.status)
+        return video
     try:
         data = load_dataset(video.dataset.file_path, env=video.dataset.env)
         (a, la), (b, lb) = video.segments
@@ -621,8 +706,13 @@ def video_render(*, video: Video) -> Video:
         # To the bucket, when the media storage is one (annotation/media.py).
         media_publish(relative_path=str(Path(path).relative_to(settings.MEDIA_ROOT)))
     except Exception as exc:
+        error = (
+            time_limit_reason(queue="render")
+            if isinstance(exc, SoftTimeLimitExceeded)
+            else f"{type(exc).__name__}: {exc}"
+        )
         Video.objects.filter(pk=video.pk).update(
-            status=Video.Status.FAILED, error=f"{type(exc).__name__}: {exc}"
+            status=Video.Status.FAILED, error=error
         )
         raise
     video.file = str(Path(path).relative_to(settings.MEDIA_ROOT))

@@ -18,11 +18,32 @@ A delivery claims a job with one conditional UPDATE, so two deliveries never
 run it at once, and the claim's attempt number fences the older run: once
 another delivery has claimed the job, the old run's heartbeat finds no row to
 update and it stops at its next progress report.
+
+Every job ends:
+
+* each claim counts an attempt; a job claimed ``ALIGNDIFF_JOB_MAX_ATTEMPTS``
+  times that still did not finish had its worker die that often, and the next
+  delivery (or the sweep) fails it with that reason instead of running it again;
+* a job whose runner made no progress report for ``ALIGNDIFF_JOB_NO_PROGRESS_S``
+  (it hangs, while its heartbeat thread beats on) is failed by the sweep,
+  which terminates its Celery task;
+* a run told to stop (cancelled, failed by the sweep, taken over) whose runner
+  does not stop within ``ALIGNDIFF_JOB_STOP_GRACE_S`` has its process killed by
+  its own heartbeat thread (in a Celery worker; see ``job_run``), so a cancel
+  ends a hung job too;
+* the train queue's hard time limit (``ALIGNDIFF_TIME_LIMIT_TRAIN_S``) bounds
+  one attempt; its soft limit fails the job with that reason.
+
+Videos follow the same rules (annotation/services/data.py): a render claims
+its video with one conditional UPDATE and counts an attempt, and the sweep
+sends a video whose render lost its worker back to the queue, or fails it.
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -36,7 +57,7 @@ from django.db.models.functions import Coalesce
 from django.utils import timezone
 
 from ..models import Job, Study, Video
-from .data import ServiceError
+from .data import ServiceError, time_limit_reason, video_requeue_lost
 
 logger = logging.getLogger(__name__)
 
@@ -118,6 +139,7 @@ class ProgressReporter:
             "progress": share,
             "progress_text": text[:200],
             "heartbeat_at": timezone.now(),
+            "progress_at": timezone.now(),
         }
         if metrics is not None:
             fields["metrics"] = metrics
@@ -180,32 +202,113 @@ def _queue_waiting(queue: str) -> int | None:
         return None
 
 
+def _stale(now) -> Q:
+    """Running, with a heartbeat older than the stale limit: its worker died."""
+    cutoff = now - _stale_after()
+    return Q(status=Job.Status.RUNNING) & (
+        Q(heartbeat_at__lt=cutoff) | Q(heartbeat_at__isnull=True)
+    )
+
+
+def _last_seen_at(job: Job) -> str:
+    text = f": {job.progress_text}" if job.progress_text else ""
+    return f"last at {job.progress:.0%}{text}"
+
+
+def _job_end(job: Job, *, status: str, reason: str, still: Q) -> bool:
+    """End the job's current attempt with `status` if its row still matches
+    `still` (one conditional UPDATE, fenced by the attempt number)."""
+    fields = {"status": status, "finished_at": timezone.now()}
+    if status == Job.Status.FAILED:
+        fields["error"] = reason
+    else:
+        fields["progress_text"] = status
+    if not Job.objects.filter(still, pk=job.pk, attempts=job.attempts).update(**fields):
+        return False
+    job_log(job=Job.objects.get(pk=job.pk), line=f"{status}: {reason}")
+    logger.warning("job %s %s: %s", job.pk, status, reason)
+    return True
+
+
+def _fail_if_used_up(job: Job) -> bool:
+    """Fail a job whose worker died on each of its allowed attempts (queued
+    again by the sweep, or running with a stale heartbeat). True if it did."""
+    job = Job.objects.get(pk=job.pk)
+    if job.attempts < settings.ALIGNDIFF_JOB_MAX_ATTEMPTS or job.cancel_requested:
+        return False
+    return _job_end(
+        job,
+        status=Job.Status.FAILED,
+        reason=f"its worker died {job.attempts} times ({_last_seen_at(job)})",
+        still=Q(status=Job.Status.QUEUED) | _stale(timezone.now()),
+    )
+
+
+def _task_terminate(job: Job) -> None:
+    """Kill the process running the Celery task of the job's current attempt,
+    wherever it runs; a redelivery of its message is then dropped."""
+    if not job.task_id:
+        return
+    from celery import current_app
+
+    try:
+        current_app.control.revoke(job.task_id, terminate=True, signal="SIGKILL")
+    except Exception as exc:  # the broker away: the heartbeat thread still can
+        logger.warning("job %s: cannot terminate task %s: %s", job.pk, job.task_id, exc)
+
+
+def _stale_job_ending(job: Job, now) -> tuple[str, str] | None:
+    """(status, reason) for a stale job that must not run again, else None."""
+    if job.cancel_requested:
+        return Job.Status.CANCELLED, "its worker had stopped"
+    limit = settings.ALIGNDIFF_QUEUE_TIME_LIMITS_S["train"]
+    if job.started_at and (now - job.started_at).total_seconds() >= limit:
+        return Job.Status.FAILED, time_limit_reason(queue="train")
+    if job.attempts >= settings.ALIGNDIFF_JOB_MAX_ATTEMPTS:
+        return (
+            Job.Status.FAILED,
+            f"its worker died {job.attempts} times ({_last_seen_at(job)})",
+        )
+    return None
+
+
 def lost_work_requeue() -> dict:
-    """Queue again the work that no message stands for any more.
+    """Queue again the work that no message stands for any more, and end the
+    work that must not run again.
 
     * running jobs whose heartbeat is stale: back to queued, queued again;
+      failed once their worker died on every allowed attempt or ran past the
+      train queue's time limit, cancelled when that was asked;
+    * running jobs with no progress report for ALIGNDIFF_JOB_NO_PROGRESS_S:
+      failed, and their task terminated;
     * jobs queued longer than the stale limit while the train queue is empty
       (their message was never sent, or the broker lost it);
-    * videos queued that long while the render queue is empty.
+    * videos rendering for longer than the render queue's time limit (their
+      worker died): back to queued, or failed once their attempts are used up;
+    * videos queued longer than the stale limit while the render queue is
+      empty.
 
     A message that did exist after all only costs a delivery that finds its
-    job claimed or its video rendered. Returns the ids queued, by kind.
+    job claimed or its video rendered. Returns the ids queued, and the ids of
+    the jobs ended, by kind.
     """
     from .. import tasks
 
     now = timezone.now()
     cutoff = now - _stale_after()
-    stale = Job.objects.filter(
-        Q(heartbeat_at__lt=cutoff) | Q(heartbeat_at__isnull=True),
-        status=Job.Status.RUNNING,
-    )
     # The heartbeat field of a queued job says when it was last queued, so a
     # job waiting behind others is queued again once per stale period at most.
-    requeued = []
-    for job in stale:
-        if (
-            Job.objects.filter(pk=job.pk, status=Job.Status.RUNNING)
-            .filter(Q(heartbeat_at__lt=cutoff) | Q(heartbeat_at__isnull=True))
+    requeued, ended = [], []
+    for job in Job.objects.filter(_stale(now)):
+        ending = _stale_job_ending(job, now)
+        if ending is not None:
+            status, reason = ending
+            if _job_end(job, status=status, reason=reason, still=_stale(now)):
+                ended.append(job.pk)
+                _task_terminate(job)
+        elif (
+            Job.objects.filter(_stale(now), pk=job.pk, attempts=job.attempts)
+            .filter(cancel_requested=False)
             .update(status=Job.Status.QUEUED, heartbeat_at=now)
         ):
             job_log(
@@ -214,6 +317,25 @@ def lost_work_requeue() -> dict:
                 "from the last checkpoint",
             )
             requeued.append(job.pk)
+            _task_terminate(job)
+    silent_since = now - timedelta(seconds=settings.ALIGNDIFF_JOB_NO_PROGRESS_S)
+    hung = Job.objects.alias(
+        last_progress=Coalesce("progress_at", "started_at")
+    ).filter(status=Job.Status.RUNNING, last_progress__lt=silent_since)
+    for job in hung:
+        reason = (
+            f"it made no progress for over "
+            f"{settings.ALIGNDIFF_JOB_NO_PROGRESS_S:g} s ({_last_seen_at(job)}); "
+            "its process was terminated"
+        )
+        if _job_end(
+            job,
+            status=Job.Status.FAILED,
+            reason=reason,
+            still=Q(status=Job.Status.RUNNING),
+        ):
+            ended.append(job.pk)
+            _task_terminate(job)
     if _queue_waiting("train") == 0:
         waiting = Job.objects.alias(
             last_queued=Coalesce("heartbeat_at", "created_at")
@@ -227,18 +349,20 @@ def lost_work_requeue() -> dict:
                 requeued.append(pk)
     for pk in requeued:
         _enqueue(pk)
-    videos = []
+    videos = video_requeue_lost()
     if _queue_waiting("render") == 0:
-        videos = list(
-            Video.objects.filter(
-                status=Video.Status.QUEUED, created_at__lt=cutoff
-            ).values_list("pk", flat=True)
+        videos += list(
+            Video.objects.filter(status=Video.Status.QUEUED, created_at__lt=cutoff)
+            .exclude(pk__in=videos)
+            .values_list("pk", flat=True)
         )
-        for pk in videos:
-            tasks.render_video.delay(pk)
-    if requeued or videos:
-        logger.info("queued again: jobs %s, videos %s", requeued, videos)
-    return {"jobs": requeued, "videos": videos}
+    for pk in videos:
+        tasks.render_video.delay(pk)
+    if requeued or videos or ended:
+        logger.info(
+            "queued again: jobs %s, videos %s; ended jobs %s", requeued, videos, ended
+        )
+    return {"jobs": requeued, "videos": videos, "ended": ended}
 
 
 RUNNERS: dict[str, Callable[[Job, ProgressReporter], dict]] = {}
@@ -252,35 +376,39 @@ def runner(kind: str):
     return register
 
 
-def _claim(job: Job) -> bool:
+def _claim(job: Job, *, task_id: str) -> bool:
     """Take the job for this process: queued, or running with a stale
-    heartbeat (its worker died). One conditional UPDATE, so of two deliveries
-    at most one wins."""
+    heartbeat (its worker died), with attempts left. One conditional UPDATE,
+    so of two deliveries at most one wins."""
     now = timezone.now()
     return bool(
-        Job.objects.filter(pk=job.pk, cancel_requested=False)
-        .filter(
-            Q(status=Job.Status.QUEUED)
-            | Q(status=Job.Status.RUNNING, heartbeat_at__lt=now - _stale_after())
-            | Q(status=Job.Status.RUNNING, heartbeat_at__isnull=True)
-        )
-        .update(
+        Job.objects.filter(
+            Q(status=Job.Status.QUEUED) | _stale(now),
+            pk=job.pk,
+            cancel_requested=False,
+            attempts__lt=settings.ALIGNDIFF_JOB_MAX_ATTEMPTS,
+        ).update(
             status=Job.Status.RUNNING,
             attempts=F("attempts") + 1,
             started_at=now,
             heartbeat_at=now,
+            progress_at=now,
+            task_id=task_id,
         )
     )
 
 
-def _claim_or_wait(job: Job) -> bool:
+def _claim_or_wait(job: Job, *, task_id: str) -> bool:
     """Claim the job; when another process is running it, watch it for up to
     the stale limit in case that process died (its message came back to us),
-    then leave it to that process."""
+    then leave it to that process. A job whose worker died on every allowed
+    attempt is failed instead."""
     deadline = time.monotonic() + _stale_after().total_seconds() + 1
     while True:
-        if _claim(job):
+        if _claim(job, task_id=task_id):
             return True
+        if _fail_if_used_up(job):
+            return False
         job.refresh_from_db()
         if job.status != Job.Status.RUNNING or job.cancel_requested:
             return False
@@ -290,29 +418,93 @@ def _claim_or_wait(job: Job) -> bool:
         time.sleep(min(1.0, settings.ALIGNDIFF_JOB_HEARTBEAT_S))
 
 
-def _heartbeat(job: Job, report: ProgressReporter, stop: threading.Event) -> None:
-    """Stamp the job's heartbeat until `stop`; tell the runner (through
-    `report`) when another delivery has claimed the job."""
+def kill_this_process() -> None:
+    """What the Celery task gives job_run to end a run that does not stop: its
+    worker's main process sees the pool process die and delivers the message
+    again, and that delivery finds the job ended (or running elsewhere)."""
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _stop_unresponsive_run(
+    job: Job, *, cancelled: bool, terminate: Callable[[], None] | None
+) -> None:
+    grace = settings.ALIGNDIFF_JOB_STOP_GRACE_S
+    if cancelled:
+        _job_end(
+            job,
+            status=Job.Status.CANCELLED,
+            reason=f"its runner did not stop within {grace:g} s of the cancel; "
+            "its process was terminated",
+            still=Q(status=Job.Status.RUNNING),
+        )
+    if terminate is None:
+        logger.error(
+            "job %s: told to stop %s s ago, its runner has not; stop this "
+            "process by hand",
+            job.pk,
+            grace,
+        )
+        return
+    logger.error(
+        "job %s: told to stop %s s ago, its runner has not; terminating process %s",
+        job.pk,
+        grace,
+        os.getpid(),
+    )
+    terminate()
+
+
+def _heartbeat(
+    job: Job,
+    report: ProgressReporter,
+    stop: threading.Event,
+    terminate: Callable[[], None] | None,
+) -> None:
+    """Stamp the job's heartbeat until `stop`. When the run was told to stop
+    (another delivery claimed the job, the sweep ended it, an admin cancelled
+    it), tell the runner (through `report`, or its next progress report) and
+    give it ALIGNDIFF_JOB_STOP_GRACE_S to stop; then end the attempt and
+    `terminate` (the runner hangs)."""
+    told_at = None
     try:
         while not stop.wait(settings.ALIGNDIFF_JOB_HEARTBEAT_S):
             try:
                 mine = Job.objects.filter(
                     pk=job.pk, status=Job.Status.RUNNING, attempts=job.attempts
-                ).update(heartbeat_at=timezone.now())
+                )
+                beating = mine.update(heartbeat_at=timezone.now())
+                cancelled = (
+                    bool(beating) and mine.filter(cancel_requested=True).exists()
+                )
             except Exception as exc:  # the database away for a moment
                 logger.warning("job %s: heartbeat failed: %s", job.pk, exc)
                 continue
-            if not mine:
+            if not beating:
                 report.taken_over.set()
+            elif not cancelled:
+                continue
+            told_at = told_at or time.monotonic()
+            if time.monotonic() - told_at >= settings.ALIGNDIFF_JOB_STOP_GRACE_S:
+                _stop_unresponsive_run(job, cancelled=cancelled, terminate=terminate)
                 return
     finally:
         connection.close()
 
 
-def job_run(*, job: Job, reporter: type[ProgressReporter] = ProgressReporter) -> Job:
-    """Run (or resume) a job in this process. Called by the Celery task and by
-    the command-line entry points (which pass a reporter that draws a bar)."""
-    claimed = _claim_or_wait(job)
+def job_run(
+    *,
+    job: Job,
+    reporter: type[ProgressReporter] = ProgressReporter,
+    task_id: str = "",
+    terminate: Callable[[], None] | None = None,
+) -> Job:
+    """Run (or resume) a job in this process. Called by the Celery task (with
+    its task id, and ``kill_this_process`` to end a run that hangs after it
+    was told to stop) and by the command-line entry points (which pass a
+    reporter that draws a bar)."""
+    from celery.exceptions import SoftTimeLimitExceeded
+
+    claimed = _claim_or_wait(job, task_id=task_id)
     job.refresh_from_db()
     if not claimed:
         if job.cancel_requested and not job.finished:
@@ -334,7 +526,7 @@ def job_run(*, job: Job, reporter: type[ProgressReporter] = ProgressReporter) ->
     if not transaction.get_connection().in_atomic_block:
         beating = threading.Thread(
             target=_heartbeat,
-            args=(job, report, stop_beating),
+            args=(job, report, stop_beating, terminate),
             name=f"job-{job.pk}-heartbeat",
             daemon=True,
         )
@@ -360,13 +552,17 @@ def job_run(*, job: Job, reporter: type[ProgressReporter] = ProgressReporter) ->
             finished_at=timezone.now(),
         )
     except Exception as exc:
-        message = (
-            f"{type(exc).__name__}: {exc}"
-            if not isinstance(exc, ServiceError)
-            else str(exc)
-        )
+        if isinstance(exc, SoftTimeLimitExceeded):
+            message = time_limit_reason(queue="train")
+        elif isinstance(exc, ServiceError):
+            message = str(exc)
+        else:
+            message = f"{type(exc).__name__}: {exc}"
         job_log(job=job, line=f"failed: {message}")
-        mine.update(status=Job.Status.FAILED, error=message, finished_at=timezone.now())
+        # Only while this attempt holds the job: the sweep may have ended it.
+        mine.filter(status=Job.Status.RUNNING).update(
+            status=Job.Status.FAILED, error=message, finished_at=timezone.now()
+        )
         logger.exception("job %s failed", job.pk)
     else:
         mine.update(

@@ -214,6 +214,8 @@ CELERY_TASK_REJECT_ON_WORKER_LOST = True
 CELERY_WORKER_PREFETCH_MULTIPLIER = 1
 CELERY_BROKER_CONNECTION_RETRY_ON_STARTUP = True
 CELERY_TASK_ALWAYS_EAGER = os.environ.get("CELERY_TASK_ALWAYS_EAGER") == "1"
+# Nothing reads a task's return value: the rows say how the work went.
+CELERY_TASK_IGNORE_RESULT = True
 
 LOGGING = {
     "version": 1,
@@ -240,6 +242,18 @@ LOGGING = {
 ALIGNDIFF_JOB_HEARTBEAT_S = float(os.environ.get("ALIGNDIFF_JOB_HEARTBEAT_S", "5"))
 ALIGNDIFF_JOB_STALE_AFTER_S = float(os.environ.get("ALIGNDIFF_JOB_STALE_AFTER_S", "60"))
 ALIGNDIFF_SWEEP_EVERY_S = float(os.environ.get("ALIGNDIFF_SWEEP_EVERY_S", "30"))
+# A job (or video) whose worker died this many times ends failed, with the
+# reason on its page, instead of being delivered again for ever.
+ALIGNDIFF_JOB_MAX_ATTEMPTS = int(os.environ.get("ALIGNDIFF_JOB_MAX_ATTEMPTS", "3"))
+# A running job whose runner made no progress report for this long is hung
+# (its heartbeat thread may still beat): the sweep fails it and its process
+# is terminated.
+ALIGNDIFF_JOB_NO_PROGRESS_S = float(
+    os.environ.get("ALIGNDIFF_JOB_NO_PROGRESS_S", "3600")
+)
+# A run told to stop (cancelled, failed by the sweep, taken over) whose runner
+# does not stop within this many seconds has its process terminated.
+ALIGNDIFF_JOB_STOP_GRACE_S = float(os.environ.get("ALIGNDIFF_JOB_STOP_GRACE_S", "30"))
 CELERY_BEAT_SCHEDULE = {
     "requeue-lost-work": {
         "task": "annotation.tasks.requeue_lost_work",
@@ -257,6 +271,27 @@ CELERY_TASK_ROUTES = {
     "annotation.tasks.run_job": {"queue": "train"},
     # Interactive: never queued behind a training job.
     "annotation.tasks.run_playground": {"queue": "default"},
+}
+# A hard time limit per queue, in seconds: a task still running after it has
+# its process killed. Its soft limit comes a little earlier, so a job or video
+# can still record that it ran out of time (the sweep fails one that could
+# not). A render claim older than the render limit lost its worker.
+ALIGNDIFF_QUEUE_TIME_LIMITS_S = {
+    "render": float(os.environ.get("ALIGNDIFF_TIME_LIMIT_RENDER_S", "900")),
+    "train": float(os.environ.get("ALIGNDIFF_TIME_LIMIT_TRAIN_S", str(24 * 3600))),
+    "default": float(os.environ.get("ALIGNDIFF_TIME_LIMIT_DEFAULT_S", "3600")),
+}
+
+
+def _time_limits(queue: str) -> dict:
+    hard = ALIGNDIFF_QUEUE_TIME_LIMITS_S[queue]
+    return {"time_limit": hard, "soft_time_limit": hard - min(60.0, hard / 10)}
+
+
+CELERY_TASK_TIME_LIMIT = _time_limits("default")["time_limit"]
+CELERY_TASK_SOFT_TIME_LIMIT = _time_limits("default")["soft_time_limit"]
+CELERY_TASK_ANNOTATIONS = {
+    name: _time_limits(route["queue"]) for name, route in CELERY_TASK_ROUTES.items()
 }
 
 CSRF_FAILURE_VIEW = "annotation.views.annotate.csrf_failure"
