@@ -46,8 +46,10 @@ def start_worker(
     log: Path,
     name: str,
     extra_env: dict | None = None,
+    include: str = "",
 ) -> subprocess.Popen:
-    """A Celery worker process (its own process group, so it can be killed whole)."""
+    """A Celery worker process (its own process group, so it can be killed
+    whole); `include` names a module it imports too (test-only job kinds)."""
     env = {
         **os.environ,
         "DJANGO_SETTINGS_MODULE": "config.settings.test",
@@ -59,8 +61,13 @@ def start_worker(
     }
     if not broker_url.startswith("filesystem"):
         env["CELERY_RESULT_BACKEND"] = broker_url
+    command = celery_worker_command(
+        queues="render,default,train", concurrency=1, name=name
+    )
+    if include:
+        command += ["--include", include]
     return subprocess.Popen(
-        celery_worker_command(queues="render,default,train", concurrency=1, name=name),
+        command,
         cwd=ROOT,
         env=env,
         stdout=open(log, "ab"),

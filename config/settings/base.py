@@ -275,7 +275,9 @@ CELERY_TASK_ROUTES = {
 # A hard time limit per queue, in seconds: a task still running after it has
 # its process killed. Its soft limit comes a little earlier, so a job or video
 # can still record that it ran out of time (the sweep fails one that could
-# not). A render claim older than the render limit lost its worker.
+# not). A render claim older than the render limit lost its worker. The
+# limits travel with each message, so the web, beat and worker processes
+# need the same values.
 ALIGNDIFF_QUEUE_TIME_LIMITS_S = {
     "render": float(os.environ.get("ALIGNDIFF_TIME_LIMIT_RENDER_S", "900")),
     "train": float(os.environ.get("ALIGNDIFF_TIME_LIMIT_TRAIN_S", str(24 * 3600))),
