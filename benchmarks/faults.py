@@ -77,6 +77,9 @@ FAST_RECOVERY = {
     "ALIGNDIFF_JOB_HEARTBEAT_S": "1",
     "ALIGNDIFF_JOB_STALE_AFTER_S": "8",
     "ALIGNDIFF_SWEEP_EVERY_S": "4",
+    # A render claimed longer ago than this lost its worker: the sweep sends
+    # the killed render's video back to the queue after it.
+    "ALIGNDIFF_TIME_LIMIT_RENDER_S": "120",
     "ALIGNDIFF_TORCH_THREADS": "1",
 }
 

@@ -54,17 +54,23 @@ def test_a_worker_on_redis_renders_a_pair_video(
     video = study.pairs.get().video
     worker = _worker(redis_url, tmp_path, "render")
     try:
-        result = client_app.send_task(
+        client_app.send_task(
             "annotation.tasks.render_video", args=[video.pk], queue="render"
         )
-        relative = result.get(timeout=180)
+        # Tasks store no results: the row says how the render went.
+        _wait(
+            lambda: Video.objects.get(pk=video.pk).status
+            in (Video.Status.READY, Video.Status.FAILED),
+            180,
+            "the video to render",
+        )
     finally:
         stop_worker(worker)
         print((tmp_path / "render.log").read_text()[-3000:])
     video.refresh_from_db()
-    assert video.status == Video.Status.READY
-    assert relative == video.file
-    file = Path(settings.MEDIA_ROOT) / relative
+    assert video.status == Video.Status.READY, video.error
+    assert video.render_attempts == 1
+    file = Path(settings.MEDIA_ROOT) / video.file
     assert file.stat().st_size > 1000
     with open(file, "rb") as handle:
         assert handle.read(12)[4:8] == b"ftyp"
