@@ -50,7 +50,8 @@ def run_job(self, job_id: int) -> str:
     job = services.job_run(
         job=Job.objects.get(pk=job_id),
         task_id=self.request.id or "",
-        terminate=kill_this_process,
+        # Run eagerly (in the caller's process), a hung job kills nothing.
+        terminate=None if self.request.is_eager else kill_this_process,
     )
     return job.status
 

@@ -300,12 +300,14 @@ def lost_work_requeue() -> dict:
     # job waiting behind others is queued again once per stale period at most.
     requeued, ended = [], []
     for job in Job.objects.filter(_stale(now)):
+        # Its process is dead, or hangs so hard that its heartbeat thread
+        # stopped too; a redelivery of its message is dropped from now on.
+        _task_terminate(job)
         ending = _stale_job_ending(job, now)
         if ending is not None:
             status, reason = ending
             if _job_end(job, status=status, reason=reason, still=_stale(now)):
                 ended.append(job.pk)
-                _task_terminate(job)
         elif (
             Job.objects.filter(_stale(now), pk=job.pk, attempts=job.attempts)
             .filter(cancel_requested=False)
@@ -317,23 +319,18 @@ def lost_work_requeue() -> dict:
                 "from the last checkpoint",
             )
             requeued.append(job.pk)
-            _task_terminate(job)
     silent_since = now - timedelta(seconds=settings.ALIGNDIFF_JOB_NO_PROGRESS_S)
-    hung = Job.objects.alias(
-        last_progress=Coalesce("progress_at", "started_at")
-    ).filter(status=Job.Status.RUNNING, last_progress__lt=silent_since)
-    for job in hung:
+    silent = Q(status=Job.Status.RUNNING) & (
+        Q(progress_at__lt=silent_since)
+        | Q(progress_at__isnull=True, started_at__lt=silent_since)
+    )
+    for job in Job.objects.filter(silent):
         reason = (
             f"it made no progress for over "
             f"{settings.ALIGNDIFF_JOB_NO_PROGRESS_S:g} s ({_last_seen_at(job)}); "
             "its process was terminated"
         )
-        if _job_end(
-            job,
-            status=Job.Status.FAILED,
-            reason=reason,
-            still=Q(status=Job.Status.RUNNING),
-        ):
+        if _job_end(job, status=Job.Status.FAILED, reason=reason, still=silent):
             ended.append(job.pk)
             _task_terminate(job)
     if _queue_waiting("train") == 0:
