@@ -615,12 +615,14 @@ def _rendering_lost() -> models.Q:
 
 
 def _video_claim(video: Video) -> bool:
-    """Take the video for this render: queued, failed, or rendering by a
-    worker that is gone, with attempts left. One conditional UPDATE, so of two
-    deliveries (or a delivery and the sweep's) at most one renders it."""
+    """Take the video for this render: queued, failed, rendering by a worker
+    that is gone, or ready without a file, with attempts left. One conditional
+    UPDATE, so of two deliveries (or a delivery and the sweep's) at most one
+    renders it."""
     return bool(
         Video.objects.filter(
             models.Q(status__in=[Video.Status.QUEUED, Video.Status.FAILED])
+            | models.Q(status=Video.Status.READY, file="")
             | _rendering_lost(),
             pk=video.pk,
             render_attempts__lt=settings.ALIGNDIFF_JOB_MAX_ATTEMPTS,
@@ -633,7 +635,7 @@ def _video_claim(video: Video) -> bool:
     )
 
 
-def video_fail_if_used_up(*, video: Video) -> bool:
+def _video_fail_if_used_up(*, video: Video) -> bool:
     """Fail a video whose render workers all died and whose attempts are used
     up (it would otherwise be rendered again for ever). True if it failed."""
     attempts = settings.ALIGNDIFF_JOB_MAX_ATTEMPTS
@@ -655,7 +657,7 @@ def video_requeue_lost() -> list[int]:
     Returns the ids queued again; the caller sends them."""
     requeued = []
     for video in Video.objects.filter(_rendering_lost()):
-        if video_fail_if_used_up(video=video):
+        if _video_fail_if_used_up(video=video):
             logger.warning("video %s failed: its render workers died", video.pk)
         elif (
             Video.objects.filter(_rendering_lost(), pk=video.pk)
@@ -679,7 +681,7 @@ def video_render(*, video: Video) -> Video:
     if video.status == Video.Status.READY and video.file:
         return video
     if not _video_claim(video):
-        video_fail_if_used_up(video=video)
+        _video_fail_if_used_up(video=video)
         video.refresh_from_db()
         logger.info("video %s is %s; not rendering it here", video.pk, video.status)
         return video
