@@ -72,17 +72,17 @@ def worker(tmp_path):
     _drain_queues()
 
     def start(**env):
-        procs.append(
-            start_worker(
-                broker_url="filesystem://",
-                var_dir=str(django_settings.VAR_DIR),
-                sqlite_path=str(connection.settings_dict["NAME"]),
-                log=log,
-                name="jobs-end",
-                extra_env={**FAST_WORKER, **env},
-                include="tests.annotation.worker_runners",
-            )
+        proc = start_worker(
+            broker_url="filesystem://",
+            var_dir=str(django_settings.VAR_DIR),
+            sqlite_path=str(connection.settings_dict["NAME"]),
+            log=log,
+            name="jobs-end",
+            extra_env={**FAST_WORKER, **env},
+            include="tests.annotation.worker_runners",
         )
+        procs.append(proc)
+        return proc
 
     yield start
     for proc in procs:
@@ -125,6 +125,35 @@ def test_a_job_that_kills_its_worker_ends_failed_instead_of_looping(
     reason = "its worker died 3 times (last at 50%: about to die)"
     assert job.error == reason
     assert reason in admin_client.get(job.get_absolute_url()).content.decode()
+
+
+@pytest.mark.slow
+@pytest.mark.django_db(transaction=True)
+def test_a_job_whose_worker_is_killed_again_and_again_ends_failed(worker, settings):
+    """kill -9 of the whole worker (a machine dies): the embedded broker loses
+    the message, the sweep queues the job again, until its attempts are used
+    up."""
+    settings.ALIGNDIFF_JOB_STALE_AFTER_S = float(
+        FAST_WORKER["ALIGNDIFF_JOB_STALE_AFTER_S"]
+    )
+    job = Job.objects.create(kind=HANGS, config={})
+    tasks.run_job.delay(job.pk)
+    for attempt in (1, 2, 3):
+        proc = worker()
+        _wait(lambda n=attempt: len(_runs(job)) == n, 120, f"run {attempt}")
+        stop_worker(proc, kill=True)
+        swept = _wait(
+            lambda: (s := job_services.lost_work_requeue())["jobs"] + s["ended"],
+            60,
+            "the sweep to notice the dead worker",
+        )
+        assert swept == [job.pk]
+        job.refresh_from_db()
+        if attempt < 3:
+            assert job.status == Job.Status.QUEUED
+    assert job.status == Job.Status.FAILED and job.attempts == 3
+    assert job.error == "its worker died 3 times (last at 0%: hanging)"
+    assert _runs(job) == [1, 2, 3]
 
 
 @pytest.mark.slow

@@ -59,8 +59,10 @@ def test_a_worker_on_redis_renders_a_pair_video(
         )
         # Tasks store no results: the row says how the render went.
         _wait(
-            lambda: Video.objects.get(pk=video.pk).status
-            in (Video.Status.READY, Video.Status.FAILED),
+            lambda: (
+                Video.objects.get(pk=video.pk).status
+                in (Video.Status.READY, Video.Status.FAILED)
+            ),
             180,
             "the video to render",
         )
