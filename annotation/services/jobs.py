@@ -430,8 +430,8 @@ def _stop_unresponsive_run(
         _job_end(
             job,
             status=Job.Status.CANCELLED,
-            reason=f"its runner did not stop within {grace:g} s of the cancel; "
-            "its process was terminated",
+            reason=f"its runner did not stop within {grace:g} s of the cancel"
+            + ("; its process was terminated" if terminate else ""),
             still=Q(status=Job.Status.RUNNING),
         )
     if terminate is None:
@@ -481,7 +481,9 @@ def _heartbeat(
             elif not cancelled:
                 continue
             told_at = told_at or time.monotonic()
-            if time.monotonic() - told_at >= settings.ALIGNDIFF_JOB_STOP_GRACE_S:
+            waited = time.monotonic() - told_at
+            # `stop` set meanwhile: the runner did stop after all.
+            if waited >= settings.ALIGNDIFF_JOB_STOP_GRACE_S and not stop.is_set():
                 _stop_unresponsive_run(job, cancelled=cancelled, terminate=terminate)
                 return
     finally:

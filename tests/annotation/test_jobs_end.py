@@ -226,6 +226,36 @@ def runner():
     del job_services.RUNNERS["test_counts"]
 
 
+@pytest.mark.django_db(transaction=True)
+def test_a_cancelled_run_that_does_not_stop_is_ended_by_its_heartbeat(settings):
+    """In-process (the command line): the job ends; the process is left alone."""
+    settings.ALIGNDIFF_JOB_HEARTBEAT_S = 0.1
+    settings.ALIGNDIFF_JOB_STOP_GRACE_S = 0.3
+    seen = []
+
+    def deaf(job, report):
+        report(0, 1, "working", force=True)
+        job_services.job_cancel(job=job)
+        # No progress report (where the cancel would be noticed) for a while.
+        _wait(
+            lambda: Job.objects.get(pk=job.pk).finished,
+            30,
+            "the heartbeat thread to end the job",
+        )
+        seen.append(Job.objects.get(pk=job.pk).status)
+        report(1, 1, "done after all", force=True)
+        return {}
+
+    job_services.RUNNERS["test_deaf"] = deaf
+    try:
+        job = job_services.job_run(job=Job.objects.create(kind="test_deaf"))
+    finally:
+        del job_services.RUNNERS["test_deaf"]
+    assert seen == [Job.Status.CANCELLED]
+    assert job.status == Job.Status.CANCELLED and job.metrics == {}
+    assert "its runner did not stop within 0.3 s of the cancel\n" in job.log
+
+
 def test_a_delivery_beyond_the_last_attempt_fails_the_job_with_the_reason(db, runner):
     job = Job.objects.create(
         kind="test_counts",
