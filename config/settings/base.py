@@ -188,9 +188,10 @@ CELERY_BROKER_TRANSPORT_OPTIONS = (
     }
     if CELERY_BROKER_URL.startswith("filesystem")
     # Redis redelivers a task whose worker died after this many seconds. It must
-    # exceed the longest render or dataset shard, or a slow one is started
-    # twice (harmless: both are idempotent); training jobs do not depend on it
-    # (their heartbeat and the sweep below bring them back).
+    # exceed the longest dataset shard, or a slow one is started twice
+    # (harmless: shards are idempotent); renders and training jobs do not
+    # depend on it (a render claims its video, a job its row, and the sweep
+    # below brings back the ones whose worker died).
     else {
         "visibility_timeout": int(os.environ.get("CELERY_VISIBILITY_TIMEOUT", 1800)),
         # Workers look for such messages every 10 s (kombu's default looks on
