@@ -7,7 +7,7 @@ from django.db import migrations, models
 
 class Migration(migrations.Migration):
     dependencies = [
-        ("annotation", "0007_pair_filled"),
+        ("annotation", "0008_jobs_end"),
         migrations.swappable_dependency(settings.AUTH_USER_MODEL),
     ]
 
