@@ -152,6 +152,8 @@ def study_setup(
     labels_per_worker: int,
     overlap: float,
     seed: int,
+    n_pairs: int | None = None,
+    gold_rate: float = 0.05,
 ) -> dict:
     """A Walker study on the dataset, its videos marked rendered; what the
     simulated workers need to answer (the pairs' script values by video)."""
@@ -168,7 +170,7 @@ def study_setup(
         a for a in services.default_attributes("walker") if a["name"] in SCRIPTED
     ]
     # Enough pairs that nobody runs out: overlap pairs take three workers.
-    n_pairs = workers * labels_per_worker + 50
+    n_pairs = n_pairs or workers * labels_per_worker + 50
     study = services.study_create(
         name="Simulated crowd",
         dataset=dataset,
@@ -177,6 +179,7 @@ def study_setup(
         attributes=attributes,
         labels_per_worker=labels_per_worker,
         overlap=overlap,
+        gold_rate=gold_rate,
         seed=seed,
     )
     oracle = {}
