@@ -25,6 +25,15 @@ Minari file lacking ``infos/qpos``/``infos/qvel``) store ``qpos`` and ``qvel``
 filled with NaN and ``metadata["renderable"] = False``: they can train models
 but cannot be rendered or scored by the attribute scripts.
 
+The authors' released behaviour files (``{task}.hdf5`` of
+ZibinDong/AlignDiff-ICLR2024: ``observations``, ``actions``, optional
+``terminals``; Walker adds dm_control physics ``states``, Humanoid ``qpos`` and
+``qvel``) import too. Their Walker is this project's dm_control walker; their
+Hopper and Humanoid are gym MuJoCo robots with other bodies and observations,
+imported as the environments in ``FOREIGN_ROBOTS`` (``gym-hopper``,
+``gym-humanoid``): attribute models train on them, but nothing here can
+render or simulate them.
+
 Files are only ever written through :func:`save_dataset`, which writes a
 temporary file beside the destination and renames it into place, so a reader
 never sees a half-written dataset.
@@ -73,6 +82,74 @@ ARRAY_NDIM = {
 }
 ARRAY_KEYS = tuple(ARRAY_DTYPES)
 _NUMERIC_KINDS = "biuf"  # bool, signed, unsigned, float
+
+
+@dataclass(frozen=True)
+class ForeignRobot:
+    """A robot whose data this project stores but cannot simulate or render."""
+
+    env: str  # the environment name datasets of it carry
+    obs_dim: int
+    act_dim: int
+    nq: int  # width of its simulator's qpos (when the file has it)
+    nv: int
+    source: str  # whose simulator model the arrays belong to
+    authors_task: str  # the task name in the authors' files
+
+
+# The authors' gym robots (environments/hopper.py and humanoid.py there).
+FOREIGN_ROBOTS: dict[str, ForeignRobot] = {
+    "gym-hopper": ForeignRobot(
+        env="gym-hopper",
+        obs_dim=11,  # qpos[1:] (5) and clipped qvel (6)
+        act_dim=3,
+        nq=6,
+        nv=6,
+        source="the authors' MO-Hopper-v2 (gym MuJoCo, their hopper.xml)",
+        authors_task="hopper",
+    ),
+    "gym-humanoid": ForeignRobot(
+        env="gym-humanoid",
+        obs_dim=270,  # gym Humanoid-v3's 376 with 106 entries masked out
+        act_dim=17,
+        nq=24,
+        nv=23,
+        source="the authors' MO-Humanoid-v4 (gym Humanoid-v3)",
+        authors_task="humanoid",
+    ),
+}
+NOT_RENDERABLE_FOREIGN = (
+    "a gym robot of the authors; this project renders and simulates only its "
+    "dm_control robots"
+)
+
+
+def dataset_envs() -> tuple[str, ...]:
+    """Every environment a dataset may be for: dm_control robots, then foreign."""
+    return (*ENV_TASKS, *FOREIGN_ROBOTS)
+
+
+def robot_widths(env: str) -> dict[str, int]:
+    """Widths of ``observations``, ``actions``, ``qpos`` and ``qvel`` for ``env``."""
+    if env in FOREIGN_ROBOTS:
+        robot = FOREIGN_ROBOTS[env]
+        return {
+            "observations": robot.obs_dim,
+            "actions": robot.act_dim,
+            "qpos": robot.nq,
+            "qvel": robot.nv,
+        }
+    if env not in ENV_TASKS:
+        raise ValueError(
+            f"unknown environment {env!r}; known: {', '.join(dataset_envs())}"
+        )
+    spec = env_spec(env)
+    return {
+        "observations": spec.obs_dim,
+        "actions": spec.act_dim,
+        "qpos": spec.nq,
+        "qvel": spec.nv,
+    }
 
 
 class DatasetError(ValueError):
@@ -177,14 +254,14 @@ class BehaviourData:
                 'contains NaN or inf but metadata does not say "renderable": false',
             )
 
-        if self.env in ENV_TASKS:
-            spec = env_spec(self.env)
-            widths = {
-                "qpos": spec.nq,
-                "qvel": spec.nv,
-                "observations": spec.obs_dim,
-                "actions": spec.act_dim,
-            }
+        if self.env in FOREIGN_ROBOTS and self.renderable:
+            raise DatasetError(
+                source,
+                "metadata",
+                f'{self.env!r} is {NOT_RENDERABLE_FOREIGN}: "renderable" must be false',
+            )
+        if self.env in ENV_TASKS or self.env in FOREIGN_ROBOTS:
+            widths = robot_widths(self.env)
             for key, width in widths.items():
                 if arrays[key].shape[1] != width:
                     raise DatasetError(
@@ -536,8 +613,97 @@ def _read_minari(
     return arrays
 
 
+# Episode length of the authors' files that have no terminals (their
+# train_attr_func.py: 500 steps for Hopper, 1000 for the others).
+AUTHORS_EPISODE_STEPS = {"walker": 1000, "gym-hopper": 500, "gym-humanoid": 1000}
+
+
+def _read_authors(
+    h5: h5py.File, path: Path, *, env: str, episode_steps: int | None
+) -> tuple[dict[str, np.ndarray], str | None]:
+    """The authors' behaviour layout; returns the arrays and, when the steps
+    cannot be rendered, why not."""
+    observations = _read_array(h5, "observations", path)
+    rows = len(observations)
+    actions = _read_array(h5, "actions", path)
+    _expect_rows(actions, rows, path, "actions")
+    if "terminals" in h5:
+        terminals = _as_bool(_read_array(h5, "terminals", path))
+        _expect_rows(terminals, rows, path, "terminals")
+        timeouts = np.zeros(rows, dtype=bool)
+    else:
+        # Fixed-length episodes, each ended by its time limit.
+        steps = episode_steps or AUTHORS_EPISODE_STEPS.get(env, 1000)
+        if steps < 1 or rows % steps:
+            raise DatasetError(
+                path,
+                "observations",
+                f"has {rows} rows and no terminals, so episodes must be "
+                f"{steps} steps each, but {rows} is not a multiple of {steps} "
+                "(give the episode length)",
+            )
+        terminals = np.zeros(rows, dtype=bool)
+        timeouts = (np.arange(rows) % steps) == steps - 1
+    episode_end = terminals | timeouts
+    arrays = {
+        "observations": observations,
+        "actions": actions,
+        "rewards": np.zeros(rows, dtype=np.float32),  # not in the authors' files
+        "terminals": terminals,
+        "timeouts": timeouts,
+        "episode_ids": np.concatenate(
+            [[0], np.cumsum(episode_end[:-1], dtype=np.int64)]
+        )[:rows],
+    }
+    widths = robot_widths(env)
+    nq, nv = widths["qpos"], widths["qvel"]
+    has_qpos, has_qvel = "qpos" in h5, "qvel" in h5
+    if "states" in h5:
+        # dm_control's physics.get_state(): qpos, qvel, then actuator
+        # activations (none for the walker).
+        states = _read_array(h5, "states", path)
+        _expect_rows(states, rows, path, "states")
+        if states.ndim != 2 or states.shape[1] != nq + nv:
+            raise DatasetError(
+                path,
+                "states",
+                f"expected shape (rows, {nq + nv}): the {env} model's qpos ({nq}) "
+                f"and qvel ({nv}), got {states.shape}",
+            )
+        arrays["qpos"], arrays["qvel"] = states[:, :nq], states[:, nq:]
+    elif has_qpos or has_qvel:
+        if has_qpos != has_qvel:
+            missing = "qvel" if has_qpos else "qpos"
+            raise DatasetError(path, missing, "missing (qpos and qvel go together)")
+        for key in ("qpos", "qvel"):
+            arrays[key] = _read_array(h5, key, path)
+            _expect_rows(arrays[key], rows, path, key)
+            _expect_width(arrays[key], widths[key], path, key)
+    if env in FOREIGN_ROBOTS:
+        return arrays, NOT_RENDERABLE_FOREIGN
+    if "qpos" not in arrays:
+        return arrays, "the file has no physics state (states, or qpos and qvel)"
+    return arrays, None
+
+
+def _foreign_hint(env: str, arrays: dict[str, np.ndarray]) -> str:
+    """A pointer to the foreign robot whose widths the arrays have, if any."""
+    width = arrays["observations"].shape[1] if arrays["observations"].ndim == 2 else 0
+    for robot in FOREIGN_ROBOTS.values():
+        if robot.env != env and robot.obs_dim == width:
+            return (
+                f"; {width}-wide observations are {robot.source}: import it "
+                f"with env {robot.env!r}"
+            )
+    return ""
+
+
 def import_dataset(
-    src: str | os.PathLike, dst: str | os.PathLike, *, env: str
+    src: str | os.PathLike,
+    dst: str | os.PathLike,
+    *,
+    env: str,
+    episode_steps: int | None = None,
 ) -> BehaviourData:
     """Convert a D4RL-style or Minari-style HDF5 file into a dataset at ``dst``.
 
@@ -551,19 +717,33 @@ def import_dataset(
     ``infos/qvel`` (T or T+1 rows); each group is one episode, and its final
     observation is dropped so that row t is (s_t, a_t, r_t).
 
+    The authors' layout (top-level ``observations`` and ``actions`` and no
+    ``rewards``): optional ``terminals``, else episodes of ``episode_steps``
+    (by default `AUTHORS_EPISODE_STEPS`); Walker's ``states`` (dm_control
+    ``physics.get_state()``) become ``qpos``/``qvel``; Humanoid's ``qpos`` and
+    ``qvel`` are kept. Rewards are zero: those files have none.
+
     Without joint states the import still succeeds: ``qpos``/``qvel`` are NaN
-    and ``metadata["renderable"]`` is ``False``. The arrays must fit ``env``'s
-    dm_control model (observation, action, qpos and qvel widths); a Gym-MuJoCo
-    dataset, for instance, does not fit the dm_control hopper and is refused.
+    and ``metadata["renderable"]`` is ``False``, with the reason in
+    ``metadata["not_renderable"]``. The arrays must fit ``env``'s model
+    (observation, action, qpos and qvel widths): a gym MuJoCo dataset does
+    not fit the dm_control hopper and is refused, naming the foreign robot
+    (`FOREIGN_ROBOTS`) it fits.
     """
     src, dst = Path(src), Path(dst)
-    spec = env_spec(env)
+    widths = robot_widths(env)
+    not_renderable: str | None = None
     with _open_hdf5(src) as h5:
         episode_names = sorted(
             (key for key in h5 if re.fullmatch(r"episode_\d+", key)),
             key=lambda key: int(key.split("_")[1]),
         )
-        if isinstance(h5.get("observations"), h5py.Dataset):
+        if isinstance(h5.get("observations"), h5py.Dataset) and "rewards" not in h5:
+            source_format = "aligndiff-authors"
+            arrays, not_renderable = _read_authors(
+                h5, src, env=env, episode_steps=episode_steps
+            )
+        elif isinstance(h5.get("observations"), h5py.Dataset):
             source_format = "d4rl"
             arrays = _read_d4rl(h5, src)
         elif episode_names:
@@ -577,27 +757,39 @@ def import_dataset(
                 "(episode_N groups)",
             )
 
-    renderable = "qpos" in arrays
+    if source_format != "aligndiff-authors" and "qpos" not in arrays:
+        not_renderable = "the file has no joint states (infos/qpos, infos/qvel)"
+    renderable = not_renderable is None
     rows = len(arrays["observations"])
-    if renderable:
-        _expect_width(arrays["qpos"], spec.nq, src, "infos/qpos")
-        _expect_width(arrays["qvel"], spec.nv, src, "infos/qvel")
+    if "qpos" in arrays:
+        prefix = "" if source_format == "aligndiff-authors" else "infos/"
+        _expect_width(arrays["qpos"], widths["qpos"], src, f"{prefix}qpos")
+        _expect_width(arrays["qvel"], widths["qvel"], src, f"{prefix}qvel")
     else:
-        arrays["qpos"] = np.full((rows, spec.nq), np.nan)
-        arrays["qvel"] = np.full((rows, spec.nv), np.nan)
-    _expect_width(arrays["observations"], spec.obs_dim, src, "observations")
-    _expect_width(arrays["actions"], spec.act_dim, src, "actions")
+        arrays["qpos"] = np.full((rows, widths["qpos"]), np.nan)
+        arrays["qvel"] = np.full((rows, widths["qvel"]), np.nan)
+    for key in ("observations", "actions"):
+        array = arrays[key]
+        if array.ndim != 2 or array.shape[1] != widths[key]:
+            raise DatasetError(
+                src,
+                key,
+                f"expected shape (rows, {widths[key]}) for {env!r}, got "
+                f"{array.shape}{_foreign_hint(env, arrays)}",
+            )
 
-    data = BehaviourData(
-        **arrays,
-        metadata={
-            "env": env,
-            "generator": "import",
-            "source_format": source_format,
-            "source_file": str(src),
-            "renderable": renderable,
-        },
-    )
+    metadata: dict[str, Any] = {
+        "env": env,
+        "generator": "import",
+        "source_format": source_format,
+        "source_file": str(src),
+        "renderable": renderable,
+    }
+    if not_renderable is not None:
+        metadata["not_renderable"] = not_renderable
+    if source_format == "aligndiff-authors":
+        metadata["rewards_recorded"] = False
+    data = BehaviourData(**arrays, metadata=metadata)
     data.validate(source=src)
     data = _canonical(data)
     save_dataset(dst, data)

@@ -43,6 +43,13 @@ back into numpy arrays for the attribute strength model:
   ``rows``). It holds no observations; give :func:`load_feedback_jsonl` the
   behaviour dataset to cut them out of.
 
+* **The authors' HDF5** (``{task}_{syn|hum}_{train|eval}.hdf5`` of
+  ZibinDong/AlignDiff-ICLR2024): only ``pref``, ``obs1`` and ``obs2`` (older
+  files also ``act1``, ``act2``), no attribute names and no dataset indices.
+  :func:`load_feedback_h5` reads these too; the caller names the attributes
+  (column order of ``pref``), and ``start1``/``start2`` stay None: the
+  segments are given as observations.
+
 Files are written through :func:`save_feedback_h5`: a temporary file beside
 the destination, renamed into place, so no reader sees half a file.
 """
@@ -84,8 +91,10 @@ class FeedbackData:
 
     attributes: tuple[str, ...]  # column order of pref and y
     pref: np.ndarray  # (N, n_attr) int8, -1 obs1 stronger, +1 obs2, 0 equal
-    start1: np.ndarray  # (N,) int64 dataset step index of segment 1
-    start2: np.ndarray  # (N,) int64 dataset step index of segment 2
+    # (N,) int64 dataset step index of each segment's first step; None when
+    # the segments came as observations only (the authors' files).
+    start1: np.ndarray | None
+    start2: np.ndarray | None
     segment_length: int
     obs1: np.ndarray | None = None  # (N, length, obs_dim) float32
     obs2: np.ndarray | None = None  # (N, length, obs_dim) float32
@@ -122,6 +131,10 @@ class FeedbackData:
             row = int(np.argwhere(bad)[0][0])
             raise FeedbackFileError(
                 source, "pref", f"values must be -1, 0 or 1 (row {row} is not)"
+            )
+        if (self.start1 is None) != (self.start2 is None):
+            raise FeedbackFileError(
+                source, "start2", "start1 and start2 go together (one is missing)"
             )
         for key in ("start1", "start2", "participation_id", "assignment_id"):
             self._check_rows(source, key, n, ndim=1)
@@ -162,17 +175,37 @@ class FeedbackData:
         return array
 
 
+def feedback_pairs(data: FeedbackData):
+    """The attribute strength model's training pairs of ``data``.
+
+    Returns a `learning.asm.FeedbackPairs` whose ``labels`` are +1 when the
+    first segment is stronger: the negative of the authors' ``pref``. Every
+    label counts (mask all True). The segments are the observations, so
+    feedback without dataset indices trains exactly like a study's.
+    """
+    from learning.asm import FeedbackPairs
+
+    if data.obs1 is None or data.obs2 is None:
+        raise FeedbackFileError(
+            None,
+            "obs1",
+            "no observations; cut them out of the behaviour dataset first "
+            "(load_feedback_jsonl(..., behaviour=...))",
+        )
+    labels = -data.pref.astype(np.int8)  # (N, n_attr), +1: obs1 stronger
+    return FeedbackPairs(
+        obs1=data.obs1,
+        obs2=data.obs2,
+        labels=labels,
+        mask=np.ones_like(labels, dtype=bool),
+        attributes=tuple(data.attributes),
+    )
+
+
 # --------------------------------------------------------------------- HDF5
 
-_REQUIRED_H5 = ("pref", "obs1", "obs2", "start1", "start2", "attributes")
-_OPTIONAL_H5 = (
-    "act1",
-    "act2",
-    "participation_id",
-    "assignment_id",
-    "is_gold",
-    "excluded",
-)
+# What the authors' train_attr_func.py reads; everything else is optional.
+_REQUIRED_H5 = ("pref", "obs1", "obs2")
 _DTYPES = {
     "pref": np.int8,
     "obs1": np.float32,
@@ -212,11 +245,20 @@ def save_feedback_h5(path: str | os.PathLike, data: FeedbackData) -> None:
                 h5.create_dataset(key, data=np.asarray(array, dtype=dtype))
 
 
-def load_feedback_h5(path: str | os.PathLike) -> FeedbackData:
-    """Read a feedback HDF5 file (ours, or any with the authors' keys).
+def load_feedback_h5(
+    path: str | os.PathLike,
+    *,
+    attributes: tuple[str, ...] | list[str] | None = None,
+    obs_dim: int | None = None,
+) -> FeedbackData:
+    """Read a feedback HDF5 file: ours, or the authors' (module docstring).
 
-    ``pref``, ``obs1``, ``obs2`` are what the authors' code needs; this loader
-    also needs ``start1``, ``start2`` and ``attributes``. Every problem raises
+    Only ``pref``, ``obs1`` and ``obs2`` are needed. ``attributes`` names the
+    columns of ``pref`` in order; it is required when the file names none
+    (the authors' files) and must equal the file's names when it has them.
+    ``obs_dim``, when given, is the observation width the segments must have
+    (the behaviour dataset's). Without ``start1``/``start2`` in the file the
+    segments are known only as observations. Every problem raises
     :class:`FeedbackFileError` naming the file and the key.
     """
     path = Path(path)
@@ -225,37 +267,56 @@ def load_feedback_h5(path: str | os.PathLike) -> FeedbackData:
     try:
         h5 = h5py.File(path, "r")
     except OSError as exc:
-        raise FeedbackFileError(path, None, f"not a readable HDF5 file: {exc}") from exc
+        raise FeedbackFileError(
+            path, None, f"not a readable HDF5 file (corrupt or truncated?): {exc}"
+        ) from exc
     with h5:
-        missing = [key for key in _REQUIRED_H5 if key not in h5]
-        if missing:
+        try:
+            keys = sorted(h5.keys())
+        except (OSError, RuntimeError) as exc:
             raise FeedbackFileError(
-                path, missing[0], f"missing (the file has {sorted(h5.keys())})"
-            )
+                path, None, f"cannot be read (corrupt file?): {exc}"
+            ) from exc
+        missing = [key for key in _REQUIRED_H5 if key not in keys]
+        if missing:
+            raise FeedbackFileError(path, missing[0], f"missing (the file has {keys})")
         arrays: dict[str, np.ndarray | None] = {}
-        for key in (*_DTYPES,):
-            if key not in h5:
+        for key in _DTYPES:
+            if key not in keys:
                 arrays[key] = None
                 continue
-            if not isinstance(h5[key], h5py.Dataset):
-                raise FeedbackFileError(path, key, "is a group, not an array")
-            raw = h5[key][()]
-            if raw.dtype.kind not in "biuf":
-                raise FeedbackFileError(path, key, f"dtype {raw.dtype} is not numeric")
+            raw = _read_h5_array(h5, key, path)
             arrays[key] = raw.astype(_DTYPES[key], copy=False)
-        attributes = tuple(
-            a.decode() if isinstance(a, bytes) else str(a) for a in h5["attributes"][()]
-        )
+        named = None
+        if "attributes" in keys:
+            named = tuple(
+                a.decode() if isinstance(a, bytes) else str(a)
+                for a in _read_h5_array(h5, "attributes", path, numeric=False)
+            )
         length = h5.attrs.get("segment_length")
         metadata = _json_attr(h5, "metadata", path)
+    pref = arrays["pref"]
+    assert pref is not None  # required above
+    attributes = _attribute_names(path, named, attributes, pref)
+    for key in ("obs1", "obs2"):
+        array = arrays[key]
+        assert array is not None  # required above
+        if array.ndim != 3:
+            raise FeedbackFileError(
+                path, key, f"needs shape (N, length, obs_dim), got {array.shape}"
+            )
+        if obs_dim is not None and array.shape[2] != obs_dim:
+            raise FeedbackFileError(
+                path,
+                key,
+                f"observations are {array.shape[2]} wide, the behaviour dataset's "
+                f"are {obs_dim} wide (a file of another robot?)",
+            )
     obs1 = arrays["obs1"]
-    if obs1 is None or obs1.ndim != 3:
-        raise FeedbackFileError(
-            path, "obs1", f"needs shape (N, length, obs_dim), got {obs1.shape}"
-        )
+    assert obs1 is not None
     data = FeedbackData(
         attributes=attributes,
-        pref=arrays["pref"],
+        pref=pref,
         start1=arrays["start1"],
         start2=arrays["start2"],
         segment_length=int(length) if length is not None else int(obs1.shape[1]),
@@ -271,6 +332,64 @@ def load_feedback_h5(path: str | os.PathLike) -> FeedbackData:
     )
     data.validate(source=path)
     return data
+
+
+def _read_h5_array(
+    h5: h5py.File, key: str, path: Path, *, numeric: bool = True
+) -> np.ndarray:
+    """Dataset ``key`` of an open file, naming the key on any failure."""
+    try:
+        node = h5[key]
+    except (KeyError, OSError, RuntimeError, ValueError) as exc:
+        raise FeedbackFileError(path, key, f"cannot be read (corrupt?): {exc}") from exc
+    if not isinstance(node, h5py.Dataset):
+        raise FeedbackFileError(path, key, "is a group, not an array")
+    if numeric and node.dtype.kind not in "biuf":
+        raise FeedbackFileError(path, key, f"dtype {node.dtype} is not numeric")
+    try:
+        return node[()]
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise FeedbackFileError(
+            path, key, f"cannot be read (file truncated or corrupt?): {exc}"
+        ) from exc
+
+
+def _attribute_names(
+    path: Path,
+    named: tuple[str, ...] | None,
+    given: tuple[str, ...] | list[str] | None,
+    pref: np.ndarray,
+) -> tuple[str, ...]:
+    """The attribute names of ``pref``'s columns: the file's or the caller's."""
+    columns = pref.shape[1] if pref.ndim == 2 else None
+    if given is not None:
+        given = tuple(given)
+        if not given or len(set(given)) != len(given) or not all(given):
+            raise FeedbackFileError(
+                path, "attributes", f"need distinct non-empty names, got {list(given)}"
+            )
+        if named is not None and named != given:
+            raise FeedbackFileError(
+                path,
+                "attributes",
+                f"the file names {list(named)}, but {list(given)} were asked for",
+            )
+    names = given if given is not None else named
+    if names is None:
+        raise FeedbackFileError(
+            path,
+            "attributes",
+            f"the file names no attributes; give the names of pref's "
+            f"{columns} column(s) in order (--attributes a,b,...)",
+        )
+    if pref.ndim != 2 or pref.shape[1] != len(names):
+        raise FeedbackFileError(
+            path,
+            "pref",
+            f"has shape {pref.shape}: {columns} attribute column(s), but "
+            f"{len(names)} attribute names were given ({', '.join(names)})",
+        )
+    return names
 
 
 def _json_attr(h5: h5py.File, key: str, path: Path) -> dict:

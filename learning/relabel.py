@@ -29,6 +29,13 @@ and ``labelled`` is False, so a planner can mask it out.
 Root attributes: ``format``, ``format_version``, ``attributes`` (JSON list),
 ``horizon``, ``stride``, ``model_version`` (`TrainedASM.version`),
 ``dataset_sha256`` (the dataset's content hash, "" when unknown), ``env``.
+
+The authors' relabelled strengths (``datasets/attr_label/{task}_{label}.hdf5``
+of ZibinDong/AlignDiff-ICLR2024: ``attr_strength`` (M, k) raw outputs and
+``attr_indices`` (M, k) their 100-bin grid indices) load through
+:func:`load_authors_strengths`, given the behaviour dataset they label: the
+file does not say which windows its rows are, so they are enumerated the way
+the authors' ``train_attr_func.py`` does (:func:`authors_window_starts`).
 """
 
 from __future__ import annotations
@@ -48,6 +55,7 @@ from learning.datasets import (
     BehaviourData,
     DatasetError,
     dataset_hash,
+    episode_bounds,
     load_dataset,
     segment_starts,
 )
@@ -57,8 +65,16 @@ FORMAT_VERSION = 1
 
 _EMPTY_RANGE = 1e-6  # a max - min this small is treated as no range at all
 
-# Window length H per environment (the diffusion planner's horizon).
-DEFAULT_HORIZONS = {"walker": 32, "hopper": 100, "humanoid": 100}
+# Window length H per environment (the diffusion planner's horizon; the
+# authors' traj_len: 32 for Walker, 100 for the others).
+DEFAULT_HORIZONS = {
+    "walker": 32,
+    "hopper": 100,
+    "humanoid": 100,
+    "gym-hopper": 100,
+    "gym-humanoid": 100,
+}
+AUTHORS_GRID_BINS = 100  # attr_indices lie in 0..99
 
 
 @dataclass
@@ -269,3 +285,124 @@ def relabel_file(
         dataset_sha256=dataset_hash(dataset_path),
     )
     return save_strengths(out_path or strengths_path(dataset_path), labels)
+
+
+# ------------------------------------------------------ the authors' files
+
+
+def authors_window_starts(data: BehaviourData, horizon: int) -> np.ndarray:
+    """First steps of the windows the authors' ``train_attr_func.py`` labels.
+
+    With terminals: every ``i <= N - H`` whose window holds no terminal, or
+    only one at its last step. Without: in each (fixed-length) episode, steps
+    0 to ``length - H - 1`` (their ``range(episode_len - traj_len)``).
+    """
+    n = data.n_steps
+    if data.terminals.any():
+        ends = np.concatenate([[0], np.cumsum(data.terminals, dtype=np.int64)])
+        starts = np.arange(max(n - horizon + 1, 0), dtype=np.int64)  # (M0,)
+        inside = ends[starts + horizon] - ends[starts]  # terminals per window
+        last = data.terminals[starts + horizon - 1]
+        return starts[(inside == 0) | last]
+    parts = [
+        np.arange(start, end - horizon, dtype=np.int64)
+        for start, end in episode_bounds(data)
+    ]
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+
+
+def load_authors_strengths(
+    path: str | os.PathLike,
+    data: BehaviourData,
+    *,
+    attributes: tuple[str, ...] | list[str],
+    horizon: int | None = None,
+    dataset_sha256: str = "",
+) -> StrengthLabels:
+    """Read the authors' ``attr_strength``/``attr_indices`` file for ``data``.
+
+    ``attributes`` names the columns in order (the file names none);
+    ``horizon`` defaults to the authors' window length for ``data.env``. The
+    rows must be as many as :func:`authors_window_starts` finds. ``std`` is
+    NaN (the file holds no ensemble spread); every attribute is labelled.
+    """
+    path = Path(path)
+    attributes = tuple(attributes)
+    if horizon is None:
+        if data.env not in DEFAULT_HORIZONS:
+            raise ValueError(f"no default horizon for env {data.env!r}; pass horizon=")
+        horizon = DEFAULT_HORIZONS[data.env]
+    if not path.is_file():
+        raise DatasetError(path, None, "no such file")
+    try:
+        h5 = h5py.File(path, "r")
+    except OSError as exc:
+        raise DatasetError(
+            path, None, f"not a readable HDF5 file (corrupt or truncated?): {exc}"
+        ) from exc
+    with h5:
+        arrays = {key: _read_numeric(h5, key, path) for key in _AUTHORS_KEYS}
+    raw, indices = arrays["attr_strength"], arrays["attr_indices"]
+    if raw.ndim != 2 or raw.shape[1] != len(attributes):
+        raise DatasetError(
+            path,
+            "attr_strength",
+            f"has shape {raw.shape}, expected (windows, {len(attributes)}) for "
+            f"the attributes {list(attributes)}",
+        )
+    if indices.shape != raw.shape:
+        raise DatasetError(
+            path,
+            "attr_indices",
+            f"has shape {indices.shape}, attr_strength {raw.shape}",
+        )
+    if indices.dtype.kind not in "iu" and not np.all(indices == np.round(indices)):
+        raise DatasetError(path, "attr_indices", "must hold whole numbers")
+    if len(indices) and (indices.min() < 0 or indices.max() >= AUTHORS_GRID_BINS):
+        raise DatasetError(
+            path, "attr_indices", f"must lie in 0..{AUTHORS_GRID_BINS - 1}"
+        )
+    if not np.all(np.isfinite(raw)):
+        raise DatasetError(path, "attr_strength", "contains NaN or inf")
+    starts = authors_window_starts(data, horizon)
+    if len(starts) != len(raw):
+        raise DatasetError(
+            path,
+            "attr_strength",
+            f"has {len(raw)} rows, but the behaviour dataset has {len(starts)} "
+            f"windows of {horizon} steps (another dataset, or another horizon?)",
+        )
+    raw = raw.astype(np.float32)
+    raw_min, raw_max = raw.min(axis=0), raw.max(axis=0)  # (k,)
+    return StrengthLabels(
+        window_starts=starts,
+        raw=raw,
+        normalised=normalise_strengths(raw, raw_min, raw_max),
+        std=np.full(raw.shape, np.nan, dtype=np.float32),
+        raw_min=raw_min,
+        raw_max=raw_max,
+        labelled=np.ones(len(attributes), dtype=bool),
+        attributes=attributes,
+        horizon=int(horizon),
+        stride=1,
+        model_version=f"authors:{path.name}",
+        dataset_sha256=dataset_sha256,
+        env=data.env,
+    )
+
+
+_AUTHORS_KEYS = ("attr_strength", "attr_indices")
+
+
+def _read_numeric(h5: h5py.File, key: str, path: Path) -> np.ndarray:
+    if key not in h5:
+        raise DatasetError(path, key, f"missing (the file has {sorted(h5.keys())})")
+    node = h5[key]
+    if not isinstance(node, h5py.Dataset) or node.dtype.kind not in "biuf":
+        raise DatasetError(path, key, "is not a numeric array")
+    try:
+        return node[()]
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise DatasetError(
+            path, key, f"cannot be read (file truncated or corrupt?): {exc}"
+        ) from exc

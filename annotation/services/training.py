@@ -10,7 +10,6 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import numpy as np
 from django.conf import settings
 from django.db import IntegrityError, transaction
 from django.db.models import Max
@@ -27,7 +26,7 @@ CHECKPOINT_NAME = "asm.pt"
 
 def _study_feedback(study: Study, *, include_excluded: bool):
     """The study's label sets as training pairs (labels +1 = first stronger)."""
-    from learning.asm import FeedbackPairs
+    from learning.feedback import feedback_pairs
 
     from .. import export
 
@@ -40,15 +39,9 @@ def _study_feedback(study: Study, *, include_excluded: bool):
     data = export.feedback_arrays(
         study=study, rows=rows, include_excluded=include_excluded
     )
-    # learning.feedback's pref follows the authors' code (-1: obs1 stronger).
-    labels = -data.pref.astype(np.int8)
-    return FeedbackPairs(
-        obs1=data.obs1,
-        obs2=data.obs2,
-        labels=labels,
-        mask=np.ones_like(labels, dtype=bool),
-        attributes=tuple(data.attributes),
-    )
+    # learning.feedback's pref follows the authors' code (-1: obs1 stronger);
+    # feedback_pairs turns it into the model's labels (+1: obs1 stronger).
+    return feedback_pairs(data)
 
 
 def _check_attributes_known(study: Study, attributes) -> None:
