@@ -412,3 +412,31 @@ def questionnaire_t_tests(*, questionnaire, splits=DEFAULT_SPLITS) -> list[dict]
             }
         )
     return rows
+
+
+def imported_feedback_list(
+    *, dataset: BehaviourDataset
+) -> list[services.ImportedFeedback]:
+    """The dataset's imported feedback files, by name (unreadable ones left out)."""
+    from learning.feedback import FeedbackFileError, feedback_h5_summary
+
+    folder = services.imported_feedback_dir(dataset)
+    if not folder.is_dir():
+        return []
+    found = []
+    for path in sorted(folder.glob("*.h5")):
+        try:
+            summary = feedback_h5_summary(path)
+        except FeedbackFileError:
+            continue
+        found.append(
+            services.ImportedFeedback(
+                name=path.stem,
+                path=path,
+                pairs=summary["pairs"],
+                attributes=tuple(summary["attributes"]),
+                segment_length=summary["segment_length"],
+                source_file=str(summary["metadata"].get("source_file", "")),
+            )
+        )
+    return found

@@ -45,6 +45,11 @@ urlpatterns = [
     ),
     path("studies/<int:study_id>/jobs/relabel/", views.job_relabel, name="job_relabel"),
     path(
+        "studies/<int:study_id>/feedback/import/",
+        views.study_feedback_import,
+        name="study_feedback_import",
+    ),
+    path(
         "studies/<int:study_id>/jobs/evaluate/",
         views.job_evaluate,
         name="job_evaluate",

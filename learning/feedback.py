@@ -334,6 +334,27 @@ def load_feedback_h5(
     return data
 
 
+def feedback_h5_summary(path: str | os.PathLike) -> dict[str, Any]:
+    """Pairs, attributes, segment length and metadata of a file written by
+    :func:`save_feedback_h5`, read from its header without the observations."""
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as h5:
+            names = h5["attributes"][()] if "attributes" in h5 else []
+            return {
+                "pairs": int(h5["pref"].shape[0]),
+                "attributes": [
+                    a.decode() if isinstance(a, bytes) else str(a) for a in names
+                ],
+                "segment_length": int(
+                    h5.attrs.get("segment_length", h5["obs1"].shape[1])
+                ),
+                "metadata": _json_attr(h5, "metadata", path),
+            }
+    except (OSError, KeyError) as exc:
+        raise FeedbackFileError(path, None, f"cannot be read: {exc}") from exc
+
+
 def _read_h5_array(
     h5: h5py.File, key: str, path: Path, *, numeric: bool = True
 ) -> np.ndarray:

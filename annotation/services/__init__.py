@@ -27,6 +27,13 @@ from .data import (
     video_render,
 )
 from .evaluation import evaluation_results, run_evaluate
+from .feedback import (
+    ImportedFeedback,
+    feedback_import,
+    feedback_training_pairs,
+    imported_feedback_dir,
+    imported_feedback_path,
+)
 from .jobs import (
     JobCancelled,
     ProgressReporter,

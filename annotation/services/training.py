@@ -14,8 +14,9 @@ from django.conf import settings
 from django.db import IntegrityError, transaction
 from django.db.models import Max
 
-from ..models import Job, ModelArtifact, Study
+from ..models import BehaviourDataset, Job, ModelArtifact, Study
 from .data import ServiceError
+from .feedback import feedback_training_pairs
 from .jobs import ProgressReporter, job_log, runner
 
 # Fewer labels than this cannot train and hold some out for accuracy.
@@ -44,14 +45,29 @@ def _study_feedback(study: Study, *, include_excluded: bool):
     return feedback_pairs(data)
 
 
-def _check_attributes_known(study: Study, attributes) -> None:
-    from learning.attributes import attribute_names
+def _check_attributes_known(env: str, attributes) -> None:
+    from learning.attributes import ATTRIBUTES
 
-    unknown = [a for a in attributes if a not in attribute_names(study.env)]
+    if env not in ATTRIBUTES:  # a foreign robot: its names are the file's
+        return
+    known = [a.name for a in ATTRIBUTES[env]]
+    unknown = [a for a in attributes if a not in known]
     if unknown:
         raise ServiceError(
-            f"labels for attributes the {study.env} dataset lacks: {', '.join(unknown)}"
+            f"labels for attributes the {env} dataset lacks: {', '.join(unknown)}"
         )
+
+
+def _training_dataset(job: Job) -> BehaviourDataset:
+    """The study's dataset, or (a job without a study) the one it names."""
+    if job.study is not None:
+        return job.study.dataset
+    dataset = BehaviourDataset.objects.filter(pk=job.config.get("dataset")).first()
+    if dataset is None:
+        raise ServiceError(
+            f"job {job.pk} has no study and no dataset {job.config.get('dataset')!r}"
+        )
+    return dataset
 
 
 def _publish_artifact(
@@ -123,8 +139,17 @@ def run_train_asm(job: Job, report: ProgressReporter) -> dict:
     if options.get("steps"):
         config = dataclasses.replace(config, steps=int(options["steps"]))
     seed = int(options.get("seed", 0))
-    data = load_dataset(study.dataset.file_path, env=study.env)
-    if options.get("source") == "synthetic":
+    dataset = _training_dataset(job)
+    env = dataset.env
+    data = load_dataset(dataset.file_path, env=env)
+    source = options.get("source", "study")
+    if source not in ("study", "synthetic", "imported"):
+        raise ServiceError(
+            f"unknown label source {source!r}; use study, synthetic or imported"
+        )
+    if source != "imported" and study is None:
+        raise ServiceError(f"{source} labels need a study; job {job.pk} has none")
+    if source == "synthetic":
         n = int(options.get("synthetic_labels") or 3200)
         n_held = max(1, int(n * HELD_OUT_SHARE / (1 - HELD_OUT_SHARE)))
         job_log(
@@ -134,10 +159,20 @@ def run_train_asm(job: Job, report: ProgressReporter) -> dict:
             data, n + n_held, length=study.segment_length, seed=seed, progress=False
         )
     else:
-        pairs = _study_feedback(
-            study, include_excluded=not options.get("exclude_flagged", True)
-        )
-        _check_attributes_known(study, pairs.attributes)
+        if source == "imported":
+            name = str(options.get("feedback") or "")
+            job_log(job=job, line=f"reading imported feedback {name}")
+            pairs = feedback_training_pairs(dataset=dataset, name=name)
+            if len(pairs) < MIN_TRAINING_LABELS:
+                raise ServiceError(
+                    f"imported feedback {name} has {len(pairs)} pairs; training "
+                    f"needs at least {MIN_TRAINING_LABELS}"
+                )
+        else:
+            pairs = _study_feedback(
+                study, include_excluded=not options.get("exclude_flagged", True)
+            )
+        _check_attributes_known(env, pairs.attributes)
         n_held = max(1, int(len(pairs) * HELD_OUT_SHARE))
     if pairs.obs_dim != data.observations.shape[1]:
         raise ServiceError(
@@ -196,7 +231,7 @@ def run_train_asm(job: Job, report: ProgressReporter) -> dict:
         "held_out_labels": len(held_out),
         "train_seconds": asm.metrics.get("train_seconds"),
         "steps": asm.step,
-        "source": options.get("source", "study"),
+        "source": source,
         "model_version": asm.version,
     }
     (job.work_dir / "job-metrics.json").write_text(json.dumps(metrics, indent=2))
@@ -204,13 +239,15 @@ def run_train_asm(job: Job, report: ProgressReporter) -> dict:
         job=job,
         work=job.work_dir,
         kind=ModelArtifact.Kind.ASM,
-        env=study.env,
+        env=env,
         metrics=metrics,
         config={
             "preset": preset,
             **config.to_dict(),
             "seed": seed,
             "attributes": list(asm.attributes),
+            "source": source,
+            **({"feedback": options.get("feedback")} if source == "imported" else {}),
         },
         data_hash=pairs.fingerprint(),
     )

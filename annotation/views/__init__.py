@@ -27,6 +27,7 @@ from .jobs import (  # noqa: F401
     job_resume,
     job_status,
     job_train_asm,
+    study_feedback_import,
 )
 from .questionnaires import (  # noqa: F401
     questionnaire_about,

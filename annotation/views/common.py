@@ -77,10 +77,16 @@ def home(request):
 
 
 def _study_page(
-    request, study: Study, *, train_form=None, relabel_form=None, status=200
+    request,
+    study: Study,
+    *,
+    train_form=None,
+    relabel_form=None,
+    import_form=None,
+    status=200,
 ):
     """The study page; the job views show it again with their refused form."""
-    from .jobs import RelabelForm, TrainASMForm
+    from .jobs import ImportFeedbackForm, RelabelForm, TrainASMForm
 
     return render(
         request,
@@ -90,7 +96,11 @@ def _study_page(
             "progress": selectors.study_progress(study=study),
             "pairs": selectors.study_pairs_with_videos(study=study),
             "jobs": selectors.study_jobs(study=study),
-            "train_form": train_form or TrainASMForm(),
+            "train_form": train_form or TrainASMForm(study=study),
+            "import_form": import_form or ImportFeedbackForm(),
+            "imported_feedback": selectors.imported_feedback_list(
+                dataset=study.dataset
+            ),
             "relabel_form": relabel_form or RelabelForm(study=study, user=request.user),
             "invitations": study.invitations.all(),
             "now": timezone.now(),

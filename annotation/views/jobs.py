@@ -22,8 +22,14 @@ class TrainASMForm(forms.Form):
         choices=[
             ("study", "This study's labels"),
             ("synthetic", "Synthetic labels (scripts)"),
+            ("imported", "Imported feedback file"),
         ],
         initial="study",
+    )
+    feedback = forms.ChoiceField(
+        choices=[("", "—")],
+        required=False,
+        help_text="the imported feedback file (imported source only)",
     )
     exclude_flagged = forms.BooleanField(
         required=False, initial=True, label="Leave out excluded workers"
@@ -45,6 +51,30 @@ class TrainASMForm(forms.Form):
         help_text="gradient steps; empty for the preset's",
     )
     seed = forms.IntegerField(min_value=0, max_value=2**31 - 1, initial=0)
+
+    def __init__(self, *args, study: Study | None = None, **kwargs):
+        super().__init__(*args, **kwargs)
+        if study is not None:
+            self.fields["feedback"].choices = [("", "—")] + [
+                (item.name, f"{item.name} ({item.pairs} pairs)")
+                for item in selectors.imported_feedback_list(dataset=study.dataset)
+            ]
+
+    def clean(self):
+        cleaned = super().clean()
+        if cleaned.get("source") == "imported" and not cleaned.get("feedback"):
+            self.add_error("feedback", "choose an imported feedback file")
+        return cleaned
+
+
+class ImportFeedbackForm(forms.Form):
+    file = forms.FileField(help_text="feedback HDF5 (pref, obs1, obs2)")
+    attributes = forms.CharField(
+        required=False,
+        max_length=400,
+        help_text="pref's columns in order, comma-separated (when the file names none)",
+    )
+    name = forms.SlugField(max_length=80, help_text="stored under this name")
 
 
 class RelabelForm(forms.Form):
@@ -70,7 +100,7 @@ def _form_errors(form: forms.Form) -> str:
 @require_POST
 def job_train_asm(request, study_id: int):
     study = _managed_study(request, study_id)
-    form = TrainASMForm(request.POST)
+    form = TrainASMForm(request.POST, study=study)
     if not form.is_valid():
         messages.error(request, f"Training not started: {_form_errors(form)}")
         return _study_page(request, study, train_form=form, status=400)
@@ -81,6 +111,32 @@ def job_train_asm(request, study_id: int):
         created_by=request.user,
     )
     return redirect(job.get_absolute_url())
+
+
+@login_required
+@require_POST
+def study_feedback_import(request, study_id: int):
+    study = _managed_study(request, study_id)
+    form = ImportFeedbackForm(request.POST, request.FILES)
+    if not form.is_valid():
+        messages.error(request, f"Feedback not imported: {_form_errors(form)}")
+        return _study_page(request, study, import_form=form, status=400)
+    try:
+        imported = services.feedback_import(
+            dataset=study.dataset,
+            src=form.cleaned_data["file"],
+            name=form.cleaned_data["name"],
+            attributes=form.cleaned_data["attributes"] or None,
+        )
+    except services.ServiceError as exc:
+        messages.error(request, f"Feedback not imported: {exc}")
+        return _study_page(request, study, import_form=form, status=400)
+    messages.success(
+        request,
+        f"Imported {imported.pairs} pairs as {imported.name}; train on them with "
+        "the source “Imported feedback file”.",
+    )
+    return redirect("study_detail", study_id=study.pk)
 
 
 @login_required

@@ -23,6 +23,14 @@ class Command(BaseCommand):
             type=int,
             help="train on synthetic labels of this study's dataset",
         )
+        source.add_argument(
+            "--feedback",
+            metavar="NAME",
+            help="train on imported feedback (import_feedback) of --dataset",
+        )
+        parser.add_argument(
+            "--dataset", help="the dataset whose imported feedback --feedback names"
+        )
         parser.add_argument("--labels", type=int, default=3200, help="synthetic labels")
         parser.add_argument(
             "--preset", default="cpu-demo", choices=["cpu-demo", "paper"]
@@ -42,6 +50,8 @@ class Command(BaseCommand):
         *args,
         study,
         synthetic,
+        feedback,
+        dataset,
         labels,
         preset,
         steps,
@@ -50,15 +60,31 @@ class Command(BaseCommand):
         **options,
     ):
         from annotation import services
-        from annotation.models import Job, Study
+        from annotation.models import BehaviourDataset, Job, Study
         from annotation.services.jobs import ProgressReporter
 
-        study_id = study or synthetic
-        row = Study.objects.filter(pk=study_id).first()
-        if row is None:
-            raise CommandError(f"no study with id {study_id}")
+        if feedback:
+            if not dataset:
+                raise CommandError("--feedback needs --dataset (whose feedback)")
+            stored = BehaviourDataset.objects.filter(name=dataset).first()
+            if stored is None:
+                raise CommandError(f"no dataset named {dataset!r}")
+            try:  # refused before a job is recorded
+                services.imported_feedback_path(dataset=stored, name=feedback)
+            except services.ServiceError as exc:
+                raise CommandError(str(exc)) from exc
+            row = None
+            source = "imported"
+        else:
+            if dataset:
+                raise CommandError("--dataset goes with --feedback only")
+            study_id = study or synthetic
+            row = Study.objects.filter(pk=study_id).first()
+            if row is None:
+                raise CommandError(f"no study with id {study_id}")
+            source = "synthetic" if synthetic else "study"
         config = {
-            "source": "synthetic" if synthetic else "study",
+            "source": source,
             "synthetic_labels": labels,
             "preset": preset,
             "exclude_flagged": not include_excluded,
@@ -66,6 +92,8 @@ class Command(BaseCommand):
         }
         if steps:
             config["steps"] = steps
+        if feedback:
+            config.update(feedback=feedback, dataset=stored.pk)
         job = Job.objects.create(kind=Job.Kind.TRAIN_ASM, study=row, config=config)
         bar = tqdm(total=1000, unit="‰", desc=f"train_asm job {job.pk}")
 
