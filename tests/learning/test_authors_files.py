@@ -363,3 +363,18 @@ def test_the_authors_strengths_load_as_relabelled_strengths(tmp_path):
     with pytest.raises(DatasetError, match="missing") as error:
         load_authors_strengths(path, data, attributes=["a", "b"], horizon=4)
     assert error.value.key == "attr_indices"
+
+
+def test_corrupt_and_truncated_strength_files_are_refused(tmp_path):
+    src = tmp_path / "walker.hdf5"
+    write_authors_walker(src)
+    data = import_dataset(src, tmp_path / "w.h5", env="walker", episode_steps=10)
+    good = tmp_path / "good.hdf5"
+    write_authors_strengths(good, rows=3000)
+    truncated = tmp_path / "truncated.hdf5"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    corrupt = tmp_path / "corrupt.hdf5"
+    corrupt.write_bytes(b"attr_strength" * 100)
+    for path in (truncated, corrupt):
+        with pytest.raises(DatasetError, match="corrupt or truncated|cannot be read"):
+            load_authors_strengths(path, data, attributes=["a", "b"], horizon=4)
