@@ -250,3 +250,59 @@ def test_a_strength_file_that_does_not_fit_leaves_no_dataset(db, tmp_path, setti
 
 def test_the_command_offers_every_dataset_environment():
     assert ENVS == dataset_envs()
+
+
+def test_an_evaluation_uses_a_model_trained_on_imported_feedback(
+    tiny_dataset, tmp_path
+):
+    from learning.datasets import segment_starts
+    from tests.annotation.test_evaluation_job import TINY_SPEC
+
+    data = load_dataset(tiny_dataset.file_path)
+    starts = segment_starts(data, 32, 8)
+    rng = np.random.default_rng(0)
+    first, second = rng.choice(starts, 40), rng.choice(starts, 40)
+    window = np.arange(32)
+    obs1, obs2 = (
+        data.observations[first[:, None] + window],
+        data.observations[second[:, None] + window],
+    )
+    # The authors' sign: -1 where the first segment moved further.
+    moved = data.qpos[first + 31, 0] - data.qpos[first, 0]
+    moved_second = data.qpos[second + 31, 0] - data.qpos[second, 0]
+    src = tmp_path / "walker_hum_train.hdf5"
+    with h5py.File(src, "w") as h5:
+        h5["pref"] = np.where(moved > moved_second, -1, 1)[:, None]
+        h5["obs1"], h5["obs2"] = obs1, obs2
+    call_command(
+        "import_feedback", str(src), dataset=tiny_dataset.name, attributes="speed"
+    )
+    call_command(
+        "train_asm", feedback="walker_hum_train", dataset=tiny_dataset.name, steps=20
+    )
+    model = ModelArtifact.objects.get(kind=ModelArtifact.Kind.ASM)
+
+    study = services.study_create(
+        name="evaluated", dataset=tiny_dataset, n_pairs=4, gold_rate=0
+    )
+    job = services.job_create(
+        kind=Job.Kind.EVALUATE,
+        study=study,
+        config={
+            "spec": {**TINY_SPEC, "algorithms": ["AlignDiff"], "covering": []},
+            "model": model.pk,
+        },
+        created_by=None,
+    )
+    job = services.job_run(job=job)
+    assert job.status == Job.Status.DONE, job.error + job.log
+    assert [row["algorithm"] for row in job.metrics["table"]] == ["AlignDiff"]
+    # The planner ranks with that model: its attribute model is the imported one.
+    from django.conf import settings
+
+    from learning.asm import load_asm
+
+    planner = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
+    used = load_asm(Path(settings.MEDIA_ROOT) / planner.path / "asm.pt")
+    trained = load_asm(Path(settings.MEDIA_ROOT) / model.path / "asm.pt")
+    assert used.attributes == ("speed",) and used.version == trained.version
