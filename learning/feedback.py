@@ -286,6 +286,7 @@ def load_feedback_h5(
                 arrays[key] = None
                 continue
             raw = _read_h5_array(h5, key, path)
+            _check_values(raw, key, path)
             arrays[key] = raw.astype(_DTYPES[key], copy=False)
         named = None
         if "attributes" in keys:
@@ -353,6 +354,21 @@ def feedback_h5_summary(path: str | os.PathLike) -> dict[str, Any]:
             }
     except (OSError, KeyError) as exc:
         raise FeedbackFileError(path, None, f"cannot be read: {exc}") from exc
+
+
+def _check_values(raw: np.ndarray, key: str, path: Path) -> None:
+    """Refuse what a cast to the stored dtype would hide: a pref of 0.5 (the
+    authors' files may hold floats), NaN observations."""
+    if key == "pref":
+        bad = ~np.isin(raw, (-1, 0, 1))
+        if bad.any():
+            row = int(np.argwhere(bad)[0][0])
+            raise FeedbackFileError(
+                path, key, f"values must be -1, 0 or 1 (row {row} is not)"
+            )
+    elif raw.dtype.kind == "f" and not np.all(np.isfinite(raw)):
+        row = int(np.argwhere(~np.isfinite(raw))[0][0])
+        raise FeedbackFileError(path, key, f"contains NaN or inf (row {row})")
 
 
 def _read_h5_array(

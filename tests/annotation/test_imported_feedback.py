@@ -306,3 +306,30 @@ def test_an_evaluation_uses_a_model_trained_on_imported_feedback(
     used = load_asm(Path(settings.MEDIA_ROOT) / planner.path / "asm.pt")
     trained = load_asm(Path(settings.MEDIA_ROOT) / model.path / "asm.pt")
     assert used.attributes == ("speed",) and used.version == trained.version
+
+
+def test_the_authors_hopper_feedback_trains_a_model_of_their_gym_hopper(
+    db, tmp_path, capsys
+):
+    src = tmp_path / "hopper.hdf5"
+    rng = np.random.default_rng(0)
+    with h5py.File(src, "w") as h5:
+        h5["observations"] = rng.normal(size=(1000, 11))
+        h5["actions"] = rng.normal(size=(1000, 3))
+    call_command("import_dataset", str(src), env="gym-hopper", name="authors-hopper")
+    feedback = tmp_path / "hopper_hum_train.hdf5"
+    write_authors_feedback(feedback, n=30, obs_dim=11)
+    with pytest.raises(CommandError, match="names no attributes"):
+        call_command("import_feedback", str(feedback), dataset="authors-hopper")
+    call_command(
+        "import_feedback",
+        str(feedback),
+        dataset="authors-hopper",
+        attributes="speed,jump_height",
+    )
+    call_command(
+        "train_asm", feedback="hopper_hum_train", dataset="authors-hopper", steps=10
+    )
+    model = ModelArtifact.objects.get(kind=ModelArtifact.Kind.ASM)
+    assert model.env == "gym-hopper"
+    assert model.config["attributes"] == ["speed", "jump_height"]

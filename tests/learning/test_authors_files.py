@@ -90,6 +90,8 @@ def test_named_attributes_in_the_file_must_match_the_asked_ones(tmp_path):
         (lambda h5: _replace(h5, "obs2", np.zeros((39, 8, 24))), "obs2", "39"),
         (lambda h5: _replace(h5, "obs2", np.zeros((40, 8, 7))), "obs2", "must match"),
         (lambda h5: _replace(h5, "pref", np.full((40, 2), 3.0)), "pref", "-1, 0 or 1"),
+        (lambda h5: _replace(h5, "pref", np.full((40, 2), 0.5)), "pref", "row 0 is"),
+        (lambda h5: h5["obs2"].__setitem__((7, 0, 0), np.nan), "obs2", "NaN.*row 7"),
         (lambda h5: _replace(h5, "obs1", np.zeros((40, 8))), "obs1", "needs shape"),
         (lambda h5: h5.__delitem__("act2"), "act2", "must match act1"),
         (lambda h5: _replace(h5, "obs1", np.array([b"x"] * 40)), "obs1", "numeric"),
