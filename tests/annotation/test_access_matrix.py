@@ -212,6 +212,14 @@ MATRIX: list[Case] = [
         data=lambda w: {"model": str(w["artifact"].pk)},
     ),
     Case("job_relabel", post_only(), kwargs=_study_id),
+    Case(
+        "study_feedback_import",
+        admin_page(400),  # no file: the form is refused, by the page it is on
+        method="post",
+        kwargs=_study_id,
+        data=lambda w: {"name": "imported"},
+    ),
+    Case("study_feedback_import", post_only(), kwargs=_study_id),
     Case("job_detail", admin_page(200), kwargs=_job_id),
     Case("job_status", admin_page(200), kwargs=_job_id),
     Case("job_cancel", admin_page(302), method="post", kwargs=_job_id),

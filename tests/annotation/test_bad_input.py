@@ -155,6 +155,25 @@ def _field(name):
     return f'data-field="{name}"'
 
 
+def _feedback_upload(content: bytes | None = None):
+    """An upload of the authors' feedback layout (pref, obs1, obs2), or of
+    ``content``."""
+    import io
+
+    import h5py
+    import numpy as np
+    from django.core.files.uploadedfile import SimpleUploadedFile
+
+    if content is None:
+        buffer = io.BytesIO()
+        with h5py.File(buffer, "w") as h5:
+            h5["pref"] = np.zeros((4, 2))
+            h5["obs1"] = np.zeros((4, 8, 24))
+            h5["obs2"] = np.zeros((4, 8, 24))
+        content = buffer.getvalue()
+    return SimpleUploadedFile("walker_hum_train.hdf5", content)
+
+
 def _questionnaires(w):
     from tests.annotation.questionnaire_factories import questionnaire_world
 
@@ -476,6 +495,60 @@ BATTERY: list[Bad] = [
             ("a-planner", lambda w: str(w["planner"].pk)),
         )
     ],
+    Bad(
+        "train-imported-without-a-file",
+        "owner",
+        _study_url("job_train_asm"),
+        data=lambda w: {"source": "imported", "preset": "cpu-demo", "seed": "0"},
+        says=_field("feedback"),
+    ),
+    Bad(
+        "train-imported-path",
+        "owner",
+        _study_url("job_train_asm"),
+        data=lambda w: {
+            "source": "imported",
+            "feedback": PATH,
+            "preset": "cpu-demo",
+            "seed": "0",
+        },
+        says=_field("feedback"),
+    ),
+    *[
+        Bad(
+            f"import-feedback-{label}",
+            "owner",
+            _study_url("study_feedback_import"),
+            data=lambda w, changes=changes: {
+                key: value
+                for key, value in {
+                    "file": _feedback_upload(),
+                    "attributes": "speed,torso_height",
+                    "name": "authors",
+                    **changes,
+                }.items()
+                if value is not None
+            },
+            says=says,
+        )
+        for label, changes, says in (
+            ("no-file", {"file": None}, _field("file")),
+            ("name-path", {"name": PATH}, _field("name")),
+            ("name-html", {"name": SCRIPT}, _field("name")),
+            ("no-attributes", {"attributes": ""}, "names no attributes"),
+            ("attributes-html", {"attributes": SCRIPT + ",x"}, "not attributes of"),
+            ("too-few-attributes", {"attributes": "speed"}, "2 attribute column"),
+            ("not-hdf5", {"file": _feedback_upload(b"not HDF5")}, "not a readable"),
+            ("huge-attributes", {"attributes": MEGABYTE}, _field("attributes")),
+        )
+    ],
+    Bad(
+        "import-feedback-other-admins-study",
+        "other_admin",
+        _study_url("study_feedback_import"),
+        data=lambda w: {"file": _feedback_upload(), "name": "authors"},
+        status=404,
+    ),
     Bad(
         "train-other-admins-study",
         "other_admin",
