@@ -17,7 +17,9 @@ back into numpy arrays for the attribute strength model:
   obs1, obs2           (N, length, obs_dim)  float32  observations of the segments
   act1, act2           (N, length, act_dim)  float32  actions of the segments
   start1, start2       (N,)                 int64    dataset step index of each
-                                                     segment's first step
+                                                     segment's first step (absent
+                                                     when only observations are
+                                                     known)
   attributes           (n_attr,)            str      attribute names, column order
   participation_id     (N,)                 int64    the worker (one row per worker
                                                      and pair: nothing is merged)
