@@ -15,8 +15,9 @@ from django.conf import settings
 from django.db import IntegrityError, transaction
 from django.db.models import Max
 
-from ..models import Job, ModelArtifact, Study
+from ..models import BehaviourDataset, Job, ModelArtifact, Study
 from .data import ServiceError
+from .feedback import feedback_training_pairs
 from .jobs import ProgressReporter, job_log, runner
 
 # Fewer labels than this cannot train and hold some out for accuracy.
@@ -27,18 +28,16 @@ CHECKPOINT_NAME = "asm.pt"
 
 def _gold_truth(study: Study, pairs: dict[int, int], names) -> dict[int, np.ndarray]:
     """The script's labels of the study's gold pairs (``pairs``: pair id to
-    item), in learning.feedback's pref convention."""
-    from learning.feedback import PREF_OF_WORD
-
-    word = {"left": "first", "equal": "equal", "right": "second"}
+    item), +1 when the first segment is stronger (the model's convention)."""
+    sign = {"left": 1, "equal": 0, "right": -1}  # "left" is the first segment
     truth = {}
     for pair_id, synthetic in study.pairs.filter(
         is_gold=True, pk__in=list(pairs)
     ).values_list("pk", "synthetic"):
         labels = (synthetic or {}).get("labels") or {}
-        if all(labels.get(n) in word for n in names):
+        if all(labels.get(n) in sign for n in names):
             truth[pairs[pair_id]] = np.array(
-                [PREF_OF_WORD[word[labels[n]]] for n in names], dtype=np.int8
+                [sign[labels[n]] for n in names], dtype=np.int8
             )
     return truth
 
@@ -50,6 +49,7 @@ def study_feedback_pairs(
     combined per pair by ``aggregation`` (see learning.aggregation)."""
     from learning.aggregation import AGGREGATIONS, aggregate
     from learning.asm import FeedbackPairs
+    from learning.feedback import feedback_pairs
 
     from .. import export
 
@@ -67,13 +67,16 @@ def study_feedback_pairs(
     data = export.feedback_arrays(
         study=study, rows=rows, include_excluded=include_excluded
     )
-    items_of = {}
+    # learning.feedback's pref follows the authors' code (-1: obs1 stronger);
+    # feedback_pairs turns it into the model's labels (+1: obs1 stronger).
+    every = feedback_pairs(data)
+    items_of: dict[int, int] = {}
     items = np.array([items_of.setdefault(r["pair_id"], len(items_of)) for r in rows])
     combined = aggregate(
         aggregation,
         items,
         data.participation_id,
-        data.pref,
+        every.labels,
         gold=(
             _gold_truth(study, items_of, data.attributes)
             if aggregation == "dawid_skene"
@@ -81,25 +84,38 @@ def study_feedback_pairs(
         ),
     )
     keep = combined.rows
-    # learning.feedback's pref follows the authors' code (-1: obs1 stronger).
-    labels = -combined.labels.astype(np.int8)
     return FeedbackPairs(
-        obs1=data.obs1[keep],
-        obs2=data.obs2[keep],
-        labels=labels,
-        mask=np.ones_like(labels, dtype=bool),
-        attributes=tuple(data.attributes),
+        obs1=every.obs1[keep],
+        obs2=every.obs2[keep],
+        labels=combined.labels,
+        mask=np.ones_like(combined.labels, dtype=bool),
+        attributes=every.attributes,
     )
 
 
-def _check_attributes_known(study: Study, attributes) -> None:
-    from learning.attributes import attribute_names
+def _check_attributes_known(env: str, attributes) -> None:
+    from learning.attributes import ATTRIBUTES
 
-    unknown = [a for a in attributes if a not in attribute_names(study.env)]
+    if env not in ATTRIBUTES:  # a foreign robot: its names are the file's
+        return
+    known = [a.name for a in ATTRIBUTES[env]]
+    unknown = [a for a in attributes if a not in known]
     if unknown:
         raise ServiceError(
-            f"labels for attributes the {study.env} dataset lacks: {', '.join(unknown)}"
+            f"labels for attributes the {env} dataset lacks: {', '.join(unknown)}"
         )
+
+
+def _training_dataset(job: Job) -> BehaviourDataset:
+    """The study's dataset, or (a job without a study) the one it names."""
+    if job.study is not None:
+        return job.study.dataset
+    dataset = BehaviourDataset.objects.filter(pk=job.config.get("dataset")).first()
+    if dataset is None:
+        raise ServiceError(
+            f"job {job.pk} has no study and no dataset {job.config.get('dataset')!r}"
+        )
+    return dataset
 
 
 def _publish_artifact(
@@ -171,8 +187,17 @@ def run_train_asm(job: Job, report: ProgressReporter) -> dict:
     if options.get("steps"):
         config = dataclasses.replace(config, steps=int(options["steps"]))
     seed = int(options.get("seed", 0))
-    data = load_dataset(study.dataset.file_path, env=study.env)
-    if options.get("source") == "synthetic":
+    dataset = _training_dataset(job)
+    env = dataset.env
+    data = load_dataset(dataset.file_path, env=env)
+    source = options.get("source", "study")
+    if source not in ("study", "synthetic", "imported"):
+        raise ServiceError(
+            f"unknown label source {source!r}; use study, synthetic or imported"
+        )
+    if source != "imported" and study is None:
+        raise ServiceError(f"{source} labels need a study; job {job.pk} has none")
+    if source == "synthetic":
         n = int(options.get("synthetic_labels") or 3200)
         n_held = max(1, int(n * HELD_OUT_SHARE / (1 - HELD_OUT_SHARE)))
         job_log(
@@ -182,12 +207,22 @@ def run_train_asm(job: Job, report: ProgressReporter) -> dict:
             data, n + n_held, length=study.segment_length, seed=seed, progress=False
         )
     else:
-        pairs = study_feedback_pairs(
-            study=study,
-            include_excluded=not options.get("exclude_flagged", True),
-            aggregation=options.get("aggregation") or "all",
-        )
-        _check_attributes_known(study, pairs.attributes)
+        if source == "imported":
+            name = str(options.get("feedback") or "")
+            job_log(job=job, line=f"reading imported feedback {name}")
+            pairs = feedback_training_pairs(dataset=dataset, name=name)
+            if len(pairs) < MIN_TRAINING_LABELS:
+                raise ServiceError(
+                    f"imported feedback {name} has {len(pairs)} pairs; training "
+                    f"needs at least {MIN_TRAINING_LABELS}"
+                )
+        else:
+            pairs = study_feedback_pairs(
+                study=study,
+                include_excluded=not options.get("exclude_flagged", True),
+                aggregation=options.get("aggregation") or "all",
+            )
+        _check_attributes_known(env, pairs.attributes)
         n_held = max(1, int(len(pairs) * HELD_OUT_SHARE))
     if pairs.obs_dim != data.observations.shape[1]:
         raise ServiceError(
@@ -246,11 +281,9 @@ def run_train_asm(job: Job, report: ProgressReporter) -> dict:
         "held_out_labels": len(held_out),
         "train_seconds": asm.metrics.get("train_seconds"),
         "steps": asm.step,
-        "source": options.get("source", "study"),
+        "source": source,
         "aggregation": (
-            options.get("aggregation") or "all"
-            if options.get("source") != "synthetic"
-            else None
+            options.get("aggregation") or "all" if source == "study" else None
         ),
         "model_version": asm.version,
     }
@@ -259,13 +292,15 @@ def run_train_asm(job: Job, report: ProgressReporter) -> dict:
         job=job,
         work=job.work_dir,
         kind=ModelArtifact.Kind.ASM,
-        env=study.env,
+        env=env,
         metrics=metrics,
         config={
             "preset": preset,
             **config.to_dict(),
             "seed": seed,
             "attributes": list(asm.attributes),
+            "source": source,
+            **({"feedback": options.get("feedback")} if source == "imported" else {}),
         },
         data_hash=pairs.fingerprint(),
     )
