@@ -3,8 +3,8 @@
 Each task is safe to run twice (acks_late re-delivers a task whose worker
 died): shards already on disk are skipped, a video is rendered by the one
 delivery that claims it, a job by the one that claims it. Videos and jobs
-count their attempts on their rows and end failed once their worker died
-ALIGNDIFF_JOB_MAX_ATTEMPTS times. Each queue has a hard time limit
+count their attempts on their rows, dataset shards in a file beside them,
+and each ends failed once its worker died ALIGNDIFF_JOB_MAX_ATTEMPTS times. Each queue has a hard time limit
 (ALIGNDIFF_QUEUE_TIME_LIMITS_S, config/settings/base.py); nothing reads the
 tasks' results, so none are stored.
 """
@@ -21,6 +21,8 @@ from .services.jobs import kill_this_process
 @shared_task
 def generate_dataset_shard(dataset_id: int, index: int) -> str:
     dataset = BehaviourDataset.objects.get(pk=dataset_id)
+    if not services.dataset_shard_claim(dataset=dataset, index=index):
+        return ""
     path = services.dataset_generate_shard(dataset=dataset, index=index)
     if services.dataset_merge(dataset=dataset):
         services.dataset_after_growth(dataset=dataset)

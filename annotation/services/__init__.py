@@ -16,6 +16,7 @@ from .data import (
     dataset_generate_shards_locally,
     dataset_merge,
     dataset_register_file,
+    dataset_shard_claim,
     dataset_shards_done,
     default_attributes,
     pair_videos_ensure,

@@ -164,6 +164,38 @@ def dataset_generate_shard(*, dataset: BehaviourDataset, index: int) -> Path:
     return Path(generate_shard(dataset.env, plan[index], dataset.shard_dir))
 
 
+def dataset_shard_claim(*, dataset: BehaviourDataset, index: int) -> bool:
+    """Count one more attempt at generating an episode's shard, before the
+    attempt: a shard whose worker died ALIGNDIFF_JOB_MAX_ATTEMPTS times (a
+    delivery found the count used up) fails its dataset with the reason
+    instead of being tried for ever. False when the attempt must not run.
+
+    The count is a file beside the shards (every worker mounts that folder),
+    written under a lock; a finished shard is never counted again.
+    """
+    if index in dataset_shards_done(dataset=dataset):
+        return True
+    dataset.shard_dir.mkdir(parents=True, exist_ok=True)
+    counter = dataset.shard_dir / f".attempts-{index:05d}"
+    with _file_lock(dataset.shard_dir.with_name(dataset.shard_dir.name + ".lock")):
+        try:
+            attempts = int(counter.read_text() or 0)
+        except (FileNotFoundError, ValueError):
+            attempts = 0
+        if attempts >= settings.ALIGNDIFF_JOB_MAX_ATTEMPTS:
+            BehaviourDataset.objects.filter(pk=dataset.pk).update(
+                status=BehaviourDataset.Status.FAILED,
+                error=(
+                    f"episode {index}'s generation stopped its worker "
+                    f"{attempts} times; it is not tried again"
+                ),
+            )
+            logger.error("dataset %s: episode %d used up its attempts", dataset, index)
+            return False
+        counter.write_text(str(attempts + 1))
+    return True
+
+
 def dataset_generate_shards_locally(
     *, dataset: BehaviourDataset, indices: Iterable[int], workers: int = 2
 ) -> None:

@@ -443,3 +443,33 @@ def test_a_video_whose_render_died_is_taken_over_and_rendered(tiny_dataset, sett
     video = services.video_render(video=Video.objects.get(pk=video.pk))
     assert video.status == Video.Status.READY and video.file
     assert Video.objects.get(pk=video.pk).render_attempts == 2
+
+
+@pytest.mark.django_db
+def test_a_dataset_shard_whose_worker_keeps_dying_fails_its_dataset(
+    tiny_shards, settings
+):
+    """Each delivery counts an attempt before it generates; a delivery that
+    finds the shard's attempts used up fails the dataset instead of trying
+    again (the earlier ones died without finishing)."""
+    import shutil
+
+    from annotation import services
+    from annotation.models import BehaviourDataset
+
+    settings.ALIGNDIFF_JOB_MAX_ATTEMPTS = 3
+    row = services.dataset_create_generated(
+        name="dying", env="walker", steps=600, episode_steps=300
+    )
+    for _ in range(3):  # three deliveries whose worker died mid-shard
+        assert services.dataset_shard_claim(dataset=row, index=0)
+    assert tasks.generate_dataset_shard(row.pk, 0) == ""  # the fourth: refused
+    row.refresh_from_db()
+    assert row.status == BehaviourDataset.Status.FAILED
+    assert "episode 0" in row.error and "3 times" in row.error
+    assert 0 not in services.dataset_shards_done(dataset=row)
+    # A finished shard is never counted (its redelivery costs nothing).
+    row.shard_dir.mkdir(parents=True, exist_ok=True)
+    shutil.copy(tiny_shards / "episode_00001.h5", row.shard_dir)
+    for _ in range(5):
+        assert services.dataset_shard_claim(dataset=row, index=1)
