@@ -408,19 +408,11 @@ def crowd_label(
 
 
 def dataset(args) -> Path:
-    if args.dataset:
-        return Path(args.dataset).resolve()
-    cache = Path(args.cache)
-    if not cache.exists():
-        from learning.generate import generate_dataset
+    """--dataset, else the attribute-model benchmark's cached Walker dataset
+    (generated there once)."""
+    from benchmarks.asm import dataset as asm_dataset
 
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        print(
-            f"generating {args.steps} Walker steps into {cache} (cached)",
-            file=sys.stderr,
-        )
-        generate_dataset("walker", total_steps=args.steps, out_path=cache, workers=2)
-    return cache.resolve()
+    return Path(asm_dataset(args)[1]).resolve()
 
 
 def score(files: dict[str, str], dataset_path: Path, args) -> dict:
