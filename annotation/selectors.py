@@ -251,7 +251,27 @@ def job_status(*, job) -> dict:
             else ""
         ),
         "artifact": str(job.artifact) if job.artifact_id else "",
+        "remaining_s": job_remaining_s(job=job),
     }
+
+
+def job_remaining_s(*, job, now=None) -> float | None:
+    """How long a running job still needs, extrapolated from its progress
+    since its current run started: None until there is enough progress (2%)
+    to extrapolate from, or when it is not running."""
+    from django.utils import timezone
+
+    from .models import Job
+
+    if job.status != Job.Status.RUNNING or job.started_at is None:
+        return None
+    progress = float(job.progress or 0.0)
+    if not 0.02 <= progress < 1.0:
+        return None
+    elapsed = ((now or timezone.now()) - job.started_at).total_seconds()
+    if elapsed <= 0:
+        return None
+    return elapsed * (1.0 - progress) / progress
 
 
 def study_jobs(*, study):

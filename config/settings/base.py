@@ -209,8 +209,10 @@ LOGIN_REDIRECT_URL = "home"
 LOGOUT_REDIRECT_URL = "login"
 
 # Celery. The embedded broker is kombu's filesystem transport: messages are
-# files in a local folder, so no server is needed on one machine.
-CELERY_BROKER_URL = os.environ.get("CELERY_BROKER_URL", "filesystem://")
+# files in a local folder, so no server is needed on one machine. The
+# transport ignores the host; naming one spares every process kombu's "No
+# hostname was supplied" warning.
+CELERY_BROKER_URL = os.environ.get("CELERY_BROKER_URL", "filesystem://localhost//")
 _BROKER_DIR = VAR_DIR / "broker"
 CELERY_BROKER_TRANSPORT_OPTIONS = (
     {

@@ -6,6 +6,14 @@
   const url = box.dataset.url;
   const el = (id) => document.getElementById(id);
 
+  // "about 4 min left" from the server's extrapolation of the progress.
+  function remaining(seconds) {
+    if (seconds === null || seconds === undefined) return "";
+    if (seconds < 90) return "about " + Math.max(1, Math.round(seconds)) + " s left";
+    if (seconds < 5400) return "about " + Math.round(seconds / 60) + " min left";
+    return "about " + (seconds / 3600).toFixed(1) + " h left";
+  }
+
   async function poll() {
     let s;
     try {
@@ -19,6 +27,7 @@
     el("job-status").textContent = s.status;
     el("job-progress").value = s.progress;
     el("job-progress-text").textContent = s.progress_text;
+    el("job-remaining").textContent = remaining(s.remaining_s);
     el("job-log").textContent = s.log;
     el("job-metrics").textContent = JSON.stringify(s.metrics, null, 2);
     if (s.error) { el("job-error").textContent = s.error; el("job-error").hidden = false; }

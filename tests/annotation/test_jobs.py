@@ -6,6 +6,7 @@ from django.urls import reverse
 from annotation import services
 from annotation.models import Job, ModelArtifact, Role
 from learning.datasets import load_dataset
+from tests.annotation.factories import make_study
 
 
 @pytest.fixture
@@ -175,3 +176,25 @@ def test_train_asm_command_runs_a_job_and_refuses_bad_input(tiny_dataset, capsys
     with pytest.raises(CommandError, match="no study with id 999"):
         call_command("train_asm", "--study", "999")
     assert ModelArtifact.objects.count() == 1
+
+
+@pytest.mark.django_db
+def test_a_running_jobs_status_estimates_the_time_left():
+    from datetime import timedelta
+
+    from django.utils import timezone
+
+    from annotation import selectors
+
+    study = make_study()
+    job = Job.objects.create(kind=Job.Kind.TRAIN_ASM, study=study, config={})
+    now = timezone.now()
+    assert selectors.job_remaining_s(job=job, now=now) is None  # queued
+    job.status, job.started_at, job.progress = Job.Status.RUNNING, now, 0.01
+    job.started_at = now - timedelta(seconds=100)
+    assert selectors.job_remaining_s(job=job, now=now) is None  # too early to say
+    job.progress = 0.25
+    assert selectors.job_remaining_s(job=job, now=now) == pytest.approx(300.0)
+    job.save()
+    status = selectors.job_status(job=job)
+    assert status["remaining_s"] > 0

@@ -97,4 +97,4 @@ def test_development_is_asked_for_by_name(tmp_path):
         ],
         env,
     )
-    assert celery.stdout.split() == ["filesystem://", "True"], celery.stderr
+    assert celery.stdout.split() == ["filesystem://localhost//", "True"], celery.stderr
