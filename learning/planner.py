@@ -51,7 +51,7 @@ Beyond the paper:
   scores as low torso height can be met best by falling. The elites are the
   e first in the same order. Whether the guard is on or not, the planner
   counts the chosen plans that fall and the decisions where every candidate
-  fell (`PlannerTimings`). On issue 5's Walker run it did not raise the MAE
+  fell (`PlannerTimings`). On the measured Walker run it did not raise the MAE
   area (3 planner seeds, 32 trials: 0.406 against 0.411 unguarded): in about
   40% of the plans every candidate already falls, because the robot is down
   or going down, and a guard can only choose among the plans it is given.

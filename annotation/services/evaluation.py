@@ -36,7 +36,7 @@ _FAST = {
 }
 PLANNER_PRESETS = {
     "fast": _FAST,
-    # The README's measured runs (issue 5): no warm start, and every action read
+    # The README's measured runs: no warm start, and every action read
     # off the 4 best plans' next states by an inverse dynamics model (averaged).
     "idm": {
         **_FAST,

@@ -46,7 +46,8 @@ class EvaluateForm(forms.Form):
             ),
             ("paper", "paper: 256 plans, 10 DDIM steps, a plan every step"),
         ],
-        initial="fast",
+        # The best setting measured (README, "Measured runs").
+        initial="idm",
         required=False,  # blank: fast
         label="Planner",
     )
@@ -55,7 +56,7 @@ class EvaluateForm(forms.Form):
             ("", "the preset's (cpu-demo: 3,000 steps, noise prediction)"),
             ("long", "12,000 steps, v-prediction (cpu-demo; the README's runs)"),
         ],
-        initial="",
+        initial="long",  # the best measured: the README's runs
         required=False,
         label="AlignDiff training",
     )
@@ -78,7 +79,7 @@ class EvaluateForm(forms.Form):
         min_value=1, max_value=10, initial=3, label="Evaluation seeds"
     )
     trials = forms.IntegerField(
-        min_value=4, max_value=1000, initial=64, label="Trials per seed"
+        min_value=4, max_value=1000, initial=32, label="Trials per seed"
     )
 
     def __init__(self, *args, study, user, **kwargs):
