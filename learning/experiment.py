@@ -97,6 +97,8 @@ class ExperimentSpec:
                 )
         if self.asm_steps is not None and self.asm_steps < 1:
             raise ValueError(f"asm_steps must be >= 1, got {self.asm_steps}")
+        # Checked now, not when the planner first runs after hours of training.
+        planner_settings(self, "walker")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -52,6 +52,9 @@ def test_evaluate_prints_the_table_of_every_algorithm(study, capsys):
         (["--option", "XYZ.steps=3"], "unknown algorithms"),
         (["--steps", "GC"], "NAME=VALUE"),
         (["--asm-steps", "0"], "asm_steps must be >= 1"),
+        # A misspelt or impossible planner setting, before any training.
+        (["--planner", "n_candiates=64"], "unknown planner settings.*n_candidates"),
+        (["--planner", "sampler=euler"], "unknown sampler 'euler'"),
     ],
 )
 def test_bad_options_are_refused_and_nothing_runs(study, args, message):
