@@ -127,6 +127,31 @@ def platform_account_create(*, prefix: str, role: Role) -> User:
     return user
 
 
+def entrant(model, *, user: User | None, pid: str, **scope):
+    """Who enters, and the row of ``model`` (Participation, Respondent) they
+    have in ``scope`` already: the session's user, or (None, None) when nobody
+    is logged in or the browser brings someone else's platform ID."""
+    if user is None or not user.is_authenticated:
+        return None, None
+    known = model.objects.filter(user=user).values_list("prolific_pid", flat=True)
+    if another_person(user, pid, known):
+        return None, None
+    return user, model.objects.filter(user=user, **scope).first()
+
+
+def entry_own(rows, *, user: User | None, params: dict[str, str]):
+    """The row of ``rows`` (one study's participations, one questionnaire's
+    respondents) that the browser's session has already, if the link it came
+    back through is for the same person. Refuses bad platform parameters."""
+    pid = platform_fields(params)["prolific_pid"]
+    if user is None or not user.is_authenticated:
+        return None
+    own = rows.filter(user=user).first()
+    if own is None:
+        return None
+    return None if another_person(user, pid, [own.prolific_pid]) else own
+
+
 def another_person(user: User, pid: str, platform_ids) -> bool:
     """Whether a platform worker's browser now brings a different platform ID
     (someone else at the same computer): they get an account of their own."""
@@ -148,32 +173,22 @@ def participation_enter(
     platform = platform_fields(params)
     pid = platform["prolific_pid"]
     with transaction.atomic():
-        if user is not None and not user.is_authenticated:
-            user = None
-        if user is not None:
-            own = Participation.objects.filter(user=user, study=study).first()
-            known = Participation.objects.filter(user=user).values_list(
-                "prolific_pid", flat=True
-            )
-            if another_person(user, pid, known):
-                user, own = None, None
-            if own is not None:
-                changed = [
-                    f
-                    for f, v in platform.items()
-                    if v and not getattr(own, f) and f != "prolific_pid"
-                ]
-                if pid and not own.prolific_pid:
-                    if Participation.objects.filter(
-                        study=study, prolific_pid=pid
-                    ).exists():
-                        raise AlreadyTakingPart(study=study, pid=pid, via=via)
-                    changed.append("prolific_pid")
-                for field in changed:
-                    setattr(own, field, platform[field])
-                if changed:
-                    own.save(update_fields=changed)
-                return own
+        user, own = entrant(Participation, user=user, pid=pid, study=study)
+        if own is not None:
+            changed = [
+                f
+                for f, v in platform.items()
+                if v and not getattr(own, f) and f != "prolific_pid"
+            ]
+            if pid and not own.prolific_pid:
+                if Participation.objects.filter(study=study, prolific_pid=pid).exists():
+                    raise AlreadyTakingPart(study=study, pid=pid, via=via)
+                changed.append("prolific_pid")
+            for field in changed:
+                setattr(own, field, platform[field])
+            if changed:
+                own.save(update_fields=changed)
+            return own
         if pid and Participation.objects.filter(study=study, prolific_pid=pid).exists():
             raise AlreadyTakingPart(study=study, pid=pid, via=via)
         if user is None:
@@ -188,26 +203,24 @@ def participation_enter(
             raise AlreadyTakingPart(study=study, pid=pid, via=via) from None
 
 
-def user_is_platform_worker(*, user: User) -> bool:
-    """An account this module made for a worker: no password, no privileges."""
+def _passwordless_in(user: User, roles: set[str]) -> bool:
     return (
         not user.has_usable_password()
         and not user.is_staff
         and not user.is_superuser
-        and not user.groups.exclude(name=Role.ANNOTATOR.value).exists()
+        and not user.groups.exclude(name__in=roles).exists()
     )
+
+
+def user_is_platform_worker(*, user: User) -> bool:
+    """An account this module made for a worker: no password, no privileges."""
+    return _passwordless_in(user, {Role.ANNOTATOR.value})
 
 
 def user_opens_by_link(*, user: User) -> bool:
     """An account made for a platform worker (no password, no privileges):
     a resume link may open it."""
-    allowed = {Role.ANNOTATOR.value, Role.EVALUATOR.value}
-    return (
-        not user.has_usable_password()
-        and not user.is_staff
-        and not user.is_superuser
-        and not user.groups.exclude(name__in=allowed).exists()
-    )
+    return _passwordless_in(user, {Role.ANNOTATOR.value, Role.EVALUATOR.value})
 
 
 def account_move_to_this_browser(*, user: User) -> None:
@@ -233,13 +246,7 @@ def participation_own(
 ) -> Participation | None:
     """The participation the browser's session has in ``study`` already, if
     the link it came back through is for the same person."""
-    pid = platform_fields(params)["prolific_pid"]  # refuses bad parameters
-    if user is None or not user.is_authenticated:
-        return None
-    own = Participation.objects.filter(user=user, study=study).first()
-    if own is None:
-        return None
-    return None if another_person(user, pid, [own.prolific_pid]) else own
+    return entry_own(study.participations.all(), user=user, params=params)
 
 
 def invitation_open(
@@ -257,25 +264,22 @@ def invitation_open(
     return invitation, own
 
 
-def invitation_use(*, token: str) -> Study:
-    """Take one slot of a usable invitation (a conditional UPDATE, so two
-    entries never take the last slot twice)."""
-    with transaction.atomic():
-        invitation = _invitation(token)
-        now = timezone.now()
-        refusal = invitation.refusal(now)
-        if refusal:
-            raise Conflict(refusal)
-        updated = (
-            Invitation.objects.filter(
-                pk=invitation.pk, uses__lt=F("max_uses"), revoked_at__isnull=True
-            )
-            .exclude(expires_at__lte=now)
-            .update(uses=F("uses") + 1)
+def _invitation_take(invitation: Invitation) -> None:
+    """Take one slot of a link found usable: a conditional UPDATE, so two
+    entries never take its last slot, nor one after it was withdrawn."""
+    now = timezone.now()
+    updated = (
+        Invitation.objects.filter(
+            pk=invitation.pk, uses__lt=F("max_uses"), revoked_at__isnull=True
         )
-        if not updated:
-            raise Conflict("this invitation link has been used up")
-    return invitation.study
+        .exclude(expires_at__lte=now)
+        .update(uses=F("uses") + 1)
+    )
+    if not updated:
+        invitation.refresh_from_db()
+        raise Conflict(
+            invitation.refusal(now) or "this invitation link has been used up"
+        )
 
 
 def invitation_accept(
@@ -291,7 +295,7 @@ def invitation_accept(
         participation = participation_enter(
             study=invitation.study, user=user, params=params, via="invitation"
         )
-        invitation_use(token=token)
+        _invitation_take(invitation)
         return participation
 
 

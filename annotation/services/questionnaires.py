@@ -55,7 +55,8 @@ from .labelling import (
     AlreadyTakingPart,
     Conflict,
     NotYours,
-    another_person,
+    entrant,
+    entry_own,
     platform_account_create,
     platform_fields,
 )
@@ -497,18 +498,22 @@ def _render_sets(
 # --- entry ---------------------------------------------------------------------
 
 
+def questionnaire_check_open(*, questionnaire: Questionnaire) -> None:
+    """Raise Conflict, saying why, unless newcomers can enter now."""
+    if questionnaire.status != Questionnaire.Status.OPEN:
+        raise Conflict(
+            "this questionnaire is not open yet; its videos are still being made"
+            if questionnaire.status == Questionnaire.Status.BUILDING
+            else "this questionnaire is closed"
+        )
+
+
 def respondent_own(
     *, questionnaire: Questionnaire, user: User | None, params: dict[str, str]
 ) -> Respondent | None:
     """The browser's session's respondent in ``questionnaire`` already, if the
     link it came back through is for the same person."""
-    pid = platform_fields(params)["prolific_pid"]  # refuses bad parameters
-    if user is None or not user.is_authenticated:
-        return None
-    own = Respondent.objects.filter(user=user, questionnaire=questionnaire).first()
-    if own is None:
-        return None
-    return None if another_person(user, pid, [own.prolific_pid]) else own
+    return entry_own(questionnaire.respondents.all(), user=user, params=params)
 
 
 def respondent_enter(
@@ -524,30 +529,15 @@ def respondent_enter(
     another browser (see the entry rules in labelling.py)."""
     platform = platform_fields(params)
     pid = platform["prolific_pid"]
-    if questionnaire.status != Questionnaire.Status.OPEN:
-        raise Conflict(
-            "this questionnaire is not open yet; its videos are still being made"
-            if questionnaire.status == Questionnaire.Status.BUILDING
-            else "this questionnaire is closed"
-        )
+    questionnaire_check_open(questionnaire=questionnaire)
     with transaction.atomic():
         locked = Questionnaire.objects.all()
         if connection.features.has_select_for_update:
             locked = locked.select_for_update()
         questionnaire = locked.get(pk=questionnaire.pk)  # one entry at a time
-        if user is not None and not user.is_authenticated:
-            user = None
-        if user is not None:
-            own = Respondent.objects.filter(
-                user=user, questionnaire=questionnaire
-            ).first()
-            known = Respondent.objects.filter(user=user).values_list(
-                "prolific_pid", flat=True
-            )
-            if another_person(user, pid, known):
-                user, own = None, None
-            if own is not None:
-                return own
+        user, own = entrant(Respondent, user=user, pid=pid, questionnaire=questionnaire)
+        if own is not None:
+            return own
         taken = pid and questionnaire.respondents.filter(prolific_pid=pid).exists()
         if taken:
             raise AlreadyTakingPart(questionnaire=questionnaire, pid=pid, via=via)

@@ -52,6 +52,20 @@ def _plausible_code(code: str) -> bool:
     return 0 < len(code) <= _CODE_MAX and code.isprintable()
 
 
+def _error_page(request, message: str, status: int):
+    return render(request, "annotate/error.html", {"message": message}, status=status)
+
+
+def _refusal_page(request, exc: services.ServiceError):
+    """Why an entry service refused: a taken platform ID, a link that is not
+    (or no longer) valid (404), or bad input (400)."""
+    if isinstance(exc, services.AlreadyTakingPart):
+        return already_taking_part(request, exc)
+    if isinstance(exc, services.NotYours | services.Conflict):
+        return _error_page(request, str(exc), 404)
+    return _error_page(request, str(exc), 400)
+
+
 def already_taking_part(request, refusal: services.AlreadyTakingPart):
     """The page for a platform ID that takes part from another browser; the
     attempt is stored for the admins."""
@@ -71,12 +85,8 @@ def already_taking_part(request, refusal: services.AlreadyTakingPart):
 
 
 def _start_page(request, *, study: Study, action: str, code: str = ""):
-    """The page a link opens: it enters nobody, but refuses bad platform
-    parameters at once rather than after the click."""
-    try:
-        services.platform_fields(_platform_params(request))
-    except services.ServiceError as exc:
-        return render(request, "annotate/error.html", {"message": str(exc)}, status=400)
+    """The page a link opens: it enters nobody (its platform parameters were
+    checked by the service that found no participation yet)."""
     return render(
         request,
         "annotate/start.html",
@@ -93,12 +103,8 @@ def _enter(request, enter):
     """Run an entry service and log the browser in, or show why not."""
     try:
         participation = enter()
-    except services.AlreadyTakingPart as exc:
-        return already_taking_part(request, exc)
-    except (services.NotYours, services.Conflict) as exc:
-        return render(request, "annotate/error.html", {"message": str(exc)}, status=404)
     except services.ServiceError as exc:
-        return render(request, "annotate/error.html", {"message": str(exc)}, status=400)
+        return _refusal_page(request, exc)
     return _log_in_as_participant(request, participation)
 
 
@@ -112,14 +118,8 @@ def join_invitation(request, token: str):
             invitation, own = services.invitation_open(
                 token=token, user=request.user, params=_platform_params(request)
             )
-        except (services.NotYours, services.Conflict) as exc:
-            return render(
-                request, "annotate/error.html", {"message": str(exc)}, status=404
-            )
         except services.ServiceError as exc:
-            return render(
-                request, "annotate/error.html", {"message": str(exc)}, status=400
-            )
+            return _refusal_page(request, exc)
         if own is not None:
             return _log_in_as_participant(request, own)
         return _start_page(
@@ -169,9 +169,7 @@ def join_code(request):
                 study=study, user=request.user, params=_platform_params(request)
             )
         except services.ServiceError as exc:
-            return render(
-                request, "annotate/error.html", {"message": str(exc)}, status=400
-            )
+            return _refusal_page(request, exc)
         if own is not None:
             return _log_in_as_participant(request, own)
         return _start_page(request, study=study, action=reverse("join"), code=code)
@@ -196,12 +194,7 @@ def resume(request, token: str):
         else None
     )
     if participation is None:
-        return render(
-            request,
-            "annotate/error.html",
-            {"message": "This resume link is not valid."},
-            status=404,
-        )
+        return _error_page(request, "This resume link is not valid.", 404)
     if request.user != participation.user:
         if not services.user_is_platform_worker(user=participation.user):
             # An account with a password (an admin who joined a study) is

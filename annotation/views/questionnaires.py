@@ -29,6 +29,7 @@ from .. import selectors, services
 from ..models import ModelArtifact, Questionnaire, Respondent
 from ..services.questionnaires import ALGORITHMS, ATTRIBUTE_EXPLANATIONS
 from .annotate import (
+    _error_page,
     _json_error,
     _platform_params,
     _plausible_code,
@@ -391,10 +392,6 @@ def questionnaire_export(request, questionnaire_id: int, fmt: str):
 # --- the evaluator ------------------------------------------------------------
 
 
-def _error_page(request, message: str, status: int):
-    return render(request, "annotate/error.html", {"message": message}, status=status)
-
-
 def _step_url(respondent: Respondent) -> str:
     code = respondent.questionnaire.code
     if respondent.consented_at is None:
@@ -416,6 +413,16 @@ def _log_in_as(request, respondent: Respondent):
     return redirect(_step_url(respondent))
 
 
+def _entry_refused(request, exc: services.ServiceError):
+    """Why an evaluator cannot enter: a taken platform ID, a questionnaire not
+    open (409), or bad input (400)."""
+    if isinstance(exc, services.AlreadyTakingPart):
+        return already_taking_part(request, exc)
+    if isinstance(exc, services.Conflict):
+        return _error_page(request, f"Sorry: {exc}.", 409)
+    return _error_page(request, str(exc), 400)
+
+
 @never_cache
 @require_http_methods(["GET", "POST"])
 @ratelimit(group="join", key="ip", rate=join_rate, block=True)
@@ -435,19 +442,11 @@ def questionnaire_join(request, code: str):
                 user=request.user,
                 params=_platform_params(request),
             )
+            if own is not None:
+                return _log_in_as(request, own)
+            services.questionnaire_check_open(questionnaire=questionnaire)
         except services.ServiceError as exc:
-            return _error_page(request, str(exc), 400)
-        if own is not None:
-            return _log_in_as(request, own)
-        if questionnaire.status != Questionnaire.Status.OPEN:
-            return _error_page(
-                request,
-                "Sorry: this questionnaire is not open yet; its videos are still "
-                "being made."
-                if questionnaire.status == Questionnaire.Status.BUILDING
-                else "Sorry: this questionnaire is closed.",
-                409,
-            )
+            return _entry_refused(request, exc)
         return render(
             request,
             "questionnaires/start.html",
@@ -462,12 +461,8 @@ def questionnaire_join(request, code: str):
             user=request.user,
             params=_platform_params(request),
         )
-    except services.AlreadyTakingPart as exc:
-        return already_taking_part(request, exc)
-    except services.Conflict as exc:
-        return _error_page(request, f"Sorry: {exc}.", 409)
     except services.ServiceError as exc:
-        return _error_page(request, str(exc), 400)
+        return _entry_refused(request, exc)
     return _log_in_as(request, respondent)
 
 
