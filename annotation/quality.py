@@ -289,12 +289,15 @@ def worker_skills(sets: list[_LabelSet], names: list[str]) -> dict[int, float]:
     return fitted.worker_skill
 
 
-def worker_quality(*, study: Study) -> list[WorkerQuality]:
-    """One row per worker in the study, excluded or not, in joining order."""
-    return _workers(study, _label_sets(study))
+def worker_quality(*, study: Study, with_skill: bool = True) -> list[WorkerQuality]:
+    """One row per worker in the study, excluded or not, in joining order;
+    ``with_skill=False`` leaves out the Dawid-Skene fit (skill None)."""
+    return _workers(study, _label_sets(study), with_skill=with_skill)
 
 
-def _workers(study: Study, sets: list[_LabelSet]) -> list[WorkerQuality]:
+def _workers(
+    study: Study, sets: list[_LabelSet], *, with_skill: bool = True
+) -> list[WorkerQuality]:
     names = [a["name"] for a in study.attributes]
     by_worker: dict[int, list[_LabelSet]] = defaultdict(list)
     for s in sets:
@@ -317,7 +320,7 @@ def _workers(study: Study, sets: list[_LabelSet]) -> list[WorkerQuality]:
         .select_related("user")
         .order_by("created_at", "pk")
     )
-    skills = worker_skills(sets, names)
+    skills = worker_skills(sets, names) if with_skill else {}
     for p in participations:
         mine = by_worker.get(p.pk, [])
         workers.append(

@@ -59,7 +59,7 @@ def workers_exclude_below(
         raise ServiceError(f"min_gold_labels must be at least 1, got {min_gold_labels}")
     below = {
         w.participation_id: w.gold
-        for w in worker_quality(study=study)
+        for w in worker_quality(study=study, with_skill=False)
         if not w.excluded
         and w.gold.n >= min_gold_labels
         and w.gold.value < min_gold_accuracy
