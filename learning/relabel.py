@@ -54,6 +54,8 @@ from learning.atomic import atomic_path
 from learning.datasets import (
     BehaviourData,
     DatasetError,
+    _open_hdf5,
+    _read_array,
     dataset_hash,
     episode_bounds,
     load_dataset,
@@ -332,16 +334,8 @@ def load_authors_strengths(
         if data.env not in DEFAULT_HORIZONS:
             raise ValueError(f"no default horizon for env {data.env!r}; pass horizon=")
         horizon = DEFAULT_HORIZONS[data.env]
-    if not path.is_file():
-        raise DatasetError(path, None, "no such file")
-    try:
-        h5 = h5py.File(path, "r")
-    except OSError as exc:
-        raise DatasetError(
-            path, None, f"not a readable HDF5 file (corrupt or truncated?): {exc}"
-        ) from exc
-    with h5:
-        arrays = {key: _read_numeric(h5, key, path) for key in _AUTHORS_KEYS}
+    with _open_hdf5(path) as h5:
+        arrays = {key: _read_array(h5, key, path) for key in _AUTHORS_KEYS}
     raw, indices = arrays["attr_strength"], arrays["attr_indices"]
     if raw.ndim != 2 or raw.shape[1] != len(attributes):
         raise DatasetError(
@@ -392,17 +386,3 @@ def load_authors_strengths(
 
 
 _AUTHORS_KEYS = ("attr_strength", "attr_indices")
-
-
-def _read_numeric(h5: h5py.File, key: str, path: Path) -> np.ndarray:
-    if key not in h5:
-        raise DatasetError(path, key, f"missing (the file has {sorted(h5.keys())})")
-    node = h5[key]
-    if not isinstance(node, h5py.Dataset) or node.dtype.kind not in "biuf":
-        raise DatasetError(path, key, "is not a numeric array")
-    try:
-        return node[()]
-    except (OSError, RuntimeError, ValueError) as exc:
-        raise DatasetError(
-            path, key, f"cannot be read (file truncated or corrupt?): {exc}"
-        ) from exc
