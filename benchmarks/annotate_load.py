@@ -305,10 +305,12 @@ class Browser:
         )
         return status
 
-    def join(self, code: str) -> None:
-        """Enter with the study code, consent and read the instructions."""
-        _expect("start page", self.request("GET", f"/join/?code={code}")[0], 200)
-        _expect("join", self.form_post("/join/", {"code": code}), 302)
+    def join(self, code: str, params: dict[str, str] | None = None) -> None:
+        """Enter with the study code (and the link's platform parameters),
+        consent and read the instructions."""
+        query = urllib.parse.urlencode({"code": code, **(params or {})})
+        _expect("start page", self.request("GET", f"/join/?{query}")[0], 200)
+        _expect("join", self.form_post("/join/", {"code": code, **(params or {})}), 302)
         _expect("consent page", self.request("GET", f"/s/{code}/consent/")[0], 200)
         consent = self.form_post(f"/s/{code}/consent/", {"agree": "yes"})
         _expect("consent", consent, 302)

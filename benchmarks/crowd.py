@@ -48,6 +48,7 @@ dataset (generating the 50,000-step dataset adds about as much again).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -244,20 +245,11 @@ def training_sets(
         ],
         dtype=np.int8,
     )
-    save(
-        "clean_crowd",
-        type(everything)(
-            obs1=everything.obs1,
-            obs2=everything.obs2,
-            labels=clean,
-            mask=everything.mask,
-            attributes=everything.attributes,
-        ),
-    )
-    for aggregation in ("all", "majority", "dawid_skene"):
-        name = "all_labels" if aggregation == "all" else aggregation
+    save("clean_crowd", dataclasses.replace(everything, labels=clean))
+    save("all_labels", everything)
+    for aggregation in ("majority", "dawid_skene"):
         save(
-            name,
+            aggregation,
             services.study_feedback_pairs(
                 study=study, include_excluded=True, aggregation=aggregation
             ),
@@ -313,15 +305,7 @@ def worker_run(
     host, port = base.split("//")[1].split(":")
     browser = Browser(host, int(port), tally)
     rng = random.Random(f"{seed}-{worker.pid}")
-    status, _, _ = browser.request(
-        "GET", f"/join/?code={code}&PROLIFIC_PID={worker.pid}"
-    )
-    assert status == 200, f"start page {status}"
-    assert (
-        browser.form_post("/join/", {"code": code, "PROLIFIC_PID": worker.pid}) == 302
-    )
-    assert browser.form_post(f"/s/{code}/consent/", {"agree": "yes"}) == 302
-    assert browser.form_post(f"/s/{code}/instructions/", {}) == 302
+    browser.join(code, {"PROLIFIC_PID": worker.pid})
     stored = 0
     status, data, _ = browser.request("GET", f"/s/{code}/api/next")
     payload = json.loads(data)
@@ -416,7 +400,6 @@ def dataset(args) -> Path:
 
 
 def score(files: dict[str, str], dataset_path: Path, args) -> dict:
-    import dataclasses
 
     import torch
 

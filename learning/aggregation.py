@@ -135,11 +135,11 @@ def aggregate(
 ) -> Aggregated:
     """Aggregate by ``method`` (a key of AGGREGATIONS)."""
     if method == "all":
-        items, workers, labels = np.asarray(items), np.asarray(workers), labels
-        _check(items, workers, np.asarray(labels))
+        items, workers, labels = map(np.asarray, (items, workers, labels))
+        _check(items, workers, labels)
         return Aggregated(
             rows=np.arange(len(items)),
-            labels=np.asarray(labels, dtype=np.int8),
+            labels=labels.astype(np.int8),
             worker_skill={},
         )
     if method == "majority":
