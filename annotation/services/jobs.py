@@ -215,6 +215,14 @@ def _last_seen_at(job: Job) -> str:
     return f"last at {job.progress:.0%}{text}"
 
 
+def _used_up(job: Job) -> str:
+    """Why a job whose worker died on each allowed attempt ends ("" if it
+    has attempts left)."""
+    if job.attempts < settings.ALIGNDIFF_JOB_MAX_ATTEMPTS:
+        return ""
+    return f"its worker died {job.attempts} times ({_last_seen_at(job)})"
+
+
 def _job_end(job: Job, *, status: str, reason: str, still: Q) -> bool:
     """End the job's current attempt with `status` if its row still matches
     `still` (one conditional UPDATE, fenced by the attempt number)."""
@@ -234,12 +242,13 @@ def _fail_if_used_up(job: Job) -> bool:
     """Fail a job whose worker died on each of its allowed attempts (queued
     again by the sweep, or running with a stale heartbeat). True if it did."""
     job = Job.objects.get(pk=job.pk)
-    if job.attempts < settings.ALIGNDIFF_JOB_MAX_ATTEMPTS or job.cancel_requested:
+    reason = _used_up(job)
+    if not reason or job.cancel_requested:
         return False
     return _job_end(
         job,
         status=Job.Status.FAILED,
-        reason=f"its worker died {job.attempts} times ({_last_seen_at(job)})",
+        reason=reason,
         still=Q(status=Job.Status.QUEUED) | _stale(timezone.now()),
     )
 
@@ -264,12 +273,8 @@ def _stale_job_ending(job: Job, now) -> tuple[str, str] | None:
     limit = settings.ALIGNDIFF_QUEUE_TIME_LIMITS_S["train"]
     if job.started_at and (now - job.started_at).total_seconds() >= limit:
         return Job.Status.FAILED, time_limit_reason(queue="train")
-    if job.attempts >= settings.ALIGNDIFF_JOB_MAX_ATTEMPTS:
-        return (
-            Job.Status.FAILED,
-            f"its worker died {job.attempts} times ({_last_seen_at(job)})",
-        )
-    return None
+    reason = _used_up(job)
+    return (Job.Status.FAILED, reason) if reason else None
 
 
 def lost_work_requeue() -> dict:
