@@ -177,7 +177,7 @@ def dataset_shard_claim(*, dataset: BehaviourDataset, index: int) -> bool:
         return True
     dataset.shard_dir.mkdir(parents=True, exist_ok=True)
     counter = dataset.shard_dir / f".attempts-{index:05d}"
-    with _file_lock(dataset.shard_dir.with_name(dataset.shard_dir.name + ".lock")):
+    with _shards_lock(dataset):
         try:
             attempts = int(counter.read_text() or 0)
         except (FileNotFoundError, ValueError):
@@ -208,6 +208,11 @@ def dataset_generate_shards_locally(
     )
 
 
+def _shards_lock(dataset: BehaviourDataset):
+    """The lock beside a dataset's shards: merges and attempt counts."""
+    return _file_lock(dataset.shard_dir.with_name(dataset.shard_dir.name + ".lock"))
+
+
 @contextmanager
 def _file_lock(path: Path):
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -229,7 +234,7 @@ def dataset_merge(*, dataset: BehaviourDataset, force: bool = False) -> bool:
     from learning.datasets import dataset_hash
     from learning.generate import merge_shards
 
-    with _file_lock(dataset.shard_dir.with_name(dataset.shard_dir.name + ".lock")):
+    with _shards_lock(dataset):
         dataset.refresh_from_db()
         done = set(dataset_shards_done(dataset=dataset))
         prefix = 0
