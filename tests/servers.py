@@ -4,10 +4,12 @@ what any user of the machine sees of them (command lines, file modes)."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import stat
 import subprocess
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -178,3 +180,16 @@ def trust_cluster(directory: Path, port: int) -> None:
             )
     finally:
         old.stop()
+
+
+def wait_for_line(log: Path, pattern: str, process, timeout: float) -> str:
+    """The first match of ``pattern`` in a process's log file, waiting for
+    it; fails with the log if the process exits or the time runs out."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = re.search(pattern, log.read_text())
+        if found:
+            return found.group(0)
+        assert process.poll() is None, log.read_text()
+        time.sleep(0.5)
+    raise AssertionError(f"no {pattern!r} in:\n{log.read_text()}")

@@ -13,27 +13,16 @@ import socket
 import subprocess
 import sys
 import tempfile
-import time
 import urllib.request
 from pathlib import Path
 
 import pytest
 
 from config.servers import Postgres, free_port
+from tests.servers import wait_for_line
 
 pytestmark = [pytest.mark.browser, pytest.mark.redis, pytest.mark.slow]
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _wait_for_line(log: Path, pattern: str, process, timeout: float) -> str:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        found = re.search(pattern, log.read_text())
-        if found:
-            return found.group(0)
-        assert process.poll() is None, log.read_text()
-        time.sleep(0.5)
-    raise AssertionError(f"no {pattern!r} in:\n{log.read_text()}")
 
 
 @pytest.fixture
@@ -73,7 +62,7 @@ def test_serve_runs_the_layout_and_stops_it_whole(page, screenshot, serve_dir):
             start_new_session=True,
         )
     try:
-        _wait_for_line(log, r"\[serve\] http://127\.0\.0\.1:\d+/", serve, 240)
+        wait_for_line(log, r"\[serve\] http://127\.0\.0\.1:\d+/", serve, 240)
         base = f"http://127.0.0.1:{port}"
         with urllib.request.urlopen(base + "/healthz", timeout=10) as response:
             health = json.load(response)

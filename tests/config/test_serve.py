@@ -14,7 +14,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
 import urllib.parse
 from contextlib import contextmanager
 from http.cookies import SimpleCookie
@@ -24,21 +23,17 @@ import psycopg
 import pytest
 
 from config.servers import Postgres, free_port
-from tests.servers import command_lines, file_mode, redis_answers, trust_cluster
+from tests.servers import (
+    command_lines,
+    file_mode,
+    redis_answers,
+    trust_cluster,
+    wait_for_line,
+)
 
 pytestmark = [pytest.mark.redis, pytest.mark.slow]
 ROOT = Path(__file__).resolve().parents[2]
 SECRETS = ("secret-key", "admin-password", "postgres-password", "redis-password")
-
-
-def _wait_for_line(log: Path, pattern: str, process, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if re.search(pattern, log.read_text()):
-            return
-        assert process.poll() is None, log.read_text()
-        time.sleep(0.5)
-    raise AssertionError(f"no {pattern!r} in:\n{log.read_text()}")
 
 
 @pytest.fixture
@@ -84,7 +79,7 @@ def serving(serve_dir: Path):
             start_new_session=True,
         )
     try:
-        _wait_for_line(log, r"\[serve\] http://127\.0\.0\.1:\d+/", process, 300)
+        wait_for_line(log, r"\[serve\] http://127\.0\.0\.1:\d+/", process, 300)
         yield env, log
     finally:
         process.send_signal(signal.SIGTERM)
