@@ -1,22 +1,37 @@
-"""The demo study: generated Walker data, a study, its first pair videos.
+"""The demo study: generated Walker data, a study, its first pair videos, and
+the shipped planner (`annotation.demo_files`) with its evaluation and a
+questionnaire for the demo evaluator.
 
 Every step reuses what an earlier run built: shards on disk are kept, rows are
-looked up by name, videos are found in the content cache.
+looked up by name, videos are found in the content cache, the shipped files
+are installed once per manifest.
 """
 
 from __future__ import annotations
 
+import json
+import shutil
 from dataclasses import dataclass
+from pathlib import Path
 
 from django.contrib.auth.models import User
 from django.db import transaction
 from tqdm import tqdm
 
 from . import services
-from .models import BehaviourDataset, Role, Study, Video
+from .models import (
+    BehaviourDataset,
+    Job,
+    ModelArtifact,
+    Questionnaire,
+    Role,
+    Study,
+    Video,
+)
 
 DEMO_DATASET = "walker-demo"
 DEMO_STUDY = "Walker demo study"
+DEMO_QUESTIONNAIRE = "Walker demo questionnaire"
 DEMO_USERS = (
     ("admin", "aligndiff-admin", Role.ADMIN),
     ("annotator", "aligndiff-annotator", Role.ANNOTATOR),
@@ -32,6 +47,13 @@ class DemoSize:
     n_pairs: int = 120
     first_pairs: int = 8
     workers: int = 2
+    # The demo questionnaire: a set per (algorithm, attribute).
+    questionnaire_algorithms: tuple[str, ...] = ("AlignDiff", "GC")
+    questionnaire_attributes: tuple[str, ...] = ("speed", "torso_height")
+    # Seconds of motion per video, and before the change: the paper's 5 and
+    # 3 s would take about 4 minutes to render here instead of 1.5.
+    questionnaire_seconds: float = 2.0
+    questionnaire_before_seconds: float = 1.0
 
 
 def demo_users_ensure() -> list[tuple[str, str, str]]:
@@ -107,3 +129,128 @@ def demo_queue_rest(*, study: Study) -> int:
         ):
             transaction.on_commit(lambda pk=video.pk: tasks.render_video.delay(pk))
     return queued
+
+
+def _demo_user(index: int):
+    return User.objects.filter(username=DEMO_USERS[index][0]).first()
+
+
+def demo_planner_install(*, study: Study, folder: Path | None = None) -> ModelArtifact:
+    """The shipped evaluation run as a finished job of ``study``, and its
+    planner published as a model version; once per manifest.
+
+    Raises `annotation.demo_files.DemoFilesError` when the shipped files do
+    not match their manifest.
+    """
+    from django.utils import timezone
+
+    from .demo_files import DEMO_FILES, check_demo_files
+    from .services.evaluation import planner_config
+    from .services.training import _publish_artifact
+
+    folder = folder or DEMO_FILES
+    manifest = check_demo_files(folder)
+    marker = manifest["files"]["planner/diffusion.pt"]["sha256"]
+    installed = (
+        Job.objects.filter(
+            study=study,
+            kind=Job.Kind.EVALUATE,
+            status=Job.Status.DONE,
+            config__demo_files=marker,
+            artifact__isnull=False,
+        )
+        .select_related("artifact")
+        .first()
+    )
+    if installed is not None:
+        return installed.artifact
+    results = json.loads((folder / "run" / "results.json").read_text())
+    now = timezone.now()
+    with transaction.atomic():
+        job = Job.objects.create(
+            kind=Job.Kind.EVALUATE,
+            study=study,
+            status=Job.Status.QUEUED,
+            config={"spec": manifest["spec"], "model": None, "demo_files": marker},
+            created_by=_demo_user(0),
+        )
+        shutil.rmtree(job.work_dir, ignore_errors=True)
+        shutil.copytree(folder / "run", job.work_dir)
+        summary = {"table": results["table"], "seconds": manifest["seconds"]}
+        artifact = _publish_artifact(
+            job=job,
+            work=folder / "planner",
+            kind=ModelArtifact.Kind.PLANNER,
+            env=results["env"],
+            metrics=summary,
+            config={
+                **planner_config(job=job, spec=manifest["spec"], results=results),
+                "demo_files": marker,
+            },
+            data_hash=manifest["dataset"]["sha256"],
+        )
+        Job.objects.filter(pk=job.pk).update(
+            status=Job.Status.DONE,
+            progress=1.0,
+            progress_text="finished",
+            metrics={**summary, "artifact": str(artifact)},
+            artifact=artifact,
+            started_at=now,
+            finished_at=now,
+            log=(
+                f"installed from the demo's shipped files (built by "
+                f"{manifest['command']} in {manifest['seconds']:.0f} s)\n"
+            ),
+        )
+    return artifact
+
+
+def demo_questionnaire_ensure(
+    *, study: Study, planner: ModelArtifact, size: DemoSize = DemoSize()
+) -> Questionnaire:
+    """A small questionnaire of the demo planner, rendered here, open, with
+    the demo evaluator entered (so it is on their home page)."""
+    from .services.questionnaires import respondent_enter
+
+    questionnaire = Questionnaire.objects.filter(
+        study=study, name=DEMO_QUESTIONNAIRE, config__planners=[planner.pk]
+    ).first()
+    if questionnaire is None:
+        algorithms = [
+            name
+            for name in size.questionnaire_algorithms
+            if name in services.planner_algorithms(planner=planner)
+        ]
+        attributes = [
+            name
+            for name in size.questionnaire_attributes
+            if name in services.planner_attributes(planner=planner)
+        ]
+        with transaction.atomic():
+            questionnaire = services.questionnaire_create(
+                study=study,
+                name=DEMO_QUESTIONNAIRE,
+                planners=[planner],
+                algorithms=algorithms,
+                attributes=attributes,
+                sets_per_cell=1,
+                sets_per_evaluator=len(algorithms) * len(attributes),
+                seconds=size.questionnaire_seconds,
+                before_seconds=size.questionnaire_before_seconds,
+                created_by=_demo_user(0),
+            )
+    if questionnaire.status != Questionnaire.Status.OPEN:
+        job = questionnaire.build_job
+        if job is not None and job.status == Job.Status.FAILED:
+            services.job_resume(job=job)
+        print("Rendering the demo questionnaire's video sets ...", flush=True)
+        services.job_run_with_bar(job=job, desc="demo questionnaire")
+        questionnaire.refresh_from_db()
+    evaluator = _demo_user(2)
+    if (
+        evaluator is not None
+        and questionnaire.status == Questionnaire.Status.OPEN
+        and not questionnaire.respondents.filter(user=evaluator).exists()
+    ):
+        respondent_enter(questionnaire=questionnaire, user=evaluator, params={})
+    return questionnaire

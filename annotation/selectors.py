@@ -285,6 +285,16 @@ def study_jobs(*, study):
 # stored answers into its inputs.
 
 
+def questionnaire_answer_count(*, questionnaire) -> int:
+    """Answered questions of the questionnaire so far (the results page
+    refreshes when it changes)."""
+    from .models import Question
+
+    return Question.objects.filter(
+        respondent__questionnaire=questionnaire, answered_at__isnull=False
+    ).count()
+
+
 def questionnaires_manageable_by(*, user: User):
     from .models import Questionnaire
 

@@ -101,6 +101,11 @@ urlpatterns = [
     path("s/<str:code>/done/", views.done, name="done"),
     path("s/<str:code>/api/next", views.api_next, name="api_next"),
     path("s/<str:code>/api/submit", views.api_submit, name="api_submit"),
+    path(
+        "studies/<int:study_id>/estimate/<str:action>.json",
+        views.study_estimate,
+        name="study_estimate",
+    ),
     # Evaluator questionnaires: building and results (admins).
     path(
         "studies/<int:study_id>/questionnaires/new/",

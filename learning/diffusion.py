@@ -692,16 +692,6 @@ class TrainedDiffuser:
             digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
         return digest.hexdigest()[:16]
 
-    def to_network(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """Raw observations (..., obs_dim) and actions (..., act_dim) -> x (..., D)."""
-        return np.concatenate(
-            [
-                (observations - self.obs_mean) / self.obs_std,
-                actions / self.action_scale,
-            ],
-            axis=-1,
-        ).astype(np.float32)
-
     def from_network(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """x (..., D) -> raw observations (..., obs_dim) and actions (..., act_dim)."""
         obs_dim = self.obs_dim

@@ -38,12 +38,12 @@ from typing import Any
 
 import numpy as np
 
+from learning.algorithms import ALGORITHM_NAMES
 from learning.atomic import atomic_path
 from learning.datasets import BehaviourData, load_dataset
 from learning.policy import ASMScorer, PlanningData
 from learning.relabel import StrengthLabels
 
-ALGORITHM_NAMES = ("AlignDiff", "GC", "SM", "TDL")
 JUDGES = ("asm", "script")
 HELD_OUT_SHARE = 0.2
 
@@ -290,6 +290,28 @@ def _with_overrides(config, name: str, spec: ExperimentSpec):
     return dataclasses.replace(config, **options)
 
 
+def training_steps(spec: ExperimentSpec, env: str) -> dict[str, int]:
+    """Gradient steps each learner of ``spec`` takes: its algorithms (TDL's
+    reward model and policy together), the attribute model ("asm") and
+    AlignDiff's inverse dynamics model ("idm", 0 when the planner reads
+    actions off the plans)."""
+    from learning.asm import ASM_PRESETS
+    from learning.baselines import preset_for as baseline_preset
+    from learning.diffusion import preset_for
+
+    steps = {"asm": spec.asm_steps or ASM_PRESETS[spec.asm_preset].steps}
+    for name in spec.algorithms:
+        if name == "AlignDiff":
+            config = _with_overrides(preset_for(spec.preset, env), name, spec)
+            steps[name] = config.steps
+            uses_idm = planner_settings(spec, env).action_source == "inverse_dynamics"
+            steps["idm"] = inverse_dynamics_config(spec).steps if uses_idm else 0
+            continue
+        config = _with_overrides(baseline_preset(name, spec.preset, env), name, spec)
+        steps[name] = config.steps + int(getattr(config, "reward_steps", 0))
+    return steps
+
+
 def _train_algorithm(
     name: str,
     planning: PlanningData,
@@ -451,11 +473,14 @@ def _policy(
 
 
 def load_planner_bundle(folder: str | os.PathLike, options: dict | None = None):
-    """(policy, dataset, planning data) of a published planner folder.
+    """(policy, dataset, strength labels) of a published planner folder.
 
     The folder holds ``diffusion.pt``, ``asm.pt``, ``strengths.h5`` and
-    ``bundle.json`` (with the dataset path and the evaluated planner's
-    settings); ``options`` are planner settings over the evaluated ones.
+    ``bundle.json`` (with the evaluated planner's settings and the dataset's
+    path: absolute, or relative to the folder for a bundle that carries its
+    own start states); ``options`` are planner settings over the evaluated
+    ones. The dataset is where runs start; the labels give the planner's
+    env, horizon and attribute names.
     """
     from learning.asm import load_asm
     from learning.diffusion import load_diffuser
@@ -464,13 +489,16 @@ def load_planner_bundle(folder: str | os.PathLike, options: dict | None = None):
 
     folder = Path(folder)
     meta = json.loads((folder / "bundle.json").read_text())
-    data = load_dataset(meta["dataset"])
+    data = load_dataset(folder / meta["dataset"])  # an absolute path stays one
     labels = load_strengths(folder / "strengths.h5")
-    planning = PlanningData.from_labels(data, labels)
+    if labels.env != data.env:
+        raise ValueError(
+            f"the planner's labels are for {labels.env!r}, its dataset is {data.env!r}"
+        )
     scorer = ASMScorer(load_asm(folder / "asm.pt"), labels)
     trained = load_diffuser(folder / "diffusion.pt")
     options = {**meta.get("planner", {}), **(options or {})}
-    settings = PlannerSettings.for_env(planning.env, **options)
+    settings = PlannerSettings.for_env(labels.env, **options)
     idm = None
     if settings.action_source == "inverse_dynamics":
         from learning.inverse_dynamics import load_inverse_dynamics
@@ -479,7 +507,7 @@ def load_planner_bundle(folder: str | os.PathLike, options: dict | None = None):
     return (
         AlignDiffPlanner(trained, scorer, settings, inverse_dynamics=idm),
         data,
-        planning,
+        labels,
     )
 
 

@@ -21,6 +21,42 @@ from learning.envs import make_env
 from learning.policy import Policy
 
 JPEG_QUALITY = 80
+# Planner settings over the evaluated ones (bundle.json) that keep a live run
+# fast on a CPU, so a planner evaluated with the paper's 256 plans still plays
+# in real time: the "fast" setting. The rest (warm start, where the actions
+# come from) stay as evaluated.
+PLAYGROUND_PLANNER = {
+    "n_candidates": 32,
+    "sampler": "dpm",
+    "steps": 3,
+    "actions_per_plan": 4,
+}
+
+
+# Walker starts where the data itself stayed upright for this many more steps
+# (2 s), so a run never begins in the middle of one of the data's falls.
+UPRIGHT_AHEAD = 80
+
+
+def start_step(data, rng: np.random.Generator) -> int:
+    """A dataset step to start a live run from: any step of a renderable
+    dataset; for Walker, whose data holds falls, one the data continued
+    upright from for `UPRIGHT_AHEAD` steps in its episode."""
+    steps = np.arange(data.n_steps)
+    if data.env == "walker":
+        from learning.attributes import walker_fallen_observations
+
+        fallen = walker_fallen_observations(data.observations).astype(np.int64)
+        # fallen steps in [t, t + UPRIGHT_AHEAD), by a running sum
+        ahead = np.concatenate([[0], np.cumsum(fallen)])
+        end = np.minimum(steps + UPRIGHT_AHEAD, data.n_steps)
+        episodes = np.asarray(data.episode_ids)
+        same_episode = episodes[end - 1] == episodes
+        good = (ahead[end] - ahead[steps] == 0) & same_episode
+        good &= steps + UPRIGHT_AHEAD <= data.n_steps
+        if good.any():
+            steps = steps[good]
+    return int(rng.choice(steps))
 
 
 @dataclass
@@ -125,3 +161,51 @@ class PlaygroundRun:
             physical={k: float(v) for k, v in self.physical().items()},
             decisions_per_second=self._decisions / max(self._policy_seconds, 1e-9),
         )
+
+
+@dataclass
+class SteadyRun:
+    """A playground run held at one target: what the robot did, step by step."""
+
+    torso_height: np.ndarray  # (T,) m, the torso centre above the floor
+    fallen: np.ndarray  # (T,) bool, by the env's fall rule
+    speed: float  # m/s over the whole run
+    diverged: bool  # the simulation failed before the end
+
+
+def steady_run(
+    run: PlaygroundRun, target: np.ndarray, mask: np.ndarray, seconds: float
+) -> SteadyRun:
+    """Hold ``run`` at (``target``, ``mask``) for ``seconds`` of simulated time
+    (as the page does when nobody moves a slider); Walker only, whose torso
+    height and fall rule `learning.attributes` defines."""
+    from learning.attributes import (
+        WALKER_OBS_HEIGHT,
+        segment_attributes,
+        walker_fallen_observations,
+    )
+
+    if run.env.name != "walker":
+        raise ValueError(f"the steady run is defined for Walker, not {run.env.name}")
+    run.set_preference(target, mask)
+    n_steps = round(seconds / run.env.control_timestep)
+    heights, fallen = [], []
+    qpos, qvel = [run.env.state()[0]], [run.env.state()[1]]
+    for _ in range(n_steps):
+        run.advance(1)
+        if run.diverged:
+            break
+        heights.append(float(run.observation[WALKER_OBS_HEIGHT]))
+        fallen.append(bool(walker_fallen_observations(run.observation)))
+        state = run.env.state()
+        qpos.append(state[0])
+        qvel.append(state[1])
+    speed = segment_attributes(
+        "walker", np.asarray(qpos), np.asarray(qvel), run.env.control_timestep
+    )["speed"]
+    return SteadyRun(
+        torso_height=np.asarray(heights),
+        fallen=np.asarray(fallen, dtype=bool),
+        speed=float(speed),
+        diverged=run.diverged,
+    )

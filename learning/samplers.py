@@ -326,7 +326,7 @@ class DPMSolverSampler:
         return fix(x0)
 
 
-SAMPLERS: dict[str, type[DDIMSampler] | type[DPMSolverSampler]] = {
+SAMPLERS: dict[str, type[Sampler]] = {
     "ddim": DDIMSampler,
     "dpm": DPMSolverSampler,
 }
@@ -334,7 +334,7 @@ SAMPLERS: dict[str, type[DDIMSampler] | type[DPMSolverSampler]] = {
 
 def make_sampler(
     name: str, *, steps: int, eta: float = 0.0, spacing: str = "uniform"
-) -> DDIMSampler | DPMSolverSampler:
+) -> Sampler:
     """The sampler called ``name`` ("ddim" or "dpm") with ``steps`` network calls."""
     if name == "ddim":
         return DDIMSampler(steps, eta=eta, spacing=spacing)

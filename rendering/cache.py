@@ -18,7 +18,7 @@ import os
 from pathlib import Path
 
 from rendering.clips import CLIP_FPS
-from rendering.pipeline import States, render_pair_video, render_single_video
+from rendering.pipeline import States, render_pair_video
 from rendering.scenes import TRACKING_CAMERA, check_env_name
 
 RENDERER_VERSION = "1"
@@ -104,45 +104,4 @@ def render_pair_cached(
         fps=fps,
         camera=camera,
         captions=captions,
-    )
-
-
-def render_single_cached(
-    cache_dir: str | os.PathLike[str],
-    *,
-    dataset_hash: str,
-    env_name: str,
-    start: int,
-    clip: States,
-    width: int = 320,
-    height: int = 240,
-    fps: int = CLIP_FPS,
-    camera: str = TRACKING_CAMERA,
-    caption: str | None = None,
-) -> Path:
-    """The single-clip video for one segment, rendered only if not cached yet."""
-    check_env_name(env_name)
-    key = video_key(
-        dataset_hash=dataset_hash,
-        segments=((start, len(clip[0])),),
-        env=env_name,
-        camera=camera,
-        width=width,
-        height=height,
-        kind="single",
-        fps=fps,
-        captions=() if caption is None else (caption,),
-    )
-    path = video_path(cache_dir, key)
-    if path.is_file():
-        return path
-    return render_single_video(
-        env_name,
-        clip,
-        path,
-        width=width,
-        height=height,
-        fps=fps,
-        camera=camera,
-        caption=caption,
     )

@@ -27,6 +27,7 @@ from .data import (
     video_get_or_queue,
     video_render,
 )
+from .estimates import evaluate_estimate, questionnaire_estimate, train_asm_estimate
 from .evaluation import evaluation_results, run_evaluate
 from .feedback import (
     ImportedFeedback,
@@ -44,6 +45,7 @@ from .jobs import (
     job_log,
     job_resume,
     job_run,
+    job_run_with_bar,
 )
 from .labelling import (
     FPS,

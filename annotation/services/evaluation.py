@@ -159,6 +159,22 @@ def _planner_bundle(job: Job, results: dict) -> Path:
     return bundle
 
 
+def planner_config(*, job: Job, spec: dict, results: dict) -> dict:
+    """A published planner's config: its run's spec and job, its attributes
+    and the ones it learnt (those with labels)."""
+    attributes = results["attributes"]
+    return {
+        "spec": spec,
+        "evaluation_job": job.pk,
+        "attributes": attributes,
+        "labelled": [
+            name
+            for name, known in zip(attributes, results["labelled"], strict=True)
+            if known
+        ],
+    }
+
+
 @runner(Job.Kind.EVALUATE)
 def run_evaluate(job: Job, report: ProgressReporter) -> dict:
     import torch
@@ -216,18 +232,7 @@ def run_evaluate(job: Job, report: ProgressReporter) -> dict:
             kind=ModelArtifact.Kind.PLANNER,
             env=study.env,
             metrics=summary,
-            config={
-                "spec": spec.to_dict(),
-                "evaluation_job": job.pk,
-                "attributes": results["attributes"],
-                "labelled": [
-                    name
-                    for name, known in zip(
-                        results["attributes"], results["labelled"], strict=True
-                    )
-                    if known
-                ],
-            },
+            config=planner_config(job=job, spec=spec.to_dict(), results=results),
             data_hash=results.get("dataset_sha256", ""),
         )
         shutil.rmtree(bundle, ignore_errors=True)

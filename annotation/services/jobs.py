@@ -579,3 +579,23 @@ def job_run(
         job_log(job=job, line="done")
     job.refresh_from_db()
     return job
+
+
+def job_run_with_bar(*, job: Job, desc: str | None = None) -> Job:
+    """`job_run` here, drawing its progress as a tqdm bar (the commands'
+    entry point); the job's page shows the same progress meanwhile."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=1000, unit="‰", desc=desc or f"{job.kind} job {job.pk}")
+
+    class BarReporter(ProgressReporter):
+        def __call__(self, done, total, text="", metrics=None, *, force=False):
+            if total:
+                bar.n = int(1000 * min(done / total, 1))
+                bar.set_postfix_str(text[-80:], refresh=True)
+            super().__call__(done, total, text, metrics, force=force)
+
+    try:
+        return job_run(job=job, reporter=BarReporter)
+    finally:
+        bar.close()

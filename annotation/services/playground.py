@@ -27,15 +27,6 @@ MAX_SECONDS = 15 * 60  # and in any case after this long
 FRAME_EVERY = 2  # control steps between two published frames
 SEEN_EVERY_S = 2.0  # write last_seen_at at most this often
 MAX_INSTRUCTION_CHARS = 300
-# Planner settings over the evaluated ones (bundle.json) that keep a live run
-# fast on a CPU, so a planner evaluated with the paper's 256 plans still plays;
-# the rest (warm start, where the actions come from) stay as evaluated.
-DEFAULT_OPTIONS = {
-    "n_candidates": 32,
-    "sampler": "dpm",
-    "steps": 3,
-    "actions_per_plan": 4,
-}
 
 
 def _planner_attributes(artifact: ModelArtifact) -> list[str]:
@@ -58,9 +49,11 @@ def playground_start(
         raise ServiceError(
             f"planner {artifact} is for {artifact.env}, the study is {study.env}"
         )
-    merged = dict(DEFAULT_OPTIONS)
+    from learning.playground import PLAYGROUND_PLANNER
+
+    merged = dict(PLAYGROUND_PLANNER)
     for key, value in (options or {}).items():
-        if key not in DEFAULT_OPTIONS:
+        if key not in PLAYGROUND_PLANNER:
             raise ServiceError(f"unknown playground option {key!r}")
         merged[key] = value
     # One live run per user and study: an older one is asked to stop.
@@ -210,7 +203,7 @@ def playground_run(*, session_id: int) -> str:
     import torch
 
     from learning.experiment import load_planner_bundle
-    from learning.playground import PlaygroundRun
+    from learning.playground import PlaygroundRun, start_step
 
     session = PlaygroundSession.objects.select_related("artifact", "study").get(
         pk=session_id
@@ -223,15 +216,14 @@ def playground_run(*, session_id: int) -> str:
     torch.set_num_threads(1)
     folder = Path(settings.MEDIA_ROOT) / session.artifact.path
     try:
-        policy, data, planning = load_planner_bundle(folder, session.options)
-        rng = np.random.default_rng(session.pk)
-        step = int(rng.integers(0, data.n_steps))
+        policy, data, labels = load_planner_bundle(folder, session.options)
+        step = start_step(data, np.random.default_rng(session.pk))
         run = PlaygroundRun(
             policy,
-            planning.env,
+            labels.env,
             data.qpos[step],
             data.qvel[step],
-            horizon=planning.horizon,
+            horizon=labels.horizon,
         )
     except Exception as error:  # a broken bundle must show on the page
         logger.exception("playground %s could not start", session.pk)
@@ -241,7 +233,7 @@ def playground_run(*, session_id: int) -> str:
             finished_at=timezone.now(),
         )
         return "failed"
-    names = list(planning.attributes)
+    names = list(labels.attributes)
     session.media_dir.mkdir(parents=True, exist_ok=True)
     PlaygroundSession.objects.filter(pk=session.pk).update(
         status=PlaygroundSession.Status.RUNNING

@@ -38,6 +38,8 @@ from django.db import connection, transaction
 from django.db.models import Count
 from django.utils import timezone
 
+from learning.algorithms import ALGORITHM_NAMES, BASELINE_NAMES
+
 from ..media import QUESTIONNAIRE_VIDEOS, media_publish
 from ..models import (
     Job,
@@ -66,8 +68,8 @@ if TYPE_CHECKING:
 
 logger = logging.getLogger(__name__)
 
-ALGORITHMS = ("AlignDiff", "GC", "SM", "TDL")
-BASELINES = ("GC", "SM", "TDL")
+ALGORITHMS = ALGORITHM_NAMES
+BASELINES = BASELINE_NAMES
 MAX_SETS_PER_CELL = 100
 MAX_TIME_ON_TASK_MS = 24 * 3600 * 1000
 # Where the videos go: under videos/, which every logged-in user may read; the
@@ -194,7 +196,7 @@ def planner_attributes(*, planner: ModelArtifact) -> list[str]:
     return list(planner.config.get("labelled") or planner.config.get("attributes", []))
 
 
-def _cells(
+def questionnaire_conditions(
     planners: list[ModelArtifact], algorithms: list[str], attributes: list[str]
 ) -> list[tuple[ModelArtifact, str, str]]:
     """The conditions to render: (planner, algorithm, attribute)."""
@@ -268,7 +270,7 @@ def questionnaire_create(
         )
     except ValueError as error:
         raise ServiceError(f"bad video settings: {error}") from error
-    cells = _cells(planners, list(algorithms), list(attributes))
+    cells = questionnaire_conditions(planners, list(algorithms), list(attributes))
     total = len(cells) * sets_per_cell
     if not 1 <= sets_per_evaluator <= total:
         raise ServiceError(
@@ -353,12 +355,12 @@ def video_set_files_render(
 
 
 def _policies(planner: ModelArtifact, algorithms: list[str], options: dict):
-    """(policies by algorithm, dataset, planning data) of one planner's run."""
+    """(policies by algorithm, dataset, strength labels) of one planner's run."""
     from learning.baselines import baseline_policy, load_baseline
     from learning.experiment import load_planner_bundle
 
     folder = Path(settings.MEDIA_ROOT) / planner.path
-    planner_policy, data, planning = load_planner_bundle(folder, options)
+    planner_policy, data, labels = load_planner_bundle(folder, options)
     policies = {"AlignDiff": planner_policy}
     for name in algorithms:
         if name == "AlignDiff":
@@ -367,7 +369,7 @@ def _policies(planner: ModelArtifact, algorithms: list[str], options: dict):
         if checkpoint is None:
             raise ServiceError(f"planner {planner}'s run has no {name} model")
         policies[name] = baseline_policy(load_baseline(checkpoint, name))
-    return policies, data, planning
+    return policies, data, labels
 
 
 @runner(Job.Kind.VIDEO_SETS)
@@ -418,7 +420,7 @@ def _render_sets(
     if len(planners) != len(config["planners"]):
         raise ServiceError("a planner of this questionnaire was deleted")
     algorithms, per_cell = config["algorithms"], config["sets_per_cell"]
-    cells = _cells(planners, algorithms, config["attributes"])
+    cells = questionnaire_conditions(planners, algorithms, config["attributes"])
     total = len(cells) * per_cell
     done = VideoSet.objects.filter(questionnaire=questionnaire).count()
     job_log(
@@ -432,15 +434,15 @@ def _render_sets(
         if not attributes:
             continue
         label_type = planner_label_type(planner=planner)
-        policies, data, planning = _policies(
+        policies, data, labels = _policies(
             planner, algorithms, config.get("planner_options") or {}
         )
-        dt = make_env(planning.env).control_timestep
-        before = steps_for(video.before_for(planning.env), dt)
+        dt = make_env(labels.env).control_timestep
+        before = steps_for(video.before_for(labels.env), dt)
         rng = np.random.default_rng([int(config["seed"]), planner.pk])
         try:
             starts = start_steps(
-                data, per_cell, history=max(before, planning.horizon - 1), rng=rng
+                data, per_cell, history=max(before, labels.horizon - 1), rng=rng
             )
         except ValueError as error:
             raise ServiceError(f"planner {planner}: {error}") from error
@@ -452,7 +454,7 @@ def _render_sets(
                         policies["AlignDiff"].scorer,
                         data,
                         int(start),
-                        horizon=planning.horizon,
+                        horizon=labels.horizon,
                         attribute=attribute,
                     )
                 for algorithm in algorithms:
@@ -473,7 +475,7 @@ def _render_sets(
                     )
                     VideoSet.objects.create(
                         **cell,
-                        env=planning.env,
+                        env=labels.env,
                         label_type=label_type,
                         start_step=int(start),
                         levels=list(rollouts.levels),
@@ -488,7 +490,7 @@ def _render_sets(
                     report(
                         done,
                         total,
-                        f"{done} of {total} video sets ({planning.env}, "
+                        f"{done} of {total} video sets ({labels.env}, "
                         f"{attribute}, set {index + 1} of {per_cell})",
                     )
     report(total, total, f"{total} of {total} video sets", force=True)

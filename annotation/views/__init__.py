@@ -20,6 +20,7 @@ from .annotate import (  # noqa: F401
     resume,
 )
 from .common import healthz, home, media, study_detail, study_progress  # noqa: F401
+from .estimates import study_estimate  # noqa: F401
 from .jobs import (  # noqa: F401
     job_cancel,
     job_detail,

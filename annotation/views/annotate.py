@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 from urllib.parse import urlencode
 
@@ -22,7 +21,7 @@ from django_ratelimit.decorators import ratelimit
 
 from .. import selectors, services
 from ..models import Participation, Questionnaire, Study
-from .common import join_rate
+from .common import BadBody, join_rate, json_body
 
 logger = logging.getLogger("annotation.requests")
 
@@ -366,14 +365,10 @@ def api_submit(request, code: str):
         logger.warning("rejected submit from %s: %s", request.user.username, message)
         return _json_error(status, message, **extra)
 
-    if len(request.body) > MAX_SUBMIT_BYTES:
-        return refuse(413, f"the request body is larger than {MAX_SUBMIT_BYTES} bytes")
     try:
-        body = json.loads(request.body)
-    except (ValueError, UnicodeDecodeError, RecursionError):
-        return refuse(400, "the request body is not valid JSON")
-    if not isinstance(body, dict):
-        return refuse(400, "the request body must be a JSON object")
+        body = json_body(request, max_bytes=MAX_SUBMIT_BYTES)
+    except BadBody as exc:
+        return refuse(exc.status, str(exc))
     assignment_id = body.get("assignment")
     if not isinstance(assignment_id, int) or isinstance(assignment_id, bool):
         return refuse(400, "assignment must be an integer id")

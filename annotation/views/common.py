@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 from django.conf import settings
 from django.contrib.auth.decorators import login_required
 from django.core.exceptions import PermissionDenied
@@ -15,6 +17,29 @@ from .. import selectors
 from ..health import health
 from ..media import media_response
 from ..models import Job, Study
+
+
+class BadBody(Exception):
+    """A request body that is no JSON object, or too large; ``status`` is the
+    HTTP status to answer with (413 or 400)."""
+
+    def __init__(self, status: int, message: str):
+        super().__init__(message)
+        self.status = status
+
+
+def json_body(request, *, max_bytes: int) -> dict:
+    """The request's body as a JSON object (an empty body is ``{}``), or
+    BadBody saying what is wrong with it."""
+    if len(request.body) > max_bytes:
+        raise BadBody(413, f"the request body is larger than {max_bytes} bytes")
+    try:
+        body = json.loads(request.body or b"{}")
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        raise BadBody(400, "the request body is not valid JSON") from None
+    if not isinstance(body, dict):
+        raise BadBody(400, "the request body must be a JSON object")
+    return body
 
 
 def join_rate(group, request) -> str:
@@ -86,6 +111,7 @@ def _study_page(
     status=200,
 ):
     """The study page; the job views show it again with their refused form."""
+    from .estimates import form_estimate
     from .jobs import ImportFeedbackForm, RelabelForm, TrainASMForm
 
     return render(
@@ -97,6 +123,7 @@ def _study_page(
             "pairs": selectors.study_pairs_with_videos(study=study),
             "jobs": selectors.study_jobs(study=study),
             "train_form": train_form or TrainASMForm(study=study),
+            "train_estimate": form_estimate(request, study, "train_asm", train_form),
             "import_form": import_form or ImportFeedbackForm(),
             "imported_feedback": selectors.imported_feedback_list(
                 dataset=study.dataset

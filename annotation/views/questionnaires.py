@@ -35,7 +35,7 @@ from .annotate import (
     _plausible_code,
     already_taking_part,
 )
-from .common import _managed_study, _require_admin, join_rate
+from .common import BadBody, _managed_study, _require_admin, join_rate, json_body
 
 logger = logging.getLogger("annotation.requests")
 
@@ -131,11 +131,19 @@ def _field_errors(form: forms.Form) -> dict[str, list[str]]:
 @login_required
 @require_http_methods(["GET", "POST"])
 def questionnaire_new(request, study_id: int):
+    from .estimates import form_estimate
+
     study = _managed_study(request, study_id)
     if request.method == "GET":
         form = BuildForm(user=request.user)
         return render(
-            request, "questionnaires/new.html", {"study": study, "form": form}
+            request,
+            "questionnaires/new.html",
+            {
+                "study": study,
+                "form": form,
+                "estimate": form_estimate(request, study, "questionnaire"),
+            },
         )
     form = BuildForm(request.POST, user=request.user)
     error = ""
@@ -166,7 +174,12 @@ def questionnaire_new(request, study_id: int):
     return render(
         request,
         "questionnaires/new.html",
-        {"study": study, "form": form, "error": error},
+        {
+            "study": study,
+            "form": form,
+            "error": error,
+            "estimate": form_estimate(request, study, "questionnaire", form),
+        },
         status=400,
     )
 
@@ -188,6 +201,7 @@ def _status(questionnaire: Questionnaire) -> dict:
         "status_text": questionnaire.get_status_display(),
         "video_sets": questionnaire.video_sets.count(),
         "total_sets": questionnaire.config.get("total_sets", 0),
+        "answers": selectors.questionnaire_answer_count(questionnaire=questionnaire),
         "job": (
             {
                 "url": job.get_absolute_url(),
@@ -617,14 +631,10 @@ def questionnaire_answer(request, code: str):
         logger.warning("rejected answer from %s: %s", request.user.username, message)
         return _json_error(status, message, **extra)
 
-    if len(request.body) > MAX_ANSWER_BYTES:
-        return refuse(413, f"the request body is larger than {MAX_ANSWER_BYTES} bytes")
     try:
-        body = json.loads(request.body)
-    except (ValueError, UnicodeDecodeError, RecursionError):
-        return refuse(400, "the request body is not valid JSON")
-    if not isinstance(body, dict):
-        return refuse(400, "the request body must be a JSON object")
+        body = json_body(request, max_bytes=MAX_ANSWER_BYTES)
+    except BadBody as exc:
+        return refuse(exc.status, str(exc))
     question_id = body.get("question")
     if not isinstance(question_id, int) or isinstance(question_id, bool):
         return refuse(400, "question must be an integer id")

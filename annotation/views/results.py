@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import json
 
 from django import forms
 from django.contrib import messages
@@ -13,12 +12,14 @@ from django.shortcuts import get_object_or_404, redirect, render
 from django.views.decorators.cache import never_cache
 from django.views.decorators.http import require_GET, require_POST
 
+from learning.algorithms import ALGORITHM_NAMES
+
 from .. import selectors, services
 from ..models import Job, ModelArtifact, PlaygroundSession
-from .common import _managed_study, _require_admin
+from .common import BadBody, _managed_study, _require_admin, json_body
 
 PRESETS = ("cpu-demo", "paper")
-ALGORITHMS = ("AlignDiff", "GC", "SM", "TDL")
+ALGORITHMS = ALGORITHM_NAMES
 PLOTS = (
     ("mae_curves.png", "MAE curves"),
     ("switching.png", "Switching"),
@@ -168,6 +169,8 @@ def study_results(request, study_id: int):
 
 def _results_page(request, study, *, form=None, status: int = 200):
     """The results page; ``job_evaluate`` shows it again with a refused form."""
+    from .estimates import form_estimate
+
     jobs = list(study.jobs.filter(kind=Job.Kind.EVALUATE).order_by("-created_at"))
     chosen = None
     if request.GET.get("job"):
@@ -205,6 +208,7 @@ def _results_page(request, study, *, form=None, status: int = 200):
             "planners": planners,
             "attributes": attributes,
             "form": form or EvaluateForm(study=study, user=request.user),
+            "estimate": form_estimate(request, study, "evaluate", form),
         },
         status=status,
     )
@@ -229,18 +233,6 @@ def job_evaluate(request, study_id: int):
     return redirect(job.get_absolute_url())
 
 
-def _json_body(request) -> dict:
-    if len(request.body) > MAX_JSON_BYTES:
-        raise services.ServiceError(f"request body over {MAX_JSON_BYTES} bytes")
-    try:
-        body = json.loads(request.body or b"{}")
-    except (ValueError, RecursionError) as error:
-        raise services.ServiceError(f"body is not JSON: {error}") from error
-    if not isinstance(body, dict):
-        raise services.ServiceError("body must be a JSON object")
-    return body
-
-
 def _error(message: str, status: int = 400) -> JsonResponse:
     return JsonResponse({"error": message}, status=status)
 
@@ -263,7 +255,7 @@ def _session_urls(session: PlaygroundSession) -> dict:
 def playground_start(request, study_id: int):
     study = _study(request, study_id)
     try:
-        body = _json_body(request)
+        body = json_body(request, max_bytes=MAX_JSON_BYTES)
         artifact_id = body.get("planner")
         if isinstance(artifact_id, bool) or not isinstance(artifact_id, int):
             raise services.ServiceError("planner must be a planner model id")
@@ -277,6 +269,8 @@ def playground_start(request, study_id: int):
         session = services.playground_start(
             study=study, artifact=artifact, user=request.user
         )
+    except BadBody as error:
+        return _error(str(error), error.status)
     except services.ServiceError as error:
         return _error(str(error))
     if body.get("target") is not None or body.get("mask") is not None:
@@ -318,10 +312,12 @@ def playground_frame(request, session_id: int):
 def playground_target(request, session_id: int):
     session = _session(request, session_id)
     try:
-        body = _json_body(request)
+        body = json_body(request, max_bytes=MAX_JSON_BYTES)
         session = services.playground_set_target(
             session=session, target=body.get("target"), mask=body.get("mask")
         )
+    except BadBody as error:
+        return _error(str(error), error.status)
     except services.ServiceError as error:
         return _error(str(error))
     return JsonResponse({"target": session.target, "mask": session.mask})
@@ -332,8 +328,10 @@ def playground_target(request, session_id: int):
 def playground_instruct(request, session_id: int):
     session = _session(request, session_id)
     try:
-        body = _json_body(request)
+        body = json_body(request, max_bytes=MAX_JSON_BYTES)
         answer = services.playground_instruct(session=session, text=body.get("text"))
+    except BadBody as error:
+        return _error(str(error), error.status)
     except services.ServiceError as error:
         return _error(str(error))
     return JsonResponse(answer)

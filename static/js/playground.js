@@ -87,6 +87,21 @@
     context.fillText("speed (m/s) over the last " + history.length + " frames", 4, 12);
   }
 
+  // What the robot does now (the physics scripts over the last plan horizon).
+  const UNITS = { speed: "m/s", torso_height: "m", stride: "m", jump_height: "m", head_height: "m" };
+  function showPhysical(physical) {
+    const box = document.getElementById("pg-physical");
+    if (!box) return;
+    box.replaceChildren();
+    for (const [name, value] of Object.entries(physical)) {
+      const item = document.createElement("span");
+      item.dataset.physical = name;
+      item.dataset.value = value;
+      item.textContent = `${name.replace("_", " ")} ${Number(value).toFixed(2)}${UNITS[name] ? " " + UNITS[name] : ""}`;
+      box.append(item, " ");
+    }
+  }
+
   function poll() {
     if (!urls) return;
     fetch(urls.state, { credentials: "same-origin" })
@@ -98,6 +113,7 @@
           frame.src = urls.frame + "?step=" + state.step;
           clock.textContent = state.seconds + " s";
           speed.textContent = state.decisions_per_second + " decisions/s";
+          showPhysical(state.physical || {});
           drawChart(state.history);
         }
         if (state.status === "stopped" || state.status === "failed") {

@@ -228,6 +228,12 @@ MATRIX: list[Case] = [
     Case("job_resume", post_only(), kwargs=_job_id),
     Case("study_results", admin_page(200), kwargs=_study_id),
     Case(
+        "study_estimate",
+        admin_page(200),
+        kwargs=lambda w: {**_study_id(w), "action": "train_asm"},
+        query="?source=synthetic&preset=cpu-demo&seed=0",
+    ),
+    Case(
         "job_evaluate",
         admin_page(302),
         method="post",

@@ -709,6 +709,7 @@ BATTERY: list[Bad] = [
         "owner",
         _session_url("playground_instruct"),
         raw=json.dumps({"text": MEGABYTE}).encode(),
+        status=413,
         says="bytes",
     ),
     Bad(

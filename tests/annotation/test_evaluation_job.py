@@ -169,9 +169,9 @@ def test_the_playground_runs_the_planner_as_it_was_evaluated(evaluated, owner):
 
     from django.conf import settings
 
-    from annotation.services.playground import DEFAULT_OPTIONS
     from learning.experiment import load_planner_bundle
     from learning.planner import PlannerSettings
+    from learning.playground import PLAYGROUND_PLANNER
 
     study, _ = evaluated
     planner = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
@@ -179,7 +179,7 @@ def test_the_playground_runs_the_planner_as_it_was_evaluated(evaluated, owner):
     folder = settings.MEDIA_ROOT / planner.path
     evaluated_with = json.loads((folder / "bundle.json").read_text())["planner"]
     live = load_planner_bundle(folder, session.options)[0].settings
-    want = PlannerSettings.for_env("walker", **{**evaluated_with, **DEFAULT_OPTIONS})
+    want = PlannerSettings.for_env("walker", **{**evaluated_with, **PLAYGROUND_PLANNER})
     assert live == want
     assert live.warm_start == evaluated_with["warm_start"] is False
     assert (live.n_candidates, live.steps) == (32, 3)  # the playground's, not 4, 2

@@ -39,7 +39,14 @@ class Command(BaseCommand):
         parser.add_argument("--first-pairs", type=int, default=defaults.first_pairs)
 
     def handle(self, *args, host, port, build_only, **options):
-        from annotation.demo import demo_build, demo_queue_rest, demo_users_ensure
+        from annotation.demo import (
+            demo_build,
+            demo_planner_install,
+            demo_questionnaire_ensure,
+            demo_queue_rest,
+            demo_users_ensure,
+        )
+        from annotation.demo_files import DemoFilesError
         from config.celery import app as celery_app
         from config.servers import celery_worker_command
 
@@ -54,6 +61,14 @@ class Command(BaseCommand):
             first_pairs=options["first_pairs"],
         )
         study = demo_build(size=size)
+        try:
+            planner = demo_planner_install(study=study)
+            questionnaire = demo_questionnaire_ensure(
+                study=study, planner=planner, size=size
+            )
+        except DemoFilesError as error:
+            planner = questionnaire = None
+            self.stderr.write(f"The demo planner is not installed: {error}")
         self.stdout.write(
             f"Demo study ready after {time.monotonic() - started:.0f} s "
             f"({study.pairs.filter(video__status='ready').count()} pair videos)."
@@ -95,6 +110,16 @@ class Command(BaseCommand):
         url = f"http://{host}:{port}/"
         self.stdout.write(self.style.SUCCESS(f"\nAlignDiff Studio demo: {url}"))
         self.stdout.write(f"Study page: {url}studies/{study.pk}/")
+        if planner is not None:
+            self.stdout.write(
+                f"Planner results and playground: {url}studies/{study.pk}/results/"
+            )
+        if questionnaire is not None:
+            self.stdout.write(
+                f"Questionnaire ({questionnaire.get_status_display().lower()}): on "
+                f"the evaluator's home page; results at "
+                f"{url}questionnaires/{questionnaire.pk}/results/"
+            )
         self.stdout.write("Logins (username / password, role):")
         for username, password, role in logins:
             self.stdout.write(f"  {username} / {password}  ({role})")

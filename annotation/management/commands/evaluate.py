@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from django.core.management.base import BaseCommand, CommandError
-from tqdm import tqdm
 
-ALGORITHMS = ("AlignDiff", "GC", "SM", "TDL")
+from learning.algorithms import ALGORITHM_NAMES
+
+ALGORITHMS = ALGORITHM_NAMES
 
 
 class Command(BaseCommand):
@@ -83,7 +84,6 @@ class Command(BaseCommand):
     def handle(self, *args, **options):
         from annotation import services
         from annotation.models import Job, Study
-        from annotation.services.jobs import ProgressReporter
         from learning.experiment import ExperimentSpec
 
         if options["resume"]:
@@ -135,6 +135,13 @@ class Command(BaseCommand):
                 config["models_from"] = options["reuse_models"]
             if options["celery"] and options["robustness"]:
                 raise CommandError("--robustness runs here; leave out --celery")
+            estimate = services.evaluate_estimate(
+                study=study, spec=spec, trains=options["reuse_models"] is None
+            )
+            self.stdout.write(
+                f"Estimated duration: {estimate['text']} on 2 CPU cores"
+                + (" (without the robustness runs)" if options["robustness"] else "")
+            )
             if options["celery"]:
                 job = services.job_create(
                     kind=Job.Kind.EVALUATE, study=study, config=config, created_by=None
@@ -142,19 +149,7 @@ class Command(BaseCommand):
                 self.stdout.write(f"queued evaluation job {job.pk}")
                 return
             job = Job.objects.create(kind=Job.Kind.EVALUATE, study=study, config=config)
-        bar = tqdm(total=1000, unit="‰", desc=f"evaluate job {job.pk}")
-
-        class BarReporter(ProgressReporter):
-            def __call__(self, done, total, text="", metrics=None, *, force=False):
-                if total:
-                    bar.n = int(1000 * min(done / total, 1))
-                    bar.set_postfix_str(text[-80:], refresh=True)
-                super().__call__(done, total, text, metrics, force=force)
-
-        try:
-            job = services.job_run(job=job, reporter=BarReporter)
-        finally:
-            bar.close()
+        job = services.job_run_with_bar(job=job)
         if job.status != Job.Status.DONE:
             raise CommandError(f"job {job.pk} {job.status}: {job.error}")
         self.stdout.write(self.style.SUCCESS(f"evaluation job {job.pk} done"))

@@ -104,8 +104,15 @@ class Command(BaseCommand):
                 env=env, steps=steps, out=out, seed=seed, episode_steps=episode_steps
             )
             return
+        from learning.durations import describe, generation_seconds
         from learning.generate import generate_dataset
 
+        seconds = generation_seconds(env=env, steps=steps, workers=workers)
+        if seconds is not None and config is None:
+            self.stdout.write(
+                f"Estimated duration: {describe(seconds)} on this machine's kind "
+                f"(2 CPU cores) with {workers} worker(s)"
+            )
         generate_dataset(
             env,
             total_steps=steps,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from django.core.management.base import BaseCommand, CommandError
-from tqdm import tqdm
 
 
 class Command(BaseCommand):
@@ -61,7 +60,6 @@ class Command(BaseCommand):
     ):
         from annotation import services
         from annotation.models import BehaviourDataset, Job, Study
-        from annotation.services.jobs import ProgressReporter
 
         if feedback:
             if not dataset:
@@ -94,20 +92,10 @@ class Command(BaseCommand):
             config["steps"] = steps
         if feedback:
             config.update(feedback=feedback, dataset=stored.pk)
+        estimate = services.train_asm_estimate(preset=preset, steps=steps)
+        self.stdout.write(f"Estimated duration: {estimate['text']} on 2 CPU cores")
         job = Job.objects.create(kind=Job.Kind.TRAIN_ASM, study=row, config=config)
-        bar = tqdm(total=1000, unit="‰", desc=f"train_asm job {job.pk}")
-
-        class BarReporter(ProgressReporter):
-            def __call__(self, done, total, text="", metrics=None, *, force=False):
-                if total:
-                    bar.n = int(1000 * min(done / total, 1))
-                    bar.set_postfix_str(text[-80:], refresh=True)
-                super().__call__(done, total, text, metrics, force=force)
-
-        try:
-            job = services.job_run(job=job, reporter=BarReporter)
-        finally:
-            bar.close()
+        job = services.job_run_with_bar(job=job)
         if job.status != Job.Status.DONE:
             raise CommandError(f"job {job.pk} {job.status}: {job.error}")
         accuracy = job.metrics.get("held_out_accuracy") or {}

@@ -1,0 +1,314 @@
+"""The files the demo ships: a trained planner, its evaluation run, start states.
+
+`make demo` installs them so that the results page, the playground and a
+questionnaire work from the first minute, instead of after the hour a
+"Train and evaluate" job takes on two cores. They are rebuilt by one command,
+
+    .venv/bin/python manage.py build_demo_files
+
+which generates the demo's dataset (the plan `annotation.demo.DemoSize`
+declares), runs `learning.experiment.run_experiment` with `DEMO_SPEC` on it and
+writes ``annotation/demo_files/``:
+
+============================  ===============================================
+``manifest.json``             the versions, the dataset's plan and content
+                              hash, the spec, every file's size and sha256
+``planner/``                  the published planner folder (diffusion, inverse
+                              dynamics and attribute models, strength labels,
+                              ``bundle.json``) with ``starts.h5``: the first
+                              `START_EPISODES` episodes of the dataset, where
+                              the playground and the questionnaire start, and
+                              the strength labels of their windows
+``run/``                      the evaluation run's results, table and plots,
+                              and the models of the baselines the demo
+                              questionnaire shows
+============================  ===============================================
+
+`check_demo_files` compares the folder with its manifest (and the installed
+versions with the ones it was built with).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+from .services.evaluation import DIFFUSER_CHOICES, PLANNER_PRESETS
+
+DEMO_FILES = Path(__file__).resolve().parent / "demo_files"
+MANIFEST_NAME = "manifest.json"
+COMMAND = "manage.py build_demo_files"
+# Episodes of the training data shipped as start states (500 steps each).
+START_EPISODES = 4
+DEMO_ENV = "walker"
+DATASET_SEED = 0
+# The evaluate form's preselected setting (the README's measured one): the
+# diffuser trained 12,000 steps predicting v, the "fast, actions by inverse
+# dynamics" planner; one evaluation seed of 16 trials keeps the build near an
+# hour on two cores.
+DEMO_SPEC: dict[str, Any] = {
+    **DIFFUSER_CHOICES["long"],
+    "planner": dict(PLANNER_PRESETS["idm"]),
+    "seeds": [0],
+    "n_trials": 16,
+    "covering_trials": 16,
+}
+# Versions whose change changes the data or the models' behaviour.
+VERSIONED = ("mujoco", "torch", "numpy")
+MAX_BYTES = 10 * 1024 * 1024
+
+
+class DemoFilesError(Exception):
+    """The shipped files do not match their manifest (or are missing)."""
+
+
+def versions() -> dict[str, str]:
+    from importlib.metadata import version
+
+    return {name: version(name) for name in VERSIONED}
+
+
+def dataset_plan() -> dict[str, Any]:
+    """The demo dataset's generation plan (what `annotation.demo` generates)."""
+    from .demo import DemoSize
+
+    size = DemoSize()
+    return {
+        "env": DEMO_ENV,
+        "total_steps": size.steps,
+        "episode_steps": size.episode_steps,
+        "seed": DATASET_SEED,
+    }
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _file_table(folder: Path) -> dict[str, dict[str, Any]]:
+    return {
+        str(path.relative_to(folder)): {
+            "bytes": path.stat().st_size,
+            "sha256": _sha256(path),
+        }
+        for path in sorted(folder.rglob("*"))
+        if path.is_file() and path.name != MANIFEST_NAME
+    }
+
+
+def load_manifest(folder: Path = DEMO_FILES) -> dict[str, Any]:
+    path = folder / MANIFEST_NAME
+    if not path.is_file():
+        raise DemoFilesError(f"{path} is missing: run {COMMAND}")
+    return json.loads(path.read_text())
+
+
+def check_demo_files(folder: Path = DEMO_FILES) -> dict[str, Any]:
+    """The manifest, once every file matches it and the versions are the
+    installed ones; a DemoFilesError naming the first difference otherwise."""
+    manifest = load_manifest(folder)
+    declared, found = manifest["files"], _file_table(folder)
+    for name in sorted(set(declared) | set(found)):
+        if name not in found:
+            raise DemoFilesError(f"{name} is declared in the manifest but missing")
+        if name not in declared:
+            raise DemoFilesError(f"{name} is not in the manifest")
+        if declared[name] != found[name]:
+            raise DemoFilesError(f"{name} differs from the manifest: run {COMMAND}")
+    installed = versions()
+    for name, built in manifest["versions"].items():
+        if installed.get(name) != built:
+            raise DemoFilesError(
+                f"the demo files were built with {name} {built}, "
+                f"{installed.get(name)} is installed: run {COMMAND}"
+            )
+    if manifest["dataset"]["plan"] != dataset_plan():
+        raise DemoFilesError(
+            f"the demo files were trained on the plan {manifest['dataset']['plan']}, "
+            f"the demo generates {dataset_plan()}: run {COMMAND}"
+        )
+    return manifest
+
+
+def _start_states(data, episodes: int):
+    """The dataset's first ``episodes`` episodes, as a dataset of their own."""
+    import numpy as np
+
+    keep = data.episode_ids < episodes
+    if not keep.any():
+        raise ValueError("the dataset has no episodes")
+    return dataclasses.replace(
+        data,
+        **{
+            name: np.asarray(getattr(data, name))[keep]
+            for name in (
+                "observations",
+                "actions",
+                "rewards",
+                "terminals",
+                "timeouts",
+                "qpos",
+                "qvel",
+                "episode_ids",
+            )
+        },
+        metadata={**data.metadata, "start_states_of": data.metadata.get("plan")},
+    )
+
+
+def shipped_baselines() -> list[str]:
+    """The baselines whose models ship: those the demo questionnaire shows
+    (the results table has them all, from the run's results)."""
+    from .demo import DemoSize
+
+    return [name for name in DemoSize().questionnaire_algorithms if name != "AlignDiff"]
+
+
+def _inference_checkpoint(source: Path, target: Path) -> None:
+    """A training checkpoint without what only resuming needs: the optimizer
+    state, and raw weights beside the EMA ones (the EMA weights are the ones
+    the planner loads and the run evaluated). A quarter of the size."""
+    import torch
+
+    checkpoint = torch.load(source, map_location="cpu", weights_only=False)
+    if "optimizer" in checkpoint:
+        checkpoint["optimizer"] = None
+    if isinstance(checkpoint.get("ema"), dict) and checkpoint["ema"]:
+        checkpoint["model"] = checkpoint["ema"]  # one stored copy
+    torch.save(checkpoint, target)
+
+
+def _labels_within(labels, n_steps: int):
+    """The strength labels of the windows inside the first ``n_steps`` steps
+    (the start states); the normalisation stays the whole dataset's."""
+    keep = labels.window_starts + labels.horizon <= n_steps
+    return dataclasses.replace(
+        labels,
+        window_starts=labels.window_starts[keep],
+        raw=labels.raw[keep],
+        normalised=labels.normalised[keep],
+        std=labels.std[keep],
+    )
+
+
+def _build_seconds(work: Path, this_call: float) -> float:
+    """Seconds the build took over every call on ``work`` (a resumed build
+    trains nothing again, so its own time alone would say a few seconds)."""
+    path = work / "build_seconds.json"
+    before = json.loads(path.read_text())["seconds"] if path.exists() else 0.0
+    total = round(before + this_call, 1)
+    path.write_text(json.dumps({"seconds": total}) + "\n")
+    return total
+
+
+def build_demo_files(
+    *,
+    out: Path = DEMO_FILES,
+    work: Path,
+    dataset: Path | None = None,
+    workers: int = 2,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Generate the dataset (unless given), train and evaluate, write ``out``."""
+    from learning.datasets import dataset_hash, load_dataset, save_dataset
+    from learning.experiment import ExperimentSpec, model_checkpoint, run_experiment
+    from learning.generate import generate_dataset
+    from learning.relabel import load_strengths, save_strengths
+
+    started = time.perf_counter()
+    plan = dataset_plan()
+    work.mkdir(parents=True, exist_ok=True)
+    if dataset is None:
+        dataset = work / "dataset.h5"
+        generate_dataset(
+            plan["env"],
+            total_steps=plan["total_steps"],
+            episode_steps=plan["episode_steps"],
+            seed=plan["seed"],
+            out_path=dataset,
+            workers=workers,
+            progress=progress,
+        )
+    data = load_dataset(dataset)
+    theirs = data.metadata.get("plan", {})
+    mismatch = {k: (theirs.get(k), v) for k, v in plan.items() if theirs.get(k) != v}
+    generator = data.metadata.get("generator", {})
+    if (
+        mismatch
+        or generator.get("action_noise", 0.0)
+        or data.metadata.get("mode_steps")
+    ):
+        raise ValueError(
+            f"{dataset} is not the demo's dataset (plan {plan}); differences: "
+            f"{mismatch or 'generator settings'}"
+        )
+    spec = ExperimentSpec.from_dict(DEMO_SPEC)
+    run = work / "run"
+    results = run_experiment(dataset, run, spec, progress=progress)
+
+    staging = out.with_name(out.name + ".staging")
+    shutil.rmtree(staging, ignore_errors=True)
+    planner, run_out = staging / "planner", staging / "run"
+    planner.mkdir(parents=True)
+    (run_out / "models").mkdir(parents=True)
+    aligndiff = model_checkpoint(run, "AlignDiff")
+    _inference_checkpoint(aligndiff, planner / "diffusion.pt")
+    if (aligndiff.parent / "idm.pt").exists():
+        _inference_checkpoint(aligndiff.parent / "idm.pt", planner / "idm.pt")
+    _inference_checkpoint(run / "asm" / "asm.pt", planner / "asm.pt")
+    starts = _start_states(data, START_EPISODES)
+    save_dataset(planner / "starts.h5", starts)
+    save_strengths(
+        planner / "strengths.h5",
+        _labels_within(load_strengths(run / "strengths.h5"), starts.n_steps),
+    )
+    (planner / "bundle.json").write_text(
+        json.dumps(
+            {
+                "dataset": "starts.h5",
+                "env": plan["env"],
+                "planner": results.get("planner_settings", {}),
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+    for path in sorted(run.iterdir()):
+        if path.is_file() and (path.suffix == ".png" or path.name in ("table.md",)):
+            shutil.copy2(path, run_out / path.name)
+    shutil.copy2(run / "results.json", run_out / "results.json")
+    for name in shipped_baselines():
+        target = run_out / "models" / name
+        target.mkdir()
+        _inference_checkpoint(model_checkpoint(run, name), target / "checkpoint.pt")
+    manifest = {
+        "command": COMMAND,
+        "versions": versions(),
+        "dataset": {
+            "plan": plan,
+            "sha256": dataset_hash(dataset),
+            "steps": data.n_steps,
+            "start_episodes": START_EPISODES,
+        },
+        "spec": spec.to_dict(),
+        "seconds": _build_seconds(work, time.perf_counter() - started),
+        "files": _file_table(staging),
+    }
+    manifest["bytes"] = sum(entry["bytes"] for entry in manifest["files"].values())
+    (staging / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
+    old = out.with_name(out.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    if out.exists():
+        out.rename(old)
+    staging.rename(out)
+    shutil.rmtree(old, ignore_errors=True)
+    return manifest

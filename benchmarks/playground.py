@@ -1,0 +1,113 @@
+"""Does the demo planner stay up in the playground at the page's default targets?
+
+Runs the playground's planner (the shipped demo planner by default, with the
+playground's own planner settings) from ``--starts`` start states, each for
+``--seconds`` of simulated time at the targets the page starts with (the
+first learnt attribute asked for at 0.5, the others not asked), and reports
+the torso height over each run. Ends with one JSON line:
+
+    {"runs": [{"start": ..., "torso_min": ..., "torso_mean": ...,
+               "fallen_share": ..., "speed": ..., "diverged": ...}, ...],
+     "fell": <runs with any fallen step>, "seconds": ...}
+
+    .venv/bin/python benchmarks/playground.py --seconds 60 --starts 5
+
+Start seeds 101 and up are the reported ones; settings are screened on
+others (``--first-start 1``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def _setting(item: str) -> tuple[str, object]:
+    name, _, value = item.partition("=")
+    for parse in (int, float):
+        try:
+            return name, parse(value)
+        except ValueError:
+            pass
+    return name, {"true": True, "false": False}.get(value.lower(), value)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--bundle", default=str(ROOT / "annotation/demo_files/planner"))
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--starts", type=int, default=5)
+    parser.add_argument(
+        "--first-start",
+        type=int,
+        default=101,
+        help="start seeds first-start, first-start+1, ... (tune on others)",
+    )
+    parser.add_argument(
+        "--planner",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="planner settings over the playground's, e.g. fall_guard=true",
+    )
+    args = parser.parse_args()
+
+    import numpy as np
+    import torch
+    from tqdm import tqdm
+
+    from learning.experiment import load_planner_bundle
+    from learning.playground import (
+        PLAYGROUND_PLANNER,
+        PlaygroundRun,
+        start_step,
+        steady_run,
+    )
+
+    torch.set_num_threads(1)  # as the worker runs it
+    started = time.perf_counter()
+    runs = []
+    options = {**PLAYGROUND_PLANNER, **dict(_setting(item) for item in args.planner)}
+    first = args.first_start
+    for start in tqdm(range(first, first + args.starts), desc="playground runs"):
+        policy, data, labels = load_planner_bundle(args.bundle, options)
+        # The worker seeds the start with the session's id.
+        step = start_step(data, np.random.default_rng(start))
+        run = PlaygroundRun(
+            policy, labels.env, data.qpos[step], data.qvel[step], horizon=labels.horizon
+        )
+        names = list(labels.attributes)
+        asked = [n for n, known in zip(names, labels.labelled, strict=True) if known][0]
+        target = np.full(len(names), 0.5, np.float32)
+        mask = np.array([1.0 if n == asked else 0.0 for n in names], np.float32)
+        result = steady_run(run, target, mask, args.seconds)
+        runs.append(
+            {
+                "start": start,
+                "torso_min": round(float(result.torso_height.min()), 3),
+                "torso_mean": round(float(result.torso_height.mean()), 3),
+                "fallen_share": round(float(result.fallen.mean()), 4),
+                "speed": round(result.speed, 3),
+                "diverged": result.diverged,
+            }
+        )
+    print(
+        json.dumps(
+            {
+                "planner": options,
+                "runs": runs,
+                "fell": sum(r["fallen_share"] > 0 or r["diverged"] for r in runs),
+                "seconds": round(time.perf_counter() - started, 1),
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()

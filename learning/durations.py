@@ -1,0 +1,113 @@
+"""How long the long actions take, said before they start.
+
+Every estimate is units of work times seconds per unit. `UNIT_SECONDS` holds
+the seconds per unit that ``benchmarks/durations.py`` measured on a 2-core
+machine of the kind this project runs on (no GPU, one torch thread per job,
+as the workers run); a job shares those cores with whatever else runs, so
+the figures are what one job alone takes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+# benchmarks/durations.py's "unit_seconds" on a 2-core machine (562.7 s run).
+UNIT_SECONDS: dict[str, float] = {
+    "asm_step": 0.115489,
+    "relabel_step": 8.1e-05,
+    "idm_training": 102.2,
+    "AlignDiff_train_step": 0.212,
+    "GC_train_step": 0.0075,
+    "GC_trial_step": 0.000675,
+    "SM_train_step": 0.032,
+    "SM_trial_step": 0.000908,
+    "TDL_train_step": 0.02725,
+    "TDL_trial_step": 0.000282,
+    "AlignDiff_trial_step_fixed": 0.055636,
+    "AlignDiff_trial_step_per_denoise": 0.001014,
+    "video_set_second": 8.049654,
+    "generate_step": 0.017573,
+}
+
+
+def _unit(name: str) -> float:
+    return float(UNIT_SECONDS[name])
+
+
+def experiment_seconds(
+    spec, env: str, *, dataset_steps: int, trains: bool = True
+) -> dict[str, float]:
+    """Seconds per stage of `learning.experiment.run_experiment` for
+    ``spec`` (an `ExperimentSpec`) on a dataset of ``dataset_steps`` steps,
+    and their "total"; ``trains=False``: the models come from another run."""
+    from learning.evaluation import DEFAULT_TRIAL_STEPS
+    from learning.experiment import planner_settings, training_steps
+
+    stages: dict[str, float] = {}
+    steps = training_steps(spec, env)
+    if trains:
+        stages["attribute model"] = steps["asm"] * _unit("asm_step")
+        stages["relabelling"] = dataset_steps * _unit("relabel_step")
+        for name in spec.algorithms:
+            stages[f"training {name}"] = steps[name] * _unit(f"{name}_train_step")
+        if steps.get("idm"):
+            stages["training AlignDiff"] += _unit("idm_training")
+    trial_steps = spec.trial_steps or DEFAULT_TRIAL_STEPS.get(env, 192)
+    # Matching trials, the switching run and the covering trials, per policy.
+    per_policy = len(spec.seeds) * spec.n_trials * trial_steps
+    per_policy += spec.switching_steps if spec.switching else 0
+    per_policy += len(spec.covering) * spec.covering_trials * trial_steps
+    for name in spec.algorithms:
+        if name == "AlignDiff":
+            planner = planner_settings(spec, env)
+            denoise = planner.n_candidates * planner.steps / planner.actions_per_plan
+            step = _unit("AlignDiff_trial_step_fixed") + denoise * _unit(
+                "AlignDiff_trial_step_per_denoise"
+            )
+        else:
+            step = _unit(f"{name}_trial_step")
+        stages[f"evaluating {name}"] = per_policy * step
+    stages["total"] = sum(stages.values())
+    return stages
+
+
+def asm_training_seconds(steps: int, *, dataset_steps: int = 0) -> float:
+    """Training the attribute model ``steps`` steps (and relabelling a
+    dataset of ``dataset_steps`` steps, 0: no relabelling)."""
+    return steps * _unit("asm_step") + dataset_steps * _unit("relabel_step")
+
+
+def video_sets_seconds(*, sets: int, seconds: float, before_seconds: float = 0.0):
+    """Rendering ``sets`` questionnaire video sets (three levels each)."""
+    return sets * (seconds + before_seconds) * _unit("video_set_second")
+
+
+def generation_seconds(*, env: str, steps: int, workers: int = 1) -> float | None:
+    """Generating ``steps`` behaviour steps with the env's default generator
+    over ``workers`` processes (None: no figure for that env)."""
+    if env != "walker":
+        return None
+    parallel = max(min(workers, os.cpu_count() or 1), 1)
+    return steps * _unit("generate_step") / parallel
+
+
+def describe(seconds: float) -> str:
+    """'about 40 s', 'about 7 min', 'about 1 h 50 min'."""
+    if seconds < 60:
+        return f"about {max(5, 5 * round(seconds / 5)):.0f} s"
+    minutes = math.ceil(seconds / 60)
+    if minutes < 60:
+        return f"about {minutes} min"
+    hours, rest = divmod(5 * round(minutes / 5), 60)
+    return f"about {hours} h {rest} min" if rest else f"about {hours} h"
+
+
+def estimate(seconds: float, **parts: Any) -> dict[str, Any]:
+    """The JSON the forms show: seconds, their wording, and the parts."""
+    return {
+        "seconds": round(seconds),
+        "text": describe(seconds),
+        "parts": {name: round(value) for name, value in parts.items()},
+    }

@@ -1,0 +1,158 @@
+"""The demo's shipped planner on the pages: the playground's speed slider
+changes how fast the walker goes, and the demo evaluator finishes the demo
+questionnaire while the admin's results page fills."""
+
+from __future__ import annotations
+
+import pytest
+from django.conf import settings
+from django.db import connection
+
+from annotation import services
+from annotation.demo import (
+    DEMO_USERS,
+    DemoSize,
+    demo_planner_install,
+    demo_questionnaire_ensure,
+    demo_users_ensure,
+)
+from annotation.models import Question, Role
+from tests.servers import start_worker, stop_worker
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+ADMIN, ADMIN_PASSWORD, _ = DEMO_USERS[0]
+EVALUATOR, EVALUATOR_PASSWORD, _ = DEMO_USERS[2]
+SETTLE_S = 5.0  # simulated seconds for the speed over the last horizon to follow
+
+
+@pytest.fixture
+def demo_study(tiny_dataset):
+    demo_users_ensure()
+    owner = services.user_create_with_role(
+        username=ADMIN, password=ADMIN_PASSWORD, role=Role.ADMIN
+    )
+    return services.study_create(
+        name="Walker demo study", dataset=tiny_dataset, n_pairs=4, owner=owner
+    )
+
+
+def _login(page, base, username, password, then="/"):
+    page.goto(f"{base}/accounts/login/?next={then}")
+    page.fill("input[name=username]", username)
+    page.fill("input[name=password]", password)
+    page.click("button[type=submit]")
+
+
+def _clock(page) -> float:
+    text = page.text_content("#pg-clock") or ""
+    return float(text.split()[0]) if text.strip() else 0.0
+
+
+def _speed_after(page, seconds: float) -> float:
+    """The reported speed once the run has gone ``seconds`` further."""
+    until = _clock(page) + seconds
+    page.wait_for_function(
+        f"parseFloat(document.getElementById('pg-clock').textContent) >= {until}",
+        timeout=120_000,
+    )
+    return float(page.get_attribute('[data-physical="speed"]', "data-value"))
+
+
+def _slide(page, attribute: str, value: float) -> None:
+    page.eval_on_selector(
+        f'.pg-attribute[data-attribute="{attribute}"] .pg-value',
+        "(el, v) => { el.value = String(v); "
+        "el.dispatchEvent(new Event('input', {bubbles: true})); }",
+        value,
+    )
+
+
+def test_the_speed_slider_changes_how_fast_the_demo_walker_goes(
+    live_server, page, screenshot, demo_study, tmp_path
+):
+    demo_planner_install(study=demo_study)
+    worker = start_worker(
+        broker_url="filesystem://",
+        var_dir=str(settings.VAR_DIR),
+        sqlite_path=str(connection.settings_dict["NAME"]),
+        log=tmp_path / "worker.log",
+        name="demo-playground",
+    )
+    try:
+        _login(
+            page,
+            live_server.url,
+            ADMIN,
+            ADMIN_PASSWORD,
+            f"/studies/{demo_study.pk}/results/",
+        )
+        page.wait_for_selector("#area-table")
+        page.click("#pg-start")
+        page.wait_for_selector('[data-physical="speed"]', timeout=120_000)
+        _slide(page, "speed", 0.1)
+        slow = _speed_after(page, SETTLE_S)
+        _slide(page, "speed", 0.9)
+        fast = _speed_after(page, SETTLE_S)
+        screenshot("fast")
+        _slide(page, "speed", 0.1)
+        slow_again = _speed_after(page, SETTLE_S)
+        assert fast > slow + 0.5 and fast > slow_again + 0.5, (slow, fast, slow_again)
+        page.click("#pg-stop")
+    finally:
+        stop_worker(worker)
+        print((tmp_path / "worker.log").read_text()[-3000:])
+
+
+def test_the_demo_evaluator_finishes_the_questionnaire_as_the_results_fill(
+    live_server, page, screenshot, demo_study
+):
+    planner = demo_planner_install(study=demo_study)
+    size = DemoSize(questionnaire_attributes=("speed",), questionnaire_seconds=1.0)
+    questionnaire = demo_questionnaire_ensure(
+        study=demo_study, planner=planner, size=size
+    )
+    results = page.context.new_page()
+    _login(
+        results,
+        live_server.url,
+        ADMIN,
+        ADMIN_PASSWORD,
+        f"/questionnaires/{questionnaire.pk}/results/",
+    )
+    results.wait_for_selector("#live-results[data-answers='0']")
+
+    evaluator = page.context.browser.new_context().new_page()
+    try:
+        _login(evaluator, live_server.url, EVALUATOR, EVALUATOR_PASSWORD)
+        evaluator.wait_for_selector("#my-questionnaires")
+        evaluator.click("#my-questionnaires a")
+        evaluator.wait_for_selector("#agree")
+        evaluator.check("#agree")
+        evaluator.click("#consent-continue")
+        evaluator.wait_for_selector("#about-form")
+        for field in ("gender", "age_band", "education", "ai_experience"):
+            evaluator.check(f'input[name={field}][value="unsaid"]')
+        evaluator.click("#about-continue")
+        for index in range(questionnaire.sets_per_evaluator):
+            evaluator.wait_for_selector("#questionnaire")
+            current = evaluator.get_attribute("#questionnaire", "data-question")
+            for video, rank in (("A", "0"), ("B", "1"), ("C", "2")):
+                evaluator.check(f'input[name="video-{video}"][value="{rank}"]')
+            evaluator.click("#submit")
+            if index + 1 < questionnaire.sets_per_evaluator:
+                evaluator.wait_for_function(
+                    "document.getElementById('questionnaire') && document"
+                    f".getElementById('questionnaire').dataset.question != '{current}'"
+                )
+        evaluator.wait_for_selector("#completion-code")
+        screenshot("evaluator-done")
+    finally:
+        evaluator.context.close()
+    answered = Question.objects.filter(
+        respondent__questionnaire=questionnaire, answered_at__isnull=False
+    ).count()
+    assert answered == questionnaire.sets_per_evaluator
+    results.wait_for_selector(
+        f"#live-results[data-answers='{answered}']", timeout=20_000
+    )
+    assert "1 evaluator with answers" in results.text_content("#results-summary")
