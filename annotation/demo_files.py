@@ -179,7 +179,7 @@ def _inference_checkpoint(source: Path, target: Path) -> None:
     the planner loads and the run evaluated). A quarter of the size."""
     import torch
 
-    checkpoint = torch.load(source, map_location="cpu", weights_only=False)
+    checkpoint = torch.load(source, map_location="cpu", weights_only=True)
     if "optimizer" in checkpoint:
         checkpoint["optimizer"] = None
     if isinstance(checkpoint.get("ema"), dict) and checkpoint["ema"]:
