@@ -141,26 +141,15 @@ def check_demo_files(folder: Path = DEMO_FILES) -> dict[str, Any]:
 
 def _start_states(data, episodes: int):
     """The dataset's first ``episodes`` episodes, as a dataset of their own."""
-    import numpy as np
+    from learning.datasets import episode_bounds, first_steps
 
-    keep = data.episode_ids < episodes
-    if not keep.any():
+    bounds = episode_bounds(data)
+    if not bounds:
         raise ValueError("the dataset has no episodes")
-    return dataclasses.replace(
+    end = bounds[min(episodes, len(bounds)) - 1][1]
+    return first_steps(
         data,
-        **{
-            name: np.asarray(getattr(data, name))[keep]
-            for name in (
-                "observations",
-                "actions",
-                "rewards",
-                "terminals",
-                "timeouts",
-                "qpos",
-                "qvel",
-                "episode_ids",
-            )
-        },
+        end,
         metadata={**data.metadata, "start_states_of": data.metadata.get("plan")},
     )
 

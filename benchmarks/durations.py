@@ -89,11 +89,10 @@ def main() -> None:
     args = parser.parse_args()
     args.steps_to_generate = 50_000
 
-    import numpy as np
     import torch
 
     from learning.algorithms import ALGORITHM_NAMES
-    from learning.datasets import save_dataset
+    from learning.datasets import first_steps, save_dataset
     from learning.experiment import ExperimentSpec, run_experiment
     from learning.generate import plan_episodes, run_episode
 
@@ -103,13 +102,7 @@ def main() -> None:
         dataset=args.dataset, cache=args.cache, steps=args.steps_to_generate
     )
     data, _ = load_or_generate(args_for_cache)
-    keep = np.arange(data.n_steps) < args.steps
-    fields = (
-        "observations actions rewards terminals timeouts qpos qvel episode_ids"
-    ).split()
-    part = dataclasses.replace(
-        data, **{name: np.asarray(getattr(data, name))[keep] for name in fields}
-    )
+    part = first_steps(data, args.steps)
     units: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="durations-") as tmp:
         tmp = Path(tmp)

@@ -464,6 +464,17 @@ def concatenate(parts: list[BehaviourData]) -> BehaviourData:
     )
 
 
+def first_steps(
+    data: BehaviourData, n: int, *, metadata: dict[str, Any] | None = None
+) -> BehaviourData:
+    """The dataset's first ``n`` steps (every array), with ``metadata`` (by
+    default the dataset's own)."""
+    return BehaviourData(
+        **{key: np.asarray(getattr(data, key))[:n] for key in ARRAY_KEYS},
+        metadata=dict(data.metadata if metadata is None else metadata),
+    )
+
+
 def episode_bounds(data: BehaviourData) -> list[tuple[int, int]]:
     """``(start, end)`` step ranges (end exclusive) of each episode, in order."""
     if data.n_steps == 0:

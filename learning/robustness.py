@@ -36,10 +36,10 @@ from tqdm import tqdm
 
 from learning.atomic import atomic_path
 from learning.datasets import (
-    ARRAY_KEYS,
     BehaviourData,
     concatenate,
     episode_bounds,
+    first_steps,
     load_dataset,
     save_dataset,
 )
@@ -159,10 +159,7 @@ def mixed_dataset(
             f"a random share of {share} leaves no whole episode of the dataset"
         )
     end = bounds[kept - 1][1]
-    kept_part = BehaviourData(
-        **{key: getattr(data, key)[:end] for key in ARRAY_KEYS},
-        metadata=dict(data.metadata),
-    )
+    kept_part = first_steps(data, end)
     episode_steps = int(np.median(lengths))
     noise = random_episodes(
         data.env,

@@ -50,8 +50,8 @@ def train_asm_estimate(*, preset: str, steps: int | None) -> dict:
 
     if preset != MEASURED_PRESET:
         return _unmeasured(f"the {preset} preset")
-    steps = steps or ASM_PRESETS[preset].steps
-    return estimate(asm_training_seconds(steps), training=asm_training_seconds(steps))
+    seconds = asm_training_seconds(steps or ASM_PRESETS[preset].steps)
+    return estimate(seconds, training=seconds)
 
 
 def questionnaire_estimate(
@@ -71,9 +71,9 @@ def questionnaire_estimate(
 
     cells = questionnaire_conditions(planners, list(algorithms), list(attributes))
     sets = len(cells) * sets_per_cell
+    video = VideoSetSettings(seconds=seconds, before_seconds=before_seconds)
     total = 0.0
     for planner in planners:
-        video = VideoSetSettings(seconds=seconds, before_seconds=before_seconds)
         per = sum(1 for p, _, _ in cells if p == planner) * sets_per_cell
         total += video_sets_seconds(
             sets=per, seconds=seconds, before_seconds=video.before_for(planner.env)

@@ -57,15 +57,7 @@ def _questionnaire(request, study, data):
     form = BuildForm(data, user=request.user)
     if not form.is_valid():
         return form, None
-    cleaned = form.cleaned_data
-    return form, services.questionnaire_estimate(
-        planners=list(cleaned["planners"]),
-        algorithms=list(cleaned["algorithms"]),
-        attributes=list(cleaned["attributes"]),
-        sets_per_cell=cleaned["sets_per_cell"],
-        seconds=cleaned["seconds"],
-        before_seconds=cleaned["before_seconds"],
-    )
+    return form, services.questionnaire_estimate(**form.video_sets())
 
 
 ESTIMATORS = {

@@ -123,6 +123,19 @@ class BuildForm(forms.Form):
             self.initial["algorithms"] = services.planner_algorithms(planner=latest)
             self.initial["attributes"] = services.planner_attributes(planner=latest)
 
+    def video_sets(self) -> dict:
+        """What the video sets are: the conditions and the videos' seconds
+        (the build and its duration estimate both take these)."""
+        data = self.cleaned_data
+        return {
+            "planners": list(data["planners"]),
+            "algorithms": list(data["algorithms"]),
+            "attributes": list(data["attributes"]),
+            "sets_per_cell": data["sets_per_cell"],
+            "seconds": data["seconds"],
+            "before_seconds": data["before_seconds"],
+        }
+
 
 def _field_errors(form: forms.Form) -> dict[str, list[str]]:
     return {name: list(errors) for name, errors in form.errors.items()}
@@ -154,13 +167,8 @@ def questionnaire_new(request, study_id: int):
             questionnaire = services.questionnaire_create(
                 study=study,
                 name=data["name"],
-                planners=list(data["planners"]),
-                algorithms=list(data["algorithms"]),
-                attributes=list(data["attributes"]),
-                sets_per_cell=data["sets_per_cell"],
+                **form.video_sets(),
                 sets_per_evaluator=data["sets_per_evaluator"],
-                seconds=data["seconds"],
-                before_seconds=data["before_seconds"],
                 width=width,
                 height=height,
                 seed=data["seed"],
