@@ -38,7 +38,7 @@ format: $(STAMP)
 
 benchmarks: $(STAMP)
 	$(PY) benchmarks/render.py
-	$(PY) benchmarks/generate.py
+	$(PY) benchmarks/data_quality.py
 
 clean:
 	rm -rf var test-artifacts

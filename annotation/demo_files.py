@@ -38,7 +38,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .services.evaluation import DIFFUSER_CHOICES, PLANNER_PRESETS
+from learning.planner import PLANNER_PRESETS
+
+from .services.evaluation import DIFFUSER_CHOICES
 
 DEMO_FILES = Path(__file__).resolve().parent / "demo_files"
 MANIFEST_NAME = "manifest.json"

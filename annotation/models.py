@@ -195,7 +195,7 @@ class Video(models.Model):
     file = models.CharField(max_length=255, blank=True)
     duration_s = models.FloatField(null=True, blank=True)
     error = models.TextField(blank=True)
-    # Renders started (a claim each, annotation/services/data.py); a video
+    # Renders started (a claim each, annotation/services/videos.py); a video
     # whose renders all died is failed once they reach ALIGNDIFF_JOB_MAX_ATTEMPTS.
     render_attempts = models.PositiveSmallIntegerField(default=0)
     # When the running render claimed it: one older than the render queue's

@@ -236,6 +236,14 @@ def walker_fallen_observations(observations: np.ndarray) -> np.ndarray:
     )
 
 
+# Per robot: observations (..., obs_dim) -> (...,) bool, fallen or not. The
+# generator undoes falls by this rule, the planner's fall guard avoids them and
+# the evaluation counts the trials that end fallen.
+FALL_TESTS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "walker": walker_fallen_observations
+}
+
+
 def _walker_upright(segment: _Segment) -> np.ndarray:
     return walker_upright(segment.quantities)
 

@@ -11,7 +11,7 @@ step), scores them with an attribute-targeted cost, keeps the best and
 executes its first action.
 
 The planner simulates a copy of the model with a coarser timestep (Walker:
-0.0125 s instead of 0.0025 s) and the cost's sensors added; the recorded
+0.005 s instead of 0.0025 s) and the cost's sensors added; the recorded
 episode is always stepped by the unmodified dm_control environment.
 
 Quality, honestly: Walker walks, runs, crouches, stands and limps; in the
@@ -78,6 +78,11 @@ class PlannerConfig:
     # model than the simulation (same dynamics, larger timestep) halves the cost
     # of a rollout; None keeps the environment's own substeps
     plan_substeps: int | None = None
+    # weight of the mean squared change of the controls from one control step
+    # to the next, the first one from the action executed last: smoother
+    # actions (the jerk the data-quality benchmark reports) for a little less
+    # freedom to follow the targets
+    smoothness: float = 0.0
 
     def __post_init__(self) -> None:
         problems = []
@@ -93,6 +98,8 @@ class PlannerConfig:
             problems.append(f"noise_std must be positive, got {self.noise_std}")
         if not (self.temperature >= 0 and math.isfinite(self.temperature)):
             problems.append(f"temperature must be >= 0, got {self.temperature}")
+        if not (self.smoothness >= 0 and math.isfinite(self.smoothness)):
+            problems.append(f"smoothness must be >= 0, got {self.smoothness}")
         if self.plan_substeps is not None and self.plan_substeps < 1:
             problems.append(
                 f"plan_substeps must be at least 1, got {self.plan_substeps}"
@@ -119,7 +126,7 @@ class PlannerConfig:
                 raise ValueError(
                     f"unknown planner option {name!r}; known: {', '.join(fields)}"
                 )
-            kind = float if name in ("noise_std", "temperature") else int
+            kind = float if name in ("noise_std", "temperature", "smoothness") else int
             try:
                 changes[name] = (
                     None if name == "plan_substeps" and text == "none" else kind(text)
@@ -132,8 +139,10 @@ class PlannerConfig:
 
 
 PLANNER_PRESETS: dict[str, PlannerConfig] = {
-    # dm_control walker: 0.0025 s physics, 10 substeps per 0.025 s control step
-    "walker": PlannerConfig(horizon=24, plan_substeps=2),
+    # dm_control walker: 0.0025 s physics, 10 substeps per 0.025 s control step.
+    # Planning at 0.005 s instead of 0.0125 s and the smoothness term cut the
+    # falls and the jerk (benchmarks/data_quality.py) for 2.4x the time.
+    "walker": PlannerConfig(horizon=24, plan_substeps=5, smoothness=20.0),
     # hopper: 0.005 s physics, 4 substeps per 0.02 s control step
     "hopper": PlannerConfig(horizon=25, plan_substeps=2),
     # humanoid: 0.005 s physics, 5 substeps per 0.025 s; keeps its fine step
@@ -409,6 +418,7 @@ class MPCController:
         self.low = env.action_low
         self.high = env.action_high
         self.nominal = np.zeros((cfg.n_knots, env.act_dim))  # (K, nu)
+        self.previous_action = np.zeros(env.act_dim)
         nstep = cfg.horizon * self.plan_substeps
         # Preallocated rollout buffers (`skip_checks` wants exact shapes).
         self._nstep = nstep
@@ -422,6 +432,7 @@ class MPCController:
 
     def reset(self) -> None:
         self.nominal[:] = 0.0
+        self.previous_action[:] = 0.0
 
     def act(self) -> np.ndarray:
         cfg = self.config
@@ -454,6 +465,12 @@ class MPCController:
         state_ends = self._states[:, self.plan_substeps - 1 :: self.plan_substeps]
         qvel = state_ends[..., 1 + self.env.nq : 1 + self.env.nq + self.env.nv]
         costs = self.cost(step_ends, qvel, controls, self.mode)  # (N,)
+        if cfg.smoothness > 0:
+            previous = np.broadcast_to(
+                self.previous_action, (cfg.n_samples, 1, self.env.act_dim)
+            )
+            changes = np.diff(np.concatenate([previous, controls], axis=1), axis=1)
+            costs = costs + cfg.smoothness * np.mean(changes**2, axis=(1, 2))
         costs = np.where(np.isfinite(costs), costs, np.inf)
 
         # 4. Update the nominal plan: best candidate, or the MPPI average.
@@ -467,6 +484,7 @@ class MPCController:
         # 5. Warm start: the plan seen one control step later.
         self.nominal = self.shift_weights @ best
         self.last_cost = float(costs.min())
+        self.previous_action = action
         return action.astype(np.float64)
 
 

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from learning.attributes import get_attribute, segment_attributes
+from learning.attributes import FALL_TESTS, get_attribute, segment_attributes
 from learning.datasets import BehaviourData
 from learning.envs import make_env
 from learning.policy import PlanningData, Policy, StrengthScorer
@@ -360,6 +360,8 @@ class MatchingResult:
     decisions_per_second: float
     diverged_share: float
     seconds: float
+    # trials whose last state is fallen (FALL_TESTS); None: no rule for the env
+    fallen_share: float | None = None
     areas: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -388,7 +390,8 @@ def matching_trials(
     qpos0, qvel0 = initial_states(data, rng, settings.n_trials)
     targets, masks = planning.random_preferences(rng, settings.n_trials)
     exhibited: dict[str, list[np.ndarray]] = {judge.name: [] for judge in judges}
-    policy_seconds, decisions, diverged = 0.0, 0, 0
+    policy_seconds, decisions, diverged, fallen = 0.0, 0, 0, 0
+    fall_test = FALL_TESTS.get(planning.env)
     total = settings.n_trials * steps
     done_before = 0
     for first in range(0, settings.n_trials, settings.batch):
@@ -414,6 +417,8 @@ def matching_trials(
         policy_seconds += runs.policy_seconds
         decisions += runs.decisions
         diverged += int(runs.diverged.sum())
+        if fall_test is not None:
+            fallen += int(fall_test(runs.observations[:, -1]).sum())
         for judge in judges:
             exhibited[judge.name].append(
                 exhibited_strengths(
@@ -433,6 +438,7 @@ def matching_trials(
         decisions_per_second=decisions / max(policy_seconds, 1e-9),
         diverged_share=diverged / settings.n_trials,
         seconds=time.perf_counter() - started,
+        fallen_share=None if fall_test is None else fallen / settings.n_trials,
     )
 
 

@@ -666,6 +666,7 @@ def _matching_cached(
         "areas": result.areas,
         "decisions_per_second": result.decisions_per_second,
         "diverged_share": result.diverged_share,
+        "fallen_share": result.fallen_share,
         "seconds": result.seconds,
     }
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -673,18 +674,29 @@ def _matching_cached(
     return json.loads(path.read_text())
 
 
+def _mean_or_none(values: list[float | None]) -> float | None:
+    """The mean, or None when any value is missing (a run cached before the
+    figure existed, or a robot without the rule)."""
+    if not values or any(value is None for value in values):
+        return None
+    return float(np.mean(values))
+
+
 def _table_markdown(rows: list[dict], spec: ExperimentSpec, env: str) -> str:
     lines = [
         f"MAE area on {env} ({spec.preset}; mean ± std over {len(spec.seeds)} "
         f"seed(s) x {spec.n_trials} trials)",
         "",
-        "| Algorithm | Area (attribute model) | Area (scripts) | Decisions/s |",
-        "|---|---|---|---|",
+        "| Algorithm | Area (attribute model) | Area (scripts) | Ended fallen "
+        "| Decisions/s |",
+        "|---|---|---|---|---|",
     ]
     for row in rows:
+        fallen = row.get("fallen_share")
         lines.append(
             f"| {row['algorithm']} | {row['asm_mean']:.3f} ± {row['asm_std']:.3f} "
             f"| {row['script_mean']:.3f} ± {row['script_std']:.3f} "
+            f"| {'-' if fallen is None else f'{fallen:.0%}'} "
             f"| {row['decisions_per_second']:.1f} |"
         )
     return "\n".join(lines) + "\n"
@@ -877,6 +889,9 @@ def run_experiment(
                 ),
                 "diverged_share": float(
                     np.mean([run["diverged_share"] for run in seeds])
+                ),
+                "fallen_share": _mean_or_none(
+                    [run.get("fallen_share") for run in seeds]
                 ),
                 "train_seconds": train_seconds[name],
             }

@@ -32,6 +32,7 @@ import mujoco
 import numpy as np
 from tqdm import tqdm
 
+from learning.attributes import FALL_TESTS
 from learning.behaviours import (
     COSTS,
     PLANNER_PRESETS,
@@ -64,6 +65,11 @@ _ROOT_HEIGHT = {"walker": ("rootz", 0), "hopper": ("rootz", 0), "humanoid": ("ro
 # (the one-legged hopper only keeps its balance from a nearly straight leg).
 _START_POSTURE_SCALE = {"walker": 0.25, "hopper": 0.05, "humanoid": 0.1}
 _PROGRESS_EVERY = 25  # steps between progress reports
+# A fall (by the robot's FALL_TESTS rule) rewinds the episode by REWIND_STEPS
+# control steps times the number of retries since it last got further, at most
+# REWIND_BUDGET times an episode; later falls are recorded as they happen.
+REWIND_STEPS = 40  # 1 s of Walker control
+REWIND_BUDGET = 20
 
 ProgressCallback = Callable[[int], None]  # called with the number of new steps
 
@@ -276,6 +282,14 @@ def run_episode(
     course and the controller bringing it back, and the actions stay the
     expert's answers to them. Such rows do not replay exactly (the executed
     noise is not stored, only its seed: the episode's seed).
+
+    Without action noise, a fall (the env's `FALL_TESTS` rule: Walker's torso
+    below 0.6 m or tilted past 60 degrees) is undone: the episode goes back
+    `REWIND_STEPS` control steps per retry to an upright recorded state and
+    the controller plans again from there (its samples differ), as the
+    paper's policies stay up. Up to `REWIND_BUDGET` rewinds an episode; falls
+    past that are recorded. The metadata counts the rewinds and the steps
+    simulated in all.
     """
     env = make_env(env_name, seed=spec.seed)
     config = config or spec.planner or PLANNER_PRESETS[env_name]
@@ -294,8 +308,13 @@ def run_episode(
     recorded = spec.steps
     diverged_at = None
     reported = 0
+    fallen = FALL_TESTS.get(env_name) if spec.action_noise == 0 else None
+    rewinds = simulated = 0
+    retries = 0  # rewinds since the episode last got past its furthest step
+    furthest = 0
     try:
-        for t in range(spec.steps):
+        t = 0
+        while t < spec.steps:
             qpos, qvel = env.state()
             if spec.mode_steps:
                 controller.mode = spec.mode_at(t)
@@ -311,13 +330,32 @@ def run_episode(
                     env.action_high,
                 )
             observation, reward, done = env.step(action)
+            simulated += 1
             rows["rewards"][t] = reward
             if done:
                 recorded, diverged_at = t, t
                 break
-            if progress is not None and (t + 1) % _PROGRESS_EVERY == 0:
-                progress(t + 1 - reported)
-                reported = t + 1
+            if (
+                fallen is not None
+                and rewinds < REWIND_BUDGET
+                and fallen(observation[None])[0]
+            ):
+                # Back to an upright state further before the fall with every
+                # retry; the controller's next samples differ, so the episode
+                # goes on another way from there.
+                retries = retries + 1 if t < furthest else 1
+                back = min(t, REWIND_STEPS * retries)
+                t -= back
+                rewinds += 1
+                observation = env.set_state(rows["qpos"][t], rows["qvel"][t])
+                controller.reset()
+                continue
+            t += 1
+            if t > furthest:
+                furthest = t
+                if progress is not None and furthest % _PROGRESS_EVERY == 0:
+                    progress(furthest - reported)
+                    reported = furthest
     finally:
         controller.close()
     if recorded == 0:
@@ -350,6 +388,10 @@ def run_episode(
         "seconds": round(seconds, 3),  # wall clock
         "cpu_seconds": round(cpu_seconds, 3),  # this process only
         "diverged_at": diverged_at,
+        # falls undone by going back (REWIND_STEPS per retry) and the physics
+        # steps simulated for the recorded ones
+        "rewinds": rewinds,
+        "simulated_steps": simulated,
     }
     return BehaviourData(
         **rows,
@@ -521,6 +563,11 @@ def merge_shards(
                     else {}
                 ),
                 "diverged_at": part.metadata.get("diverged_at"),
+                **{
+                    key: part.metadata[key]
+                    for key in ("rewinds", "simulated_steps")
+                    if key in part.metadata
+                },
             }
             for part in parts
         ],

@@ -72,7 +72,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from learning.attributes import walker_fallen_observations
+from learning.attributes import FALL_TESTS
 from learning.diffusion import TrainedDiffuser
 from learning.policy import StrengthScorer
 from learning.samplers import (
@@ -84,8 +84,6 @@ from learning.samplers import (
 )
 
 ACTION_SOURCES = ("plan", "inverse_dynamics")
-# Per env: planned observations (..., obs_dim) -> (...,) bool, fallen or not.
-FALL_TESTS = {"walker": walker_fallen_observations}
 
 
 @dataclass(frozen=True)
@@ -169,6 +167,32 @@ class PlannerSettings:
             )
         # Builds the sampler once to check steps, eta and spacing.
         make_sampler(self.sampler, steps=self.steps, eta=self.eta, spacing=self.spacing)
+
+
+# Named planner settings (PlannerSettings fields over the paper's defaults), as
+# the evaluate form offers them. "paper": 256 candidate plans, 10 DDIM steps, a
+# new plan every step; on two CPU cores that is about 8 s a decision. "fast":
+# the setting benchmarks/plan.py chose, about 150 times as many decisions a
+# second for an MAE area 2 % lower on the cpu-demo Walker run. "idm": the
+# README's measured runs, no warm start and every action read off the 4 best
+# plans' next states by an inverse dynamics model (averaged).
+_FAST = {
+    "n_candidates": 32,
+    "sampler": "dpm",
+    "steps": 3,
+    "spacing": "logsnr",
+    "actions_per_plan": 4,
+}
+PLANNER_PRESETS: dict[str, dict] = {
+    "fast": _FAST,
+    "idm": {
+        **_FAST,
+        "warm_start": False,
+        "action_source": "inverse_dynamics",
+        "elites": 4,
+    },
+    "paper": {},
+}
 
 
 @dataclass

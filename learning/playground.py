@@ -18,6 +18,7 @@ import numpy as np
 
 from learning.attributes import segment_attributes
 from learning.envs import make_env
+from learning.planner import PLANNER_PRESETS
 from learning.policy import Policy
 
 JPEG_QUALITY = 80
@@ -25,12 +26,7 @@ JPEG_QUALITY = 80
 # fast on a CPU, so a planner evaluated with the paper's 256 plans still plays
 # in real time: the "fast" setting. The rest (warm start, where the actions
 # come from) stay as evaluated.
-PLAYGROUND_PLANNER = {
-    "n_candidates": 32,
-    "sampler": "dpm",
-    "steps": 3,
-    "actions_per_plan": 4,
-}
+PLAYGROUND_PLANNER = PLANNER_PRESETS["fast"]
 
 
 # Walker starts where the data itself stayed upright for this many more steps

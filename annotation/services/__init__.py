@@ -4,11 +4,8 @@ This package re-exports each module's public names (ruff's F401/F403 are off
 for this file in pyproject.toml).
 """
 
-from .data import (
+from .datasets import (
     MERGE_EVERY_EPISODES,
-    PAIR_CAPTIONS,
-    SEGMENT_STRIDE,
-    ServiceError,
     dataset_after_growth,
     dataset_create_generated,
     dataset_enqueue_missing_shards,
@@ -18,15 +15,8 @@ from .data import (
     dataset_register_file,
     dataset_shard_claim,
     dataset_shards_done,
-    default_attributes,
-    pair_videos_ensure,
-    roles_ensure,
-    study_create,
-    study_extend_pairs,
-    user_create_with_role,
-    video_get_or_queue,
-    video_render,
 )
+from .errors import ServiceError
 from .estimates import evaluate_estimate, questionnaire_estimate, train_asm_estimate
 from .evaluation import evaluation_results, run_evaluate
 from .feedback import (
@@ -100,8 +90,12 @@ from .questionnaires import (
     run_video_sets,
     video_set_description,
 )
+from .segments import SEGMENT_STRIDE
+from .studies import default_attributes, study_create, study_extend_pairs
 from .training import (  # importing registers the runners
     run_relabel,
     run_train_asm,
     study_feedback_pairs,
 )
+from .users import roles_ensure, user_create_with_role
+from .videos import PAIR_CAPTIONS, pair_videos_ensure, video_get_or_queue, video_render

@@ -8,7 +8,7 @@ so instead of guessing.
 from __future__ import annotations
 
 from ..models import ModelArtifact, Study
-from .data import ServiceError
+from .errors import ServiceError
 
 MEASURED_PRESET = "cpu-demo"
 MACHINE = "2 CPU cores"

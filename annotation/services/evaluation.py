@@ -17,35 +17,11 @@ from pathlib import Path
 from django.conf import settings
 
 from ..models import Job, ModelArtifact, Study
-from .data import ServiceError
+from .errors import ServiceError
 from .jobs import ProgressReporter, job_log, runner
 from .training import CHECKPOINT_NAME, _publish_artifact
 
 PLANNER_FILES = ("diffusion.pt", "asm.pt", "strengths.h5", "bundle.json")
-# AlignDiff's planner settings (learning.planner.PlannerSettings fields) by
-# name. "paper": 256 candidate plans, 10 DDIM steps, a new plan every step;
-# on two CPU cores that is about 8 s a decision. "fast": the setting
-# benchmarks/plan.py chose, about 150 times as many decisions a second for an
-# MAE area 2 % lower on the cpu-demo Walker run.
-_FAST = {
-    "n_candidates": 32,
-    "sampler": "dpm",
-    "steps": 3,
-    "spacing": "logsnr",
-    "actions_per_plan": 4,
-}
-PLANNER_PRESETS = {
-    "fast": _FAST,
-    # The README's measured runs: no warm start, and every action read
-    # off the 4 best plans' next states by an inverse dynamics model (averaged).
-    "idm": {
-        **_FAST,
-        "warm_start": False,
-        "action_source": "inverse_dynamics",
-        "elites": 4,
-    },
-    "paper": {},
-}
 # AlignDiff's training on the form (ExperimentSpec fields): the preset's own,
 # or the README's measured runs, cpu-demo only: 12,000 steps predicting v
 # instead of the noise (about 42 minutes on 2 cores instead of about 8).

@@ -23,7 +23,7 @@ from django.utils import timezone
 from django.utils.text import slugify
 
 from ..models import BehaviourDataset
-from .data import ServiceError
+from .errors import ServiceError
 
 FEEDBACK_SUFFIX = ".feedback"
 

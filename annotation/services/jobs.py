@@ -34,7 +34,7 @@ Every job ends:
 * the train queue's hard time limit (``ALIGNDIFF_TIME_LIMIT_TRAIN_S``) bounds
   one attempt; its soft limit fails the job with that reason.
 
-Videos follow the same rules (annotation/services/data.py): a render claims
+Videos follow the same rules (annotation/services/videos.py): a render claims
 its video with one conditional UPDATE and counts an attempt, and the sweep
 sends a video whose render lost its worker back to the queue, or fails it.
 """
@@ -57,7 +57,8 @@ from django.db.models.functions import Coalesce
 from django.utils import timezone
 
 from ..models import Job, Study, Video
-from .data import ServiceError, time_limit_reason, video_requeue_lost
+from .errors import ServiceError
+from .videos import time_limit_reason, video_requeue_lost
 
 logger = logging.getLogger(__name__)
 

@@ -35,7 +35,7 @@ from ..models import (
     Study,
     Video,
 )
-from .data import ServiceError
+from .errors import ServiceError
 
 logger = logging.getLogger(__name__)
 

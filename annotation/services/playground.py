@@ -18,7 +18,7 @@ from django.db import transaction
 from django.utils import timezone
 
 from ..models import ModelArtifact, PlaygroundSession, Study
-from .data import ServiceError
+from .errors import ServiceError
 
 logger = logging.getLogger(__name__)
 

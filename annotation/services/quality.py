@@ -10,7 +10,7 @@ from __future__ import annotations
 from django.db import transaction
 
 from ..models import Participation, Study
-from .data import ServiceError
+from .errors import ServiceError
 
 __all__ = [
     "MIN_GOLD_LABELS",

@@ -51,7 +51,7 @@ from ..models import (
     Study,
     VideoSet,
 )
-from .data import ServiceError
+from .errors import ServiceError
 from .jobs import ProgressReporter, job_create, job_log, runner
 from .labelling import (
     AlreadyTakingPart,
@@ -68,7 +68,6 @@ if TYPE_CHECKING:
 
 logger = logging.getLogger(__name__)
 
-ALGORITHMS = ALGORITHM_NAMES
 BASELINES = BASELINE_NAMES
 MAX_SETS_PER_CELL = 100
 MAX_TIME_ON_TASK_MS = 24 * 3600 * 1000
@@ -254,10 +253,10 @@ def questionnaire_create(
     wrong = [p for p in planners if p.kind != ModelArtifact.Kind.PLANNER]
     if wrong:
         raise ServiceError(f"{', '.join(map(str, wrong))} is not a planner")
-    unknown = sorted(set(algorithms) - set(ALGORITHMS))
+    unknown = sorted(set(algorithms) - set(ALGORITHM_NAMES))
     if unknown or not algorithms:
         raise ServiceError(
-            f"choose algorithms from {', '.join(ALGORITHMS)}; got {algorithms}"
+            f"choose algorithms from {', '.join(ALGORITHM_NAMES)}; got {algorithms}"
         )
     if not 1 <= sets_per_cell <= MAX_SETS_PER_CELL:
         raise ServiceError(

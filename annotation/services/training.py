@@ -16,7 +16,7 @@ from django.db import IntegrityError, transaction
 from django.db.models import Max
 
 from ..models import BehaviourDataset, Job, ModelArtifact, Study
-from .data import ServiceError
+from .errors import ServiceError
 from .feedback import feedback_training_pairs
 from .jobs import ProgressReporter, job_log, runner
 

@@ -14,6 +14,7 @@ from django.views.decorators.cache import never_cache
 from django.views.decorators.http import require_GET
 
 from .. import selectors
+from ..forms import ImportFeedbackForm, RelabelForm, TrainASMForm
 from ..health import health
 from ..media import media_response
 from ..models import Job, Study
@@ -112,7 +113,6 @@ def _study_page(
 ):
     """The study page; the job views show it again with their refused form."""
     from .estimates import form_estimate
-    from .jobs import ImportFeedbackForm, RelabelForm, TrainASMForm
 
     return render(
         request,

@@ -13,6 +13,7 @@ from django.http import Http404, JsonResponse, QueryDict
 from django.views.decorators.http import require_GET
 
 from .. import services
+from ..forms import BuildForm, EvaluateForm, TrainASMForm
 from .common import _managed_study
 
 
@@ -29,8 +30,6 @@ def _initial_data(form: forms.Form) -> QueryDict:
 
 
 def _evaluate(request, study, data):
-    from .results import EvaluateForm
-
     form = EvaluateForm(data, study=study, user=request.user)
     if not form.is_valid():
         return form, None
@@ -41,8 +40,6 @@ def _evaluate(request, study, data):
 
 
 def _train_asm(request, study, data):
-    from .jobs import TrainASMForm
-
     form = TrainASMForm(data, study=study)
     if not form.is_valid():
         return form, None
@@ -52,8 +49,6 @@ def _train_asm(request, study, data):
 
 
 def _questionnaire(request, study, data):
-    from .questionnaires import BuildForm
-
     form = BuildForm(data, user=request.user)
     if not form.is_valid():
         return form, None

@@ -10,92 +10,10 @@ from django.shortcuts import redirect, render
 from django.views.decorators.cache import never_cache
 from django.views.decorators.http import require_POST
 
-from learning.aggregation import AGGREGATIONS
-
 from .. import selectors, services
-from ..models import Job, ModelArtifact, Study
+from ..forms import ImportFeedbackForm, RelabelForm, TrainASMForm
+from ..models import Job
 from .common import _managed_job, _managed_study, _study_page
-
-ASM_PRESETS = ("cpu-demo", "paper")
-
-
-class TrainASMForm(forms.Form):
-    source = forms.ChoiceField(
-        choices=[
-            ("study", "This study's labels"),
-            ("synthetic", "Synthetic labels (scripts)"),
-            ("imported", "Imported feedback file"),
-        ],
-        initial="study",
-    )
-    feedback = forms.ChoiceField(
-        choices=[("", "—")],
-        required=False,
-        help_text="the imported feedback file (imported source only)",
-    )
-    exclude_flagged = forms.BooleanField(
-        required=False, initial=True, label="Leave out excluded workers"
-    )
-    aggregation = forms.ChoiceField(
-        choices=list(AGGREGATIONS.items()),
-        initial="all",
-        required=False,
-        label="Overlapping labels",
-        help_text="how a pair labelled by several workers enters training",
-    )
-    preset = forms.ChoiceField(
-        choices=[(p, p) for p in ASM_PRESETS], initial="cpu-demo"
-    )
-    synthetic_labels = forms.IntegerField(
-        min_value=100,
-        max_value=100_000,
-        initial=3200,
-        required=False,
-        help_text="number of synthetic training labels (synthetic source only)",
-    )
-    steps = forms.IntegerField(
-        min_value=10,
-        max_value=100_000,
-        required=False,
-        help_text="gradient steps; empty for the preset's",
-    )
-    seed = forms.IntegerField(min_value=0, max_value=2**31 - 1, initial=0)
-
-    def __init__(self, *args, study: Study | None = None, **kwargs):
-        super().__init__(*args, **kwargs)
-        if study is not None:
-            self.fields["feedback"].choices = [("", "—")] + [
-                (item.name, f"{item.name} ({item.pairs} pairs)")
-                for item in selectors.imported_feedback_list(dataset=study.dataset)
-            ]
-
-    def clean(self):
-        cleaned = super().clean()
-        if cleaned.get("source") == "imported" and not cleaned.get("feedback"):
-            self.add_error("feedback", "choose an imported feedback file")
-        return cleaned
-
-
-class ImportFeedbackForm(forms.Form):
-    file = forms.FileField(help_text="feedback HDF5 (pref, obs1, obs2)")
-    attributes = forms.CharField(
-        required=False,
-        max_length=400,
-        help_text="pref's columns in order, comma-separated (when the file names none)",
-    )
-    name = forms.SlugField(max_length=80, help_text="stored under this name")
-
-
-class RelabelForm(forms.Form):
-    model = forms.ModelChoiceField(queryset=ModelArtifact.objects.none())
-
-    def __init__(self, *args, study: Study, user, **kwargs):
-        super().__init__(*args, **kwargs)
-        # Only models of studies this admin manages: another admin's model
-        # is refused like one that does not exist.
-        self.fields["model"].queryset = selectors.model_artifacts_usable_by(
-            user=user
-        ).filter(kind=ModelArtifact.Kind.ASM, env=study.env)
 
 
 def _form_errors(form: forms.Form) -> str:

@@ -26,8 +26,9 @@ from django.views.decorators.http import require_GET, require_http_methods, requ
 from django_ratelimit.decorators import ratelimit
 
 from .. import selectors, services
-from ..models import ModelArtifact, Questionnaire, Respondent
-from ..services.questionnaires import ALGORITHMS, ATTRIBUTE_EXPLANATIONS
+from ..forms import VIDEO_SIZES, AboutYouForm, BuildForm, SplitForm
+from ..models import Questionnaire, Respondent
+from ..services.questionnaires import ATTRIBUTE_EXPLANATIONS
 from .annotate import (
     _error_page,
     _json_error,
@@ -41,100 +42,10 @@ logger = logging.getLogger("annotation.requests")
 
 MAX_ANSWER_BYTES = 4 * 1024
 EXPORT_FORMATS = {"csv": "text/csv", "jsonl": "application/x-ndjson"}
-VIDEO_SIZES = {"160x120": (160, 120), "320x240": (320, 240), "480x360": (480, 360)}
 LETTERS = "ABCDEFGHIJ"
 
 
 # --- admin: building -------------------------------------------------------------
-
-
-def _attribute_choices() -> list[tuple[str, str]]:
-    from learning.attributes import ATTRIBUTES
-
-    envs: dict[str, list[str]] = {}
-    for env, attributes in ATTRIBUTES.items():
-        for attribute in attributes:
-            envs.setdefault(attribute.name, []).append(env)
-    return [(name, f"{name} ({', '.join(e)})") for name, e in envs.items()]
-
-
-class BuildForm(forms.Form):
-    name = forms.CharField(max_length=120, initial="Sorting questionnaire")
-    planners = forms.ModelMultipleChoiceField(
-        queryset=ModelArtifact.objects.none(),
-        widget=forms.CheckboxSelectMultiple,
-        help_text="each planner's evaluation run also gives its baselines",
-    )
-    algorithms = forms.MultipleChoiceField(
-        choices=[(a, a) for a in ALGORITHMS],
-        initial=list(ALGORITHMS),
-        widget=forms.CheckboxSelectMultiple,
-    )
-    attributes = forms.MultipleChoiceField(
-        choices=_attribute_choices,
-        widget=forms.CheckboxSelectMultiple,
-        help_text="only attributes a planner learnt are rendered for it",
-    )
-    sets_per_cell = forms.IntegerField(
-        min_value=1,
-        max_value=services.questionnaires.MAX_SETS_PER_CELL,
-        initial=3,
-        label="Video sets per condition",
-        help_text="a condition is one planner, algorithm and attribute",
-    )
-    sets_per_evaluator = forms.IntegerField(
-        min_value=1, max_value=10_000, initial=6, label="Video sets per evaluator"
-    )
-    seconds = forms.FloatField(
-        min_value=0.5,
-        max_value=30,
-        initial=5,
-        label="Seconds per video",
-        help_text="the paper: 5 s of motion after the change",
-    )
-    before_seconds = forms.FloatField(
-        min_value=0,
-        max_value=10,
-        required=False,
-        label="Seconds before the change",
-        help_text="blank: the paper's 3 s for Walker, none elsewhere",
-    )
-    video_size = forms.ChoiceField(
-        choices=[(k, k) for k in VIDEO_SIZES], initial="320x240"
-    )
-    seed = forms.IntegerField(min_value=0, max_value=2**31 - 1, initial=0)
-    completion_redirect_url = forms.URLField(
-        required=False,
-        assume_scheme="https",
-        label="Completion redirect URL",
-        help_text="where finished evaluators go, e.g. the platform's completion URL",
-    )
-
-    def __init__(self, *args, user, **kwargs):
-        super().__init__(*args, **kwargs)
-        planners = selectors.model_artifacts_usable_by(user=user).filter(
-            kind=ModelArtifact.Kind.PLANNER
-        )
-        self.fields["planners"].queryset = planners
-        latest = planners.order_by("-created_at").first()
-        if latest is not None and not self.is_bound:
-            self.initial["planners"] = [latest.pk]
-            # What its run trained: a run of AlignDiff alone has no baselines.
-            self.initial["algorithms"] = services.planner_algorithms(planner=latest)
-            self.initial["attributes"] = services.planner_attributes(planner=latest)
-
-    def video_sets(self) -> dict:
-        """What the video sets are: the conditions and the videos' seconds
-        (the build and its duration estimate both take these)."""
-        data = self.cleaned_data
-        return {
-            "planners": list(data["planners"]),
-            "algorithms": list(data["algorithms"]),
-            "attributes": list(data["attributes"]),
-            "sets_per_cell": data["sets_per_cell"],
-            "seconds": data["seconds"],
-            "before_seconds": data["before_seconds"],
-        }
 
 
 def _field_errors(form: forms.Form) -> dict[str, list[str]]:
@@ -255,50 +166,6 @@ def questionnaire_status(request, questionnaire_id: int):
 
 
 # --- admin: results -----------------------------------------------------------
-
-
-class SplitForm(forms.Form):
-    """Two groups of evaluators by one demographic answer."""
-
-    field = forms.ChoiceField(choices=[(name, name) for name in services.DEMOGRAPHICS])
-    a = forms.MultipleChoiceField(choices=[], label="group A")
-    b = forms.MultipleChoiceField(choices=[], label="group B")
-
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        every = sorted(
-            {
-                (value, label)
-                for choices in services.DEMOGRAPHICS.values()
-                for value, label in choices.choices
-            }
-        )
-        self.fields["a"].choices = every
-        self.fields["b"].choices = every
-
-    def clean(self):
-        data = super().clean()
-        field = data.get("field")
-        if not field or "a" not in data or "b" not in data:
-            return data
-        allowed = set(services.DEMOGRAPHICS[field].values)
-        for group in ("a", "b"):
-            wrong = sorted(set(data[group]) - allowed)
-            if wrong:
-                self.add_error(
-                    group,
-                    f"{', '.join(wrong)} is not an answer to {field}; its answers "
-                    f"are {', '.join(sorted(allowed))}",
-                )
-        if "a" not in data or "b" not in data:  # a group had a wrong answer
-            return data
-        both = sorted(set(data["a"]) & set(data["b"]))
-        if both:
-            raise forms.ValidationError(
-                f"{', '.join(both)} is in both groups; a split needs two groups "
-                "with no answer in common"
-            )
-        return data
 
 
 def _percent(share: float | None) -> str:
@@ -537,27 +404,6 @@ def questionnaire_consent(request, code: str):
         services.respondent_consent(respondent=respondent)
         return redirect(_step_url(respondent))
     return render(request, "questionnaires/consent.html", context)
-
-
-class AboutYouForm(forms.Form):
-    """The paper's four questions, each with "prefer not to say"."""
-
-    gender = forms.ChoiceField(
-        choices=Respondent.Gender.choices, widget=forms.RadioSelect, label="Gender"
-    )
-    age_band = forms.ChoiceField(
-        choices=Respondent.AgeBand.choices, widget=forms.RadioSelect, label="Age"
-    )
-    education = forms.ChoiceField(
-        choices=Respondent.Education.choices,
-        widget=forms.RadioSelect,
-        label="Highest education",
-    )
-    ai_experience = forms.ChoiceField(
-        choices=Respondent.AIExperience.choices,
-        widget=forms.RadioSelect,
-        label="Experience with AI",
-    )
 
 
 @login_required

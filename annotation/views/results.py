@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import copy
-
-from django import forms
 from django.contrib import messages
 from django.contrib.auth.decorators import login_required
 from django.http import FileResponse, Http404, JsonResponse
@@ -12,14 +9,11 @@ from django.shortcuts import get_object_or_404, redirect, render
 from django.views.decorators.cache import never_cache
 from django.views.decorators.http import require_GET, require_POST
 
-from learning.algorithms import ALGORITHM_NAMES
-
 from .. import selectors, services
+from ..forms import EvaluateForm
 from ..models import Job, ModelArtifact, PlaygroundSession
 from .common import BadBody, _managed_study, _require_admin, json_body
 
-PRESETS = ("cpu-demo", "paper")
-ALGORITHMS = ALGORITHM_NAMES
 PLOTS = (
     ("mae_curves.png", "MAE curves"),
     ("switching.png", "Switching"),
@@ -28,113 +22,6 @@ PLOTS = (
     ("robustness.png", "Robustness"),
 )
 MAX_JSON_BYTES = 4096
-
-
-class EvaluateForm(forms.Form):
-    algorithms = forms.MultipleChoiceField(
-        choices=[(a, a) for a in ALGORITHMS],
-        initial=list(ALGORITHMS),
-        widget=forms.CheckboxSelectMultiple,
-    )
-    preset = forms.ChoiceField(choices=[(p, p) for p in PRESETS], initial="cpu-demo")
-    planner = forms.ChoiceField(
-        choices=[
-            ("fast", "fast: 32 plans, 3 DPM-Solver steps, 4 actions a plan"),
-            (
-                "idm",
-                "fast, actions by inverse dynamics from the 4 best plans "
-                "(the README's measured runs)",
-            ),
-            ("paper", "paper: 256 plans, 10 DDIM steps, a plan every step"),
-        ],
-        # The best setting measured (README, "Measured runs").
-        initial="idm",
-        required=False,  # blank: fast
-        label="Planner",
-    )
-    diffuser = forms.ChoiceField(
-        choices=[
-            ("", "the preset's (cpu-demo: 3,000 steps, noise prediction)"),
-            ("long", "12,000 steps, v-prediction (cpu-demo; the README's runs)"),
-        ],
-        initial="long",  # the best measured: the README's runs
-        required=False,
-        label="AlignDiff training",
-    )
-    model = forms.ModelChoiceField(
-        queryset=ModelArtifact.objects.none(),
-        required=False,
-        empty_label="new model from synthetic labels",
-        label="Attribute model",
-    )
-    labels = forms.IntegerField(
-        min_value=100, max_value=100_000, initial=3200, label="Synthetic labels"
-    )
-    models_from = forms.ModelChoiceField(
-        queryset=Job.objects.none(),
-        required=False,
-        empty_label="train new ones",
-        label="Trained models",
-    )
-    seeds = forms.IntegerField(
-        min_value=1, max_value=10, initial=3, label="Evaluation seeds"
-    )
-    trials = forms.IntegerField(
-        min_value=4, max_value=1000, initial=32, label="Trials per seed"
-    )
-
-    def __init__(self, *args, study, user, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.study = study
-        self.fields["model"].queryset = selectors.model_artifacts_usable_by(
-            user=user
-        ).filter(kind=ModelArtifact.Kind.ASM, env=study.env)
-        # Another run's trained models, evaluated again (other planner, more
-        # seeds or trials): the study's finished runs.
-        self.fields["models_from"].queryset = study.jobs.filter(
-            kind=Job.Kind.EVALUATE, status=Job.Status.DONE
-        ).order_by("-created_at")
-        self.fields["models_from"].label_from_instance = lambda job: (
-            f"from run #{job.pk}"
-        )
-
-    def clean(self):
-        data = super().clean()
-        if data.get("diffuser") and data.get("preset") != "cpu-demo":
-            self.add_error(
-                "diffuser",
-                "the 12,000-step v-prediction training is the cpu-demo preset's; "
-                f"the {data.get('preset')} preset trains with its own settings",
-            )
-        source = data.get("models_from")
-        if source is not None and not self.errors:
-            model = data.get("model")
-            try:
-                services.evaluation.models_source(
-                    study=self.study,
-                    job_id=source.pk,
-                    model=model.pk if model else None,
-                    spec=self.spec(),
-                )
-            except services.ServiceError as error:
-                self.add_error("models_from", str(error))
-        return data
-
-    def spec(self) -> dict:
-        data = self.cleaned_data
-        return {
-            "algorithms": list(data["algorithms"]),
-            "preset": data["preset"],
-            "planner": dict(
-                services.evaluation.PLANNER_PRESETS[data["planner"] or "fast"]
-            ),
-            "labels": data["labels"],
-            "seeds": list(range(data["seeds"])),
-            "n_trials": data["trials"],
-            **copy.deepcopy(
-                services.evaluation.DIFFUSER_CHOICES[data.get("diffuser") or ""]
-            ),
-        }
 
 
 def _study(request, study_id: int):

@@ -4,7 +4,6 @@ playground's planner and the evaluator's questionnaire."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -32,8 +31,6 @@ from annotation.demo_files import (
 )
 from annotation.models import Job, ModelArtifact, Questionnaire
 
-PREFIX = 40  # steps of episode 0 generated again
-
 
 def test_the_shipped_files_match_their_manifest_and_the_installed_versions():
     manifest = check_demo_files()
@@ -51,9 +48,10 @@ def test_the_shipped_files_are_small():
 
 
 def test_the_start_states_are_the_dataset_the_demo_generates():
-    """The demo's generator, run again for the first steps of episode 0, gives
-    the shipped start states bit for bit: the planner was trained on the data
-    the demo generates (same plan, same physics)."""
+    """The demo's generator, run again for episode 0, gives the shipped start
+    states bit for bit: the planner was trained on the data the demo generates
+    (same plan, same physics). The whole episode, since a fall late in it can
+    rewind it to an early step."""
     from learning.datasets import load_dataset
     from learning.generate import plan_episodes, run_episode
 
@@ -64,11 +62,12 @@ def test_the_start_states_are_the_dataset_the_demo_generates():
         episode_steps=plan["episode_steps"],
         seed=plan["seed"],
     )[0]
-    again = run_episode(plan["env"], dataclasses.replace(first, steps=PREFIX))
+    again = run_episode(plan["env"], first)
     shipped = load_dataset(DEMO_FILES / "planner" / "starts.h5")
     assert len(set(shipped.episode_ids.tolist())) == START_EPISODES
+    rows = shipped.episode_ids == shipped.episode_ids[0]
     for name in ("qpos", "qvel", "actions", "observations"):
-        assert np.array_equal(getattr(again, name), getattr(shipped, name)[:PREFIX])
+        assert np.array_equal(getattr(again, name), getattr(shipped, name)[rows])
 
 
 def _copy(tmp_path):

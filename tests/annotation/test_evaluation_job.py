@@ -227,7 +227,7 @@ def test_playground_instructions_change_the_target_or_are_refused(evaluated, own
 
 
 def _evaluate_form(owner, **fields):
-    from annotation.views.results import EvaluateForm
+    from annotation.forms import EvaluateForm
     from tests.annotation.factories import make_study
 
     data = {

@@ -20,8 +20,8 @@ from django.utils import timezone
 
 from annotation import tasks
 from annotation.models import Job, Video
-from annotation.services import data as data_services
 from annotation.services import jobs as job_services
+from annotation.services import videos as video_services
 from tests.annotation.factories import make_study
 from tests.annotation.worker_runners import DIES, HANGS
 from tests.servers import start_worker, stop_worker
@@ -371,7 +371,7 @@ def test_a_video_another_worker_renders_is_not_rendered_again(db):
         status=Video.Status.RENDERING, claimed_at=timezone.now(), render_attempts=1
     )
     # A second delivery (the sweep's, or a redelivered message).
-    result = data_services.video_render(video=video)
+    result = video_services.video_render(video=video)
     assert result.status == Video.Status.RENDERING and result.file == ""
     assert result.render_attempts == 1 and result.error == ""
 
@@ -398,7 +398,7 @@ def test_the_sweep_sends_a_video_whose_render_died_back_or_fails_it(
     assert rendering.status == Video.Status.RENDERING
     assert empty_render_queue() == [lost.pk]
     # A page that shows the failed video does not queue it again.
-    data_services.video_get_or_queue(
+    video_services.video_get_or_queue(
         key=used_up.key,
         kind=used_up.kind,
         dataset=used_up.dataset,

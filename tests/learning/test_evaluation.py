@@ -127,6 +127,8 @@ def test_matching_trials_run_every_judge_and_are_seeded(tiny_behaviour, tiny_pla
     assert np.all(first.masks.sum(axis=1) >= 1)
     assert policy.resets == [2, 1]  # trials run in batches of two
     assert calls[-1] == (3 * 70, 3 * 70)
+    # With no torque the walker collapses within the 70 steps (1.75 s).
+    assert first.fallen_share == 1.0
     for name in ("asm", "script"):
         assert 0.0 <= first.areas[name] <= 1.0
     again = matching_trials(

@@ -291,6 +291,8 @@ def test_planner_options_name_what_is_wrong():
         preset.with_options({"n_samples": "many"})
     with pytest.raises(ValueError, match="temperature must be >= 0"):
         preset.with_options({"temperature": "-1"})
+    with pytest.raises(ValueError, match="smoothness must be >= 0"):
+        preset.with_options({"smoothness": "-0.5"})
     with pytest.raises(ValueError, match=r"n_knots must lie in \[2, horizon=24\]"):
         preset.with_options({"n_knots": "30"})
     assert preset.with_options({"plan_substeps": "none"}).plan_substeps is None
@@ -403,3 +405,61 @@ def test_executed_actions_are_drawn_again_from_each_episodes_seed(tmp_path):
     assert executed_actions(shifted) is None
     imported = dataclasses.replace(noisy, metadata={"env": "walker"})
     assert executed_actions(imported) is None
+
+
+def _falls_at(calls: set[int]):
+    """A fall test that reports a fall on the given calls (counted from 0)."""
+    count = iter(range(10**6))
+
+    def fallen(observations):
+        return np.array([next(count) in calls])
+
+    return fallen
+
+
+def test_a_fall_is_rewound_and_the_recorded_steps_still_follow_each_other(
+    monkeypatch,
+):
+    # Falls injected on the 21st and the 31st step (counting the steps
+    # simulated, rewound ones included).
+    monkeypatch.setitem(generate.FALL_TESTS, "walker", _falls_at({20, 30}))
+    monkeypatch.setattr(generate, "REWIND_STEPS", 8)
+    data = run_episode("walker", _spec(steps=40, seed=5))
+    assert data.n_steps == 40
+    assert data.metadata["rewinds"] == 2
+    # steps 0-20 (falls), back to 12; 12-21 (falls), back to 13; 13-39
+    assert data.metadata["simulated_steps"] == 21 + 10 + 27
+    env = make_env("walker")
+    gaps = []
+    for t in range(data.n_steps - 1):
+        env.set_state(data.qpos[t], data.qvel[t])
+        env.step(data.actions[t])
+        gaps.append(float(np.abs(env.state()[0] - data.qpos[t + 1]).max()))
+    # Every recorded step is the one simulated from the step before it.
+    assert max(gaps) < 1e-6
+
+
+def test_rewinds_stop_at_the_budget_and_later_falls_are_recorded(monkeypatch):
+    monkeypatch.setitem(generate.FALL_TESTS, "walker", lambda obs: np.array([True]))
+    monkeypatch.setattr(generate, "REWIND_STEPS", 4)
+    monkeypatch.setattr(generate, "REWIND_BUDGET", 3)
+    data = run_episode("walker", _spec(steps=12, seed=5))
+    assert data.n_steps == 12
+    assert data.metadata["rewinds"] == 3
+
+
+def test_no_rewinds_with_action_noise(monkeypatch):
+    monkeypatch.setitem(generate.FALL_TESTS, "walker", lambda obs: np.array([True]))
+    spec = dataclasses.replace(_spec(steps=6, seed=5), action_noise=0.1)
+    assert run_episode("walker", spec).metadata["rewinds"] == 0
+
+
+def test_smoothness_makes_the_actions_change_less():
+    rough = dataclasses.replace(PLANNER_PRESETS["walker"], smoothness=0.0)
+    smooth = dataclasses.replace(PLANNER_PRESETS["walker"], smoothness=200.0)
+
+    def jerk(config):
+        data = run_episode("walker", _spec(steps=40, seed=3), config=config)
+        return float(np.abs(np.diff(data.actions, axis=0)).mean())
+
+    assert jerk(smooth) < 0.8 * jerk(rough)

@@ -6,8 +6,6 @@ from django.core.management.base import BaseCommand, CommandError
 
 from learning.algorithms import ALGORITHM_NAMES
 
-ALGORITHMS = ALGORITHM_NAMES
-
 
 class Command(BaseCommand):
     help = (
@@ -23,7 +21,10 @@ class Command(BaseCommand):
         parser.add_argument("--study", type=int, help="the study (its dataset)")
         parser.add_argument("--resume", type=int, metavar="JOB", help="resume a job")
         parser.add_argument(
-            "--algorithms", nargs="+", default=list(ALGORITHMS), choices=ALGORITHMS
+            "--algorithms",
+            nargs="+",
+            default=list(ALGORITHM_NAMES),
+            choices=ALGORITHM_NAMES,
         )
         parser.add_argument(
             "--preset", default="cpu-demo", choices=["cpu-demo", "paper"]

@@ -1,0 +1,56 @@
+"""The data-quality benchmark's figures on the tiny generated Walker data."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks import data_quality
+from learning.attributes import walker_fallen_observations
+from learning.generate import merge_shards
+
+
+@pytest.fixture(scope="module")
+def tiny(tiny_shards, tmp_path_factory):
+    return merge_shards(tiny_shards, tmp_path_factory.mktemp("quality") / "tiny.h5")
+
+
+def test_figures_of_a_generated_dataset(tiny):
+    figures = data_quality.quality(tiny)
+    fallen = walker_fallen_observations(tiny.observations).mean()
+    assert figures["fall_share"] == pytest.approx(fallen, abs=1e-4)
+    assert set(figures["coverage"]) == {"speed", "torso_height"}
+    assert figures["coverage"]["speed"]["range"] == [0.0, 3.0]
+    assert len(figures["coverage"]["speed"]["bins"]) == 6
+    # Jerk within episodes only: the jump between two episodes is left out.
+    first = tiny.episode_ids == tiny.episode_ids[0]
+    within = np.concatenate(
+        [np.abs(np.diff(tiny.actions[rows], axis=0)) for rows in (first, ~first)]
+    )
+    assert figures["jerk"] == pytest.approx(within.mean(), abs=1e-4)
+    modes = figures["target_error"]["modes"]
+    asked = {e["mode"]["name"] for e in tiny.metadata["episodes"]}
+    assert {m["mode"] for m in modes} == asked
+    for mode in modes:
+        assert {"asked_speed", "speed", "asked_height", "torso_height"} <= set(mode)
+    assert figures["rewinds"] >= 0 and figures["rewound_share"] >= 0
+
+
+def test_the_command_measures_a_dataset_file_and_ends_with_json(
+    tiny, tmp_path, monkeypatch, capsys
+):
+    path = tmp_path / "tiny.h5"
+    from learning.datasets import save_dataset
+
+    save_dataset(path, tiny)
+    monkeypatch.setattr(
+        "sys.argv",
+        ["data_quality.py", "--dataset", str(path), "--reference", str(path)],
+    )
+    data_quality.main()
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert figures["steps"] == tiny.n_steps
+    assert figures["reference_jerk"] == figures["jerk"]
+    assert figures["seconds"] is None  # nothing was generated
