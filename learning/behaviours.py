@@ -14,14 +14,17 @@ The planner simulates a copy of the model with a coarser timestep (Walker:
 0.005 s instead of 0.0025 s) and the cost's sensors added; the recorded
 episode is always stepped by the unmodified dm_control environment.
 
-Quality, honestly: Walker walks, runs, crouches, stands and limps; in the
-50,000-step demo about 6% of steps are fallen (torso below 0.6 m or tilted
-past 60 degrees), mostly in a few crouched-and-limping modes, and it usually
-gets up again. The deepest crouches (torso near 0.8 m) move in a squatting
-scoot rather than a clean gait, and the gaits have the jerky look typical of
-sampling MPC. Hopper balances when asked to stand but falls often when asked
-to hop forward; Humanoid takes a few steps and falls. Both follow their
-targets only roughly.
+Quality, honestly: Walker walks, runs, crouches, stands and limps. A fall
+(torso below 0.6 m or tilted past 60 degrees) is undone by the generator,
+which takes the episode back to an upright step and plans again
+(`learning.generate.run_episode`); in the 50,000-step demo no recorded step is
+fallen, for 27% more simulated steps (237 rewinds), and the actions change by
+0.158 a step on average (0.190 before the finer planning model and the
+smoothness term); `benchmarks/data_quality.py` measures all of it. The
+deepest crouches (torso near 0.8 m) move in a squatting scoot rather than a
+clean gait. Hopper balances when asked to stand but falls often when asked to
+hop forward; Humanoid takes a few steps and falls. Both follow their targets
+only roughly, and neither has a fall rule yet, so their falls stay in the data.
 
 A `BehaviourMode` says what the cost asks for (target speed, torso height,
 stride, leg asymmetry, ...); `behaviour_modes` spreads many modes over those

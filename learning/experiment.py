@@ -41,7 +41,7 @@ import numpy as np
 from learning.algorithms import ALGORITHM_NAMES
 from learning.atomic import atomic_path
 from learning.datasets import BehaviourData, load_dataset
-from learning.policy import ASMScorer, PlanningData
+from learning.policy import ASMScorer, PlanningData, Policy
 from learning.relabel import StrengthLabels
 
 JUDGES = ("asm", "script")
@@ -716,51 +716,18 @@ def run_experiment(
 
     ``models_from``: a finished run whose trained models this one evaluates
     instead of training its own (`reuse_trained`); a resumed run keeps them.
+    The stages run in order: models from another run, strength labels,
+    training, policies, matching trials, their summary, switching and
+    covering, plots and the results file.
     """
-    from learning.datasets import dataset_hash
-    from learning.eval_plots import (
-        plot_covering,
-        plot_mae_curves,
-        plot_switching,
-    )
-    from learning.evaluation import (
-        ASMJudge,
-        MatchingSettings,
-        ScriptJudge,
-        covering_histogram,
-        covering_run,
-        mae_curve,
-        mae_thresholds,
-        matching_trials,
-        switching_run,
-    )
+    from learning.evaluation import ASMJudge, ScriptJudge
 
     started = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    reused = None
-    if (out_dir / MODELS_FROM_NAME).exists():  # a resumed run that reused models
-        reused = json.loads((out_dir / MODELS_FROM_NAME).read_text())
-        if (
-            models_from is not None
-            and Path(reused["source"]) != Path(models_from).resolve()
-        ):
-            raise ValueError(
-                f"run {out_dir} took its models from {reused['source']}, "
-                f"not {models_from}"
-            )
-    elif models_from is not None:
-        reused = reuse_trained(models_from, out_dir, spec, dataset_path, asm=asm)
+    reused = _models_from_stage(out_dir, spec, dataset_path, models_from, asm)
     _write_json(out_dir / "spec.json", spec.to_dict())
-    weights = {"labels": 5.0}
-    for name in spec.algorithms:
-        weights[f"train {name}"] = TRAIN_WEIGHTS[name]
-    for name in spec.algorithms:
-        weights[f"evaluate {name}"] = EVAL_WEIGHTS[name]
-    if spec.switching or spec.covering:
-        weights["switching and covering"] = 4.0 * len(spec.algorithms)
-    weights["plots"] = 1.0
-    stages = _Stages(weights, on_progress)
+    stages = _Stages(_stage_weights(spec), on_progress)
 
     data = load_dataset(dataset_path)
     asm, labels = prepare_strengths(
@@ -778,6 +745,86 @@ def run_experiment(
 
         save_asm(asm, out_dir / "asm" / "asm.pt")
 
+    trained, train_seconds = _train_stage(
+        planning, scorer, spec, out_dir, stages, progress
+    )
+    policies = _policies_stage(
+        trained, scorer, spec, planning, out_dir, stages, progress, train_seconds
+    )
+    judges = [
+        ASMJudge(scorer, planning.labelled),
+        ScriptJudge(data, planning, seed=spec.train_seed),
+    ]
+    script_judge = judges[1]
+    matching = _matching_stage(
+        policies, data, planning, judges, spec, out_dir, stages, progress
+    )
+    summary = _summary_stage(matching, judges, train_seconds)
+    switching, covering = _switching_covering_stage(
+        policies, data, planning, script_judge, spec, out_dir, stages, progress
+    )
+    stages.report("plots", 0.0, "drawing the plots")
+    _plots_stage(summary, switching, covering, planning, spec, script_judge, out_dir)
+    results = _results(
+        summary, switching, covering, planning, spec, asm, reused, dataset_path
+    )
+    results["seconds"] = elapsed(started)
+    _write_json(out_dir / "results.json", results)
+    with atomic_path(out_dir / "table.md") as tmp:
+        tmp.write_text(_table_markdown(summary.rows, spec, planning.env))
+    stages.report("plots", 1.0, "finished")
+    return json.loads((out_dir / "results.json").read_text())
+
+
+def _models_from_stage(
+    out_dir: Path,
+    spec: ExperimentSpec,
+    dataset_path: str | os.PathLike,
+    models_from: str | os.PathLike | None,
+    asm,
+) -> dict | None:
+    """The record of the run whose models this one reuses, if any: read back
+    for a resumed run (which must name the same source), made by
+    `reuse_trained` for a new one."""
+    if (out_dir / MODELS_FROM_NAME).exists():  # a resumed run that reused models
+        reused = json.loads((out_dir / MODELS_FROM_NAME).read_text())
+        if (
+            models_from is not None
+            and Path(reused["source"]) != Path(models_from).resolve()
+        ):
+            raise ValueError(
+                f"run {out_dir} took its models from {reused['source']}, "
+                f"not {models_from}"
+            )
+        return reused
+    if models_from is not None:
+        return reuse_trained(models_from, out_dir, spec, dataset_path, asm=asm)
+    return None
+
+
+def _stage_weights(spec: ExperimentSpec) -> dict[str, float]:
+    """Each stage's share of the progress bar, by its measured cost."""
+    weights = {"labels": 5.0}
+    for name in spec.algorithms:
+        weights[f"train {name}"] = TRAIN_WEIGHTS[name]
+    for name in spec.algorithms:
+        weights[f"evaluate {name}"] = EVAL_WEIGHTS[name]
+    if spec.switching or spec.covering:
+        weights["switching and covering"] = 4.0 * len(spec.algorithms)
+    weights["plots"] = 1.0
+    return weights
+
+
+def _train_stage(
+    planning: PlanningData,
+    scorer: ASMScorer,
+    spec: ExperimentSpec,
+    out_dir: Path,
+    stages: _Stages,
+    progress: bool,
+) -> tuple[dict[str, Any], dict[str, float]]:
+    """Every algorithm's trained model, and its training time (kept in its
+    folder's train.json, so a resumed run reports the first one's)."""
     trained: dict[str, Any] = {}
     train_seconds: dict[str, float] = {}
     for name in spec.algorithms:
@@ -799,19 +846,22 @@ def run_experiment(
         else:
             train_seconds[name] = round(time.perf_counter() - tick, 1)
             _write_json(timing_file, {"seconds": train_seconds[name]})
+    return trained, train_seconds
 
-    judges = [
-        ASMJudge(scorer, planning.labelled),
-        ScriptJudge(data, planning, seed=spec.train_seed),
-    ]
-    script_judge = judges[1]
-    settings = MatchingSettings(n_trials=spec.n_trials, steps=spec.trial_steps)
-    from learning.evaluation import DEFAULT_TRIAL_STEPS
 
-    trial_steps = spec.trial_steps or DEFAULT_TRIAL_STEPS.get(
-        planning.env, 5 * planning.horizon
-    )
-    matching: dict[str, list[dict]] = {}
+def _policies_stage(
+    trained: dict[str, Any],
+    scorer: ASMScorer,
+    spec: ExperimentSpec,
+    planning: PlanningData,
+    out_dir: Path,
+    stages: _Stages,
+    progress: bool,
+    train_seconds: dict[str, float],
+) -> dict[str, Policy]:
+    """The policy of every trained model. AlignDiff's inverse dynamics model,
+    when its settings ask for one, is trained here and its time added to
+    AlignDiff's training time (``train_seconds`` is updated)."""
     policies = {
         name: _policy(
             name,
@@ -834,6 +884,24 @@ def run_experiment(
         train_seconds["AlignDiff"] = round(
             train_seconds["AlignDiff"] + idm.metrics["seconds"], 1
         )
+    return policies
+
+
+def _matching_stage(
+    policies: dict[str, Policy],
+    data: BehaviourData,
+    planning: PlanningData,
+    judges: list,
+    spec: ExperimentSpec,
+    out_dir: Path,
+    stages: _Stages,
+    progress: bool,
+) -> dict[str, list[dict]]:
+    """Every policy's matching trials, one cached result per seed."""
+    from learning.evaluation import MatchingSettings, matching_trials
+
+    settings = MatchingSettings(n_trials=spec.n_trials, steps=spec.trial_steps)
+    matching: dict[str, list[dict]] = {}
     for name, policy in policies.items():
         stage = f"evaluate {name}"
         matching[name] = []
@@ -862,6 +930,24 @@ def run_experiment(
                     ),
                 )
             )
+    return matching
+
+
+@dataclass
+class _Summary:
+    """The matching trials summed up per judge and algorithm."""
+
+    thresholds: np.ndarray
+    curves: dict[str, dict[str, list[float]]]  # judge -> algorithm -> curve
+    areas: dict[str, dict[str, list[float]]]  # judge -> algorithm -> per seed
+    summary: dict[str, dict[str, tuple[float, float]]]  # judge -> algorithm
+    rows: list[dict]  # the table, one row an algorithm
+
+
+def _summary_stage(
+    matching: dict[str, list[dict]], judges: list, train_seconds: dict[str, float]
+) -> _Summary:
+    from learning.evaluation import mae_curve, mae_thresholds
 
     thresholds = mae_thresholds()
     curves: dict[str, dict[str, list[float]]] = {judge.name: {} for judge in judges}
@@ -896,87 +982,117 @@ def run_experiment(
                 "train_seconds": train_seconds[name],
             }
         )
+    return _Summary(thresholds, curves, areas, summary, rows)
+
+
+def _switching_covering_stage(
+    policies: dict[str, Policy],
+    data: BehaviourData,
+    planning: PlanningData,
+    script_judge,
+    spec: ExperimentSpec,
+    out_dir: Path,
+    stages: _Stages,
+    progress: bool,
+) -> tuple[dict[str, dict], dict[str, dict[str, dict]]]:
+    """The switching run and the covering runs the spec asks for, per policy
+    (cached in trials/<name>-extra.json): (switching, covering[attribute])."""
+    from learning.evaluation import covering_run, switching_run
 
     switching: dict[str, dict] = {}
     covering: dict[str, dict[str, dict]] = {}
+    if not (spec.switching or spec.covering):
+        return switching, covering
     extra_stage = "switching and covering"
-    if spec.switching or spec.covering:
-        units = len(policies) * (int(spec.switching) + len(spec.covering))
-        done_units = 0
+    units = len(policies) * (int(spec.switching) + len(spec.covering))
+    done_units = 0
 
-        def steps_reporter(text: str, unit: int):
-            """on_step for one switching or covering run: the stage's share
-            moves within the run's unit, the text counts its steps."""
+    def steps_reporter(text: str, unit: int):
+        """on_step for one switching or covering run: the stage's share
+        moves within the run's unit, the text counts its steps."""
 
-            def on_step(done: int, total: int) -> None:
-                if done % 16 == 0 or done == total:
-                    stages.report(
-                        extra_stage,
-                        (unit + done / max(total, 1)) / units,
-                        f"{text}, step {done} of {total}",
-                    )
+        def on_step(done: int, total: int) -> None:
+            if done % 16 == 0 or done == total:
+                stages.report(
+                    extra_stage,
+                    (unit + done / max(total, 1)) / units,
+                    f"{text}, step {done} of {total}",
+                )
 
-            return on_step
+        return on_step
 
-        for name, policy in policies.items():
-            cache = out_dir / "trials" / f"{name}-extra.json"
-            if cache.exists():
-                stored = json.loads(cache.read_text())
-            else:
-                stored = {"switching": None, "covering": {}}
-                if spec.switching and all(
-                    a in planning.attributes for a in ("speed", "torso_height")
-                ):
-                    stages.report(
-                        extra_stage, done_units / units, f"{name}: switching run"
-                    )
-                    result = switching_run(
-                        policy,
-                        data,
-                        planning,
-                        script_judge,
-                        steps=spec.switching_steps,
-                        change_every=max(spec.switching_steps // 4, 1),
-                        progress=progress,
-                        on_step=steps_reporter(f"{name}: switching run", done_units),
-                    )
-                    stored["switching"] = dataclasses.asdict(result)
-                done_units += int(spec.switching)
-                for attribute in spec.covering:
-                    if attribute not in planning.attributes:
-                        continue
-                    stages.report(
-                        extra_stage,
-                        done_units / units,
-                        f"{name}: covering {attribute}",
-                    )
-                    result = covering_run(
-                        policy,
-                        data,
-                        planning,
-                        script_judge,
-                        attribute=attribute,
-                        n_trials=spec.covering_trials,
-                        steps=spec.trial_steps,
-                        progress=progress,
-                        on_step=steps_reporter(
-                            f"{name}: covering {attribute}", done_units
-                        ),
-                    )
-                    stored["covering"][attribute] = dataclasses.asdict(result)
-                    done_units += 1
-                _write_json(cache, stored)
-                stored = json.loads(cache.read_text())
-            if stored["switching"]:
-                switching[name] = stored["switching"]
-            for attribute, result in stored["covering"].items():
-                covering.setdefault(attribute, {})[name] = result
+    for name, policy in policies.items():
+        cache = out_dir / "trials" / f"{name}-extra.json"
+        if cache.exists():
+            stored = json.loads(cache.read_text())
+        else:
+            stored = {"switching": None, "covering": {}}
+            if spec.switching and all(
+                a in planning.attributes for a in ("speed", "torso_height")
+            ):
+                stages.report(extra_stage, done_units / units, f"{name}: switching run")
+                result = switching_run(
+                    policy,
+                    data,
+                    planning,
+                    script_judge,
+                    steps=spec.switching_steps,
+                    change_every=max(spec.switching_steps // 4, 1),
+                    progress=progress,
+                    on_step=steps_reporter(f"{name}: switching run", done_units),
+                )
+                stored["switching"] = dataclasses.asdict(result)
+            done_units += int(spec.switching)
+            for attribute in spec.covering:
+                if attribute not in planning.attributes:
+                    continue
+                stages.report(
+                    extra_stage,
+                    done_units / units,
+                    f"{name}: covering {attribute}",
+                )
+                result = covering_run(
+                    policy,
+                    data,
+                    planning,
+                    script_judge,
+                    attribute=attribute,
+                    n_trials=spec.covering_trials,
+                    steps=spec.trial_steps,
+                    progress=progress,
+                    on_step=steps_reporter(f"{name}: covering {attribute}", done_units),
+                )
+                stored["covering"][attribute] = dataclasses.asdict(result)
+                done_units += 1
+            _write_json(cache, stored)
+            stored = json.loads(cache.read_text())
+        if stored["switching"]:
+            switching[name] = stored["switching"]
+        for attribute, result in stored["covering"].items():
+            covering.setdefault(attribute, {})[name] = result
+    return switching, covering
 
-    stages.report("plots", 0.0, "drawing the plots")
+
+def _plots_stage(
+    summary: _Summary,
+    switching: dict[str, dict],
+    covering: dict[str, dict[str, dict]],
+    planning: PlanningData,
+    spec: ExperimentSpec,
+    script_judge,
+    out_dir: Path,
+) -> None:
+    """mae_curves.png, switching.png and covering_<attribute>.png."""
+    from learning.eval_plots import plot_covering, plot_mae_curves, plot_switching
+    from learning.evaluation import covering_histogram
+
     plot_mae_curves(
-        thresholds,
-        {j: {n: np.asarray(c) for n, c in cs.items()} for j, cs in curves.items()},
-        summary,
+        summary.thresholds,
+        {
+            j: {n: np.asarray(c) for n, c in cs.items()}
+            for j, cs in summary.curves.items()
+        },
+        summary.summary,
         out_dir / "mae_curves.png",
         title=f"MAE curves, {planning.env} ({spec.preset})",
     )
@@ -1010,16 +1126,34 @@ def run_experiment(
             unit=first["unit"],
         )
 
-    results = {
+
+def _results(
+    summary: _Summary,
+    switching: dict[str, dict],
+    covering: dict[str, dict[str, dict]],
+    planning: PlanningData,
+    spec: ExperimentSpec,
+    asm,
+    reused: dict | None,
+    dataset_path: str | os.PathLike,
+) -> dict[str, Any]:
+    """What results.json holds (less the run's seconds)."""
+    from learning.datasets import dataset_hash
+    from learning.evaluation import DEFAULT_TRIAL_STEPS
+
+    trial_steps = spec.trial_steps or DEFAULT_TRIAL_STEPS.get(
+        planning.env, 5 * planning.horizon
+    )
+    return {
         "env": planning.env,
         "spec": spec.to_dict(),
         "attributes": list(planning.attributes),
         "labelled": planning.labelled.tolist(),
         "trial_steps": trial_steps,
-        "thresholds": thresholds.tolist(),
-        "curves": curves,
-        "areas": areas,
-        "table": rows,
+        "thresholds": summary.thresholds.tolist(),
+        "curves": summary.curves,
+        "areas": summary.areas,
+        "table": summary.rows,
         "switching": switching,
         "covering": {
             attribute: {
@@ -1037,10 +1171,4 @@ def run_experiment(
         "asm_version": asm.version,
         "asm_held_out_accuracy": asm.metrics.get("best_held_out_accuracy"),
         "dataset_sha256": dataset_hash(dataset_path),
-        "seconds": elapsed(started),
     }
-    _write_json(out_dir / "results.json", results)
-    with atomic_path(out_dir / "table.md") as tmp:
-        tmp.write_text(_table_markdown(rows, spec, planning.env))
-    stages.report("plots", 1.0, "finished")
-    return json.loads((out_dir / "results.json").read_text())
