@@ -50,6 +50,12 @@ def main() -> None:
         help="start seeds first-start, first-start+1, ... (tune on others)",
     )
     parser.add_argument(
+        "--value",
+        type=float,
+        default=0.5,
+        help="the asked attribute's target strength (the page starts at 0.5)",
+    )
+    parser.add_argument(
         "--planner",
         nargs="*",
         default=[],
@@ -77,15 +83,15 @@ def main() -> None:
     first = args.first_start
     for start in tqdm(range(first, first + args.starts), desc="playground runs"):
         policy, data, labels = load_planner_bundle(args.bundle, options)
+        names = list(labels.attributes)
+        asked = [n for n, known in zip(names, labels.labelled, strict=True) if known][0]
+        target = np.full(len(names), args.value, np.float32)
+        mask = np.array([1.0 if n == asked else 0.0 for n in names], np.float32)
         # The worker seeds the start with the session's id.
         step = start_step(data, np.random.default_rng(start))
         run = PlaygroundRun(
             policy, labels.env, data.qpos[step], data.qvel[step], horizon=labels.horizon
         )
-        names = list(labels.attributes)
-        asked = [n for n, known in zip(names, labels.labelled, strict=True) if known][0]
-        target = np.full(len(names), 0.5, np.float32)
-        mask = np.array([1.0 if n == asked else 0.0 for n in names], np.float32)
         result = steady_run(run, target, mask, args.seconds)
         runs.append(
             {
@@ -93,6 +99,12 @@ def main() -> None:
                 "torso_min": round(float(result.torso_height.min()), 3),
                 "torso_mean": round(float(result.torso_height.mean()), 3),
                 "fallen_share": round(float(result.fallen.mean()), 4),
+                # simulated seconds to the first fallen step (None: it stayed up)
+                "first_fall_s": (
+                    round(float(np.argmax(result.fallen)) * run.env.control_timestep, 2)
+                    if result.fallen.any()
+                    else None
+                ),
                 "speed": round(result.speed, 3),
                 "diverged": result.diverged,
             }
@@ -101,6 +113,7 @@ def main() -> None:
         json.dumps(
             {
                 "planner": options,
+                "value": args.value,
                 "runs": runs,
                 "fell": sum(r["fallen_share"] > 0 or r["diverged"] for r in runs),
                 "seconds": round(time.perf_counter() - started, 1),

@@ -5,6 +5,7 @@ playground's planner and the evaluator's questionnaire."""
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -129,6 +130,8 @@ def test_installing_gives_a_finished_evaluation_and_a_planner_once(demo_study, c
     client.login(username=DEMO_USERS[0][0], password=DEMO_USERS[0][1])
     page = client.get(f"/studies/{demo_study.pk}/results/").content.decode()
     assert 'id="area-table"' in page and 'data-algorithm="AlignDiff"' in page
+    # the share of trials that ended fallen, per algorithm
+    assert len(re.findall(r"<td data-fallen>\d+%</td>", page)) == 4
     assert 'data-plot="mae_curves.png"' in page
     assert f'<option value="{planner.pk}">{planner}</option>' in page  # playground
 
