@@ -371,7 +371,7 @@ def test_tdl_reward_ranks_the_window_closer_to_the_target_higher(tiny_planning):
         reward_width=64,
         reward_batch_size=64,
         reward_lr=1e-3,
-        reward_steps=300,
+        reward_steps=600,
         steps=0,
         log_every=50,
     )
