@@ -47,6 +47,7 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.data_quality import jerk  # noqa: E402
 from learning.attributes import WALKER_FALL_HEIGHT  # noqa: E402
 from learning.behaviours import PLANNER_PRESETS  # noqa: E402
 from learning.datasets import concatenate, load_dataset  # noqa: E402
@@ -161,9 +162,7 @@ def measure(name: str, data, *, fit_steps: int = 3000, states: int = 50) -> dict
         "name": name,
         "steps": int(data.n_steps),
         "fallen": round(float((torso < WALKER_FALL_HEIGHT).mean()), 3),
-        "action_change": round(
-            float(np.abs(np.diff(data.actions, axis=0))[same].mean()), 3
-        ),
+        "action_change": round(jerk(data), 3),
         "bc_unexplained": unexplained(data.observations, data.actions, fit_steps),
         "idm_unexplained": unexplained(pairs[same], ran[:-1][same], fit_steps),
         "replay_error": float(np.max(replay)),
