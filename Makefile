@@ -17,6 +17,7 @@ demo: $(STAMP)
 	$(PY) manage.py demo
 
 test: $(STAMP)
+	$(VENV)/bin/mypy
 	$(PY) -m pytest -p no:cacheprovider --timeout=900 tests
 
 # The production layout on this machine: PostgreSQL, Redis, gunicorn, a
@@ -31,6 +32,7 @@ faults: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
 
 format: $(STAMP)
 	$(VENV)/bin/ruff format .

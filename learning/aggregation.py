@@ -109,6 +109,8 @@ def dawid_skene(
             # pandas 3, which still honours them; pyproject keeps pandas < 4).
             warnings.filterwarnings("ignore", module="crowdkit")
             model.fit(frame, true_labels=true)
+        if model.labels_ is None or model.errors_ is None or model.priors_ is None:
+            raise RuntimeError("DawidSkene.fit left no labels, errors or priors")
         predicted = model.labels_.reindex(unique)
         out[:, a] = predicted.fillna(0).astype(int).to_numpy()
         # errors_: index (worker, observed label), columns: the true label.

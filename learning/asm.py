@@ -44,7 +44,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -53,7 +53,13 @@ from torch import nn
 from tqdm import tqdm
 
 from learning.atomic import atomic_path
-from learning.checkpoints import read_checkpoint
+from learning.checkpoints import (
+    StoredConfig,
+    forked_torch_rng,
+    read_checkpoint,
+    set_torch_rng_state,
+    torch_rng_state,
+)
 
 CHECKPOINT_FORMAT = "aligndiff-asm"
 CHECKPOINT_VERSION = 1
@@ -62,7 +68,7 @@ CHECKPOINT_VERSION = 1
 
 
 @dataclass(frozen=True)
-class ASMConfig:
+class ASMConfig(StoredConfig):
     """Network and training hyperparameters; defaults are the paper's table."""
 
     # Network.
@@ -119,17 +125,6 @@ class ASMConfig:
     def max_tokens(self) -> int:
         """Segment tokens for the longest segment (the extra token not counted)."""
         return math.ceil(self.max_length / self.patch)
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> ASMConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown ASMConfig fields {unknown}")
-        return cls(**values)
 
 
 ASM_PRESETS: dict[str, ASMConfig] = {
@@ -398,6 +393,9 @@ class AttributeStrengthEnsemble(nn.Module):
     zeroed and padded tokens are masked out of attention, so the output does
     not depend on how much padding follows a segment.
     """
+
+    obs_mean: torch.Tensor  # buffers (obs_dim,), the training data's
+    obs_std: torch.Tensor
 
     def __init__(self, config: ASMConfig):
         super().__init__()
@@ -908,20 +906,29 @@ def _complete_config(config: ASMConfig, obs_dim: int, n_attributes: int) -> ASMC
     return dataclasses.replace(config, obs_dim=obs_dim, n_attributes=n_attributes)
 
 
-def _to_device(
-    pairs: FeedbackPairs, device: torch.device
-) -> dict[str, torch.Tensor | None]:
+class _DevicePairs(NamedTuple):
+    """`FeedbackPairs`' arrays as tensors on the training device."""
+
+    obs1: torch.Tensor
+    obs2: torch.Tensor
+    labels: torch.Tensor
+    mask: torch.Tensor
+    lengths1: torch.Tensor | None
+    lengths2: torch.Tensor | None
+
+
+def _to_device(pairs: FeedbackPairs, device: torch.device) -> _DevicePairs:
     def lengths(value):
         return None if value is None else torch.from_numpy(value).to(device)
 
-    return {
-        "obs1": torch.from_numpy(pairs.obs1).to(device),
-        "obs2": torch.from_numpy(pairs.obs2).to(device),
-        "labels": torch.from_numpy(pairs.labels.astype(np.int64)).to(device),
-        "mask": torch.from_numpy(pairs.mask).to(device),
-        "lengths1": lengths(pairs.lengths1),
-        "lengths2": lengths(pairs.lengths2),
-    }
+    return _DevicePairs(
+        obs1=torch.from_numpy(pairs.obs1).to(device),
+        obs2=torch.from_numpy(pairs.obs2).to(device),
+        labels=torch.from_numpy(pairs.labels.astype(np.int64)).to(device),
+        mask=torch.from_numpy(pairs.mask).to(device),
+        lengths1=lengths(pairs.lengths1),
+        lengths2=lengths(pairs.lengths2),
+    )
 
 
 @torch.no_grad()
@@ -1092,13 +1099,6 @@ def train_asm(
         for _, order_seed in seeds
     ]
     length = pairs.segment_length
-    fork_devices = [device] if device.type == "cuda" else []
-
-    def current_rng() -> dict[str, Any]:
-        state = {"torch": torch.get_rng_state()}
-        if device.type == "cuda":
-            state["cuda"] = torch.cuda.get_rng_state(device)
-        return state
 
     def write_checkpoint() -> None:
         if checkpoint_path is not None:
@@ -1107,7 +1107,7 @@ def train_asm(
                 asm,
                 checkpoint_path,
                 optimizer=optimizer,
-                rng=current_rng(),
+                rng=torch_rng_state(device),
                 data_sha256=data_sha256,
             )
 
@@ -1120,13 +1120,11 @@ def train_asm(
     )
     stopped = False
     postfix: dict[str, str] = {}
-    with torch.random.fork_rng(devices=fork_devices), bar:
+    with forked_torch_rng(device), bar:
         # Dropout draws from torch's global generator, seeded here (and
         # restored on resume) without touching the caller's generator.
         if rng_state is not None:
-            torch.set_rng_state(rng_state["torch"])
-            if device.type == "cuda" and "cuda" in rng_state:
-                torch.cuda.set_rng_state(rng_state["cuda"], device)
+            set_torch_rng_state(rng_state, device)
         else:
             torch.manual_seed(seed)
         clock = time.perf_counter()
@@ -1135,19 +1133,19 @@ def train_asm(
             batches = np.stack([order.batch(step) for order in orders])  # (E, B)
             index = torch.from_numpy(batches).to(device)  # (E, B)
             e, b = index.shape
-            obs1, obs2 = train["obs1"][index], train["obs2"][index]  # (E, B, L, d)
+            obs1, obs2 = train.obs1[index], train.obs2[index]  # (E, B, L, d)
             pad1, pad2 = (
                 padding_mask_from_lengths(
                     None if lengths is None else lengths[index], length, b, device
                 ).expand(e, b, length)  # (E, B, L)
-                for lengths in (train["lengths1"], train["lengths2"])
+                for lengths in (train.lengths1, train.lengths2)
             )
             out = model(
                 torch.cat([obs1, obs2], dim=1), torch.cat([pad1, pad2], dim=1)
             )  # (E, 2B, k)
             out1, out2 = out[:, :b], out[:, b:]  # (E, B, k) each
             member_loss = bradley_terry_loss(
-                out1, out2, train["labels"][index], train["mask"][index]
+                out1, out2, train.labels[index], train.mask[index]
             )  # (E,)
             optimizer.zero_grad(set_to_none=True)
             # Members share no weights: the sum gives each its own loss's gradient.

@@ -37,6 +37,7 @@ import abc
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -123,7 +124,7 @@ class PlannerConfig:
         An unknown name or a value of the wrong type is a ValueError naming it.
         """
         fields = [field.name for field in dataclasses.fields(self)]
-        changes = {}
+        changes: dict[str, Any] = {}
         for name, text in options.items():
             if name not in fields:
                 raise ValueError(

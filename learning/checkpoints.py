@@ -1,12 +1,32 @@
-"""Reading the project's torch checkpoints: one check of file, format and version."""
+"""Reading the project's torch checkpoints (one check of file, format and
+version), the configs they store and the torch generator state they carry."""
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import os
+from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import torch
+
+
+class StoredConfig:
+    """A frozen dataclass config as a checkpoint stores it: a plain dict."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)  # type: ignore[call-overload]
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> Self:
+        """The config of ``values``; ValueError naming the fields it does not have."""
+        known = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown {cls.__name__} fields {unknown}")
+        return cls(**values)
 
 
 def read_checkpoint(
@@ -33,3 +53,27 @@ def read_checkpoint(
             f"this code ({version})"
         )
     return checkpoint
+
+
+@contextlib.contextmanager
+def forked_torch_rng(device: torch.device) -> Iterator[None]:
+    """Torch's global generators forked: what a training run draws (dropout,
+    initialisation) leaves the caller's generators be."""
+    devices = [device] if device.type == "cuda" else []
+    with torch.random.fork_rng(devices=devices):
+        yield
+
+
+def torch_rng_state(device: torch.device) -> dict[str, Any]:
+    """Torch's global generator state (and ``device``'s, on CUDA), for a checkpoint."""
+    state = {"torch": torch.get_rng_state()}
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    return state
+
+
+def set_torch_rng_state(state: Mapping[str, Any], device: torch.device) -> None:
+    """Restore what `torch_rng_state` stored (a resumed run draws on)."""
+    torch.set_rng_state(state["torch"])
+    if device.type == "cuda" and "cuda" in state:
+        torch.cuda.set_rng_state(state["cuda"], device)

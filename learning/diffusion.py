@@ -56,7 +56,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -66,7 +66,13 @@ from tqdm import tqdm
 
 from learning.asm import curves_path, metrics_path, pick_device
 from learning.atomic import atomic_path
-from learning.checkpoints import read_checkpoint
+from learning.checkpoints import (
+    StoredConfig,
+    forked_torch_rng,
+    read_checkpoint,
+    set_torch_rng_state,
+    torch_rng_state,
+)
 from learning.policy import PlanningData
 
 CHECKPOINT_FORMAT = "aligndiff-diffuser"
@@ -85,7 +91,7 @@ PREDICTIONS = ("epsilon", "v")
 
 
 @dataclass(frozen=True)
-class DiffusionConfig:
+class DiffusionConfig(StoredConfig):
     """Network, diffusion and training hyperparameters; defaults are the paper's
     Hopper/Walker table (appendix F.2)."""
 
@@ -210,17 +216,6 @@ class DiffusionConfig:
         if self.obs_dim is None or self.act_dim is None:
             raise ValueError("DiffusionConfig.obs_dim / act_dim are not filled in yet")
         return self.obs_dim + self.act_dim
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> DiffusionConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown DiffusionConfig fields {unknown}")
-        return cls(**values)
 
 
 DIFFUSION_PRESETS: dict[str, DiffusionConfig] = {
@@ -516,6 +511,9 @@ class FinalLayer(nn.Module):
 class TrajectoryDiT(nn.Module):
     """The noise predictor eps_phi(x_t, t, v, m) over trajectories (B, H, D)."""
 
+    positions: torch.Tensor  # (1, H, d): a parameter or a fixed buffer
+    alphas_cumprod: torch.Tensor  # (T,) buffer, v-prediction only
+
     def __init__(self, config: DiffusionConfig):
         super().__init__()
         self.config = config
@@ -566,14 +564,16 @@ class TrajectoryDiT(nn.Module):
         if isinstance(self.positions, nn.Parameter):
             nn.init.normal_(self.positions, std=0.02)
         for layer in (self.time.mlp[0], self.time.mlp[2]):
-            nn.init.normal_(layer.weight, std=0.02)
+            nn.init.normal_(cast(nn.Linear, layer).weight, std=0.02)
         nn.init.normal_(self.attributes.embedding.weight, std=0.02)
         # nn.MultiheadAttention keeps its own Xavier init of the packed projection.
-        for block in self.blocks:
-            nn.init.zeros_(block.modulation[-1].weight)
-            nn.init.zeros_(block.modulation[-1].bias)
-        nn.init.zeros_(self.final.modulation[-1].weight)
-        nn.init.zeros_(self.final.modulation[-1].bias)
+        # adaLN-Zero: every modulation starts at zero (each block the identity).
+        for modulated in (*self.blocks, self.final):
+            last = cast(
+                nn.Linear, cast(DiTBlock | FinalLayer, modulated).modulation[-1]
+            )
+            nn.init.zeros_(last.weight)
+            nn.init.zeros_(last.bias)
         nn.init.zeros_(self.final.linear.weight)
         nn.init.zeros_(self.final.linear.bias)
 
@@ -891,30 +891,22 @@ def load_diffuser(
 # ---------------------------------------------------------------- training
 
 
-def planning_fingerprint(data: PlanningData) -> str:
-    """sha256 of what training reads from ``data``, to tell whether a
-    checkpoint saw this data."""
-    digest = hashlib.sha256()
-    digest.update(json.dumps([data.env, list(data.attributes), data.horizon]).encode())
-    for array in (
-        data.observations,
-        data.actions,
-        data.starts,
-        data.strengths,
-        data.labelled,
-        data.obs_mean,
-        data.obs_std,
-        data.action_low,
-        data.action_high,
-    ):
-        array = np.ascontiguousarray(array)
-        digest.update(f"{array.dtype.str}:{array.shape}".encode())
-        digest.update(array.data)
-    return digest.hexdigest()
+# What training reads from PlanningData, to tell whether a checkpoint saw this data.
+FINGERPRINT_FIELDS = (
+    "observations",
+    "actions",
+    "starts",
+    "strengths",
+    "labelled",
+    "obs_mean",
+    "obs_std",
+    "action_low",
+    "action_high",
+)
 
 
 def _complete_config(config: DiffusionConfig, data: PlanningData) -> DiffusionConfig:
-    sizes = {
+    sizes: dict[str, Any] = {
         "obs_dim": data.obs_dim,
         "act_dim": data.act_dim,
         "n_attributes": data.n_attributes,
@@ -1122,7 +1114,7 @@ def train_diffuser(
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
     config = _complete_config(config, data)
     device = pick_device(device)
-    data_sha256 = planning_fingerprint(data)
+    data_sha256 = data.fingerprint(FINGERPRINT_FIELDS)
     action_scale = _action_scale(data)
     schedule = NoiseSchedule.from_config(config)
     trajectories = _Trajectories(data, action_scale, config, seed, device)
@@ -1204,14 +1196,6 @@ def train_diffuser(
         0, config.n_diffusion_steps - 1, n_eval, device=device
     ).long()
 
-    fork_devices = [device] if device.type == "cuda" else []
-
-    def current_rng() -> dict[str, Any]:
-        state = {"torch": torch.get_rng_state()}
-        if device.type == "cuda":
-            state["cuda"] = torch.cuda.get_rng_state(device)
-        return state
-
     def write_checkpoint() -> None:
         if checkpoint_path is not None:
             trained.step = step
@@ -1219,7 +1203,7 @@ def train_diffuser(
                 trained,
                 checkpoint_path,
                 optimizer=optimizer,
-                rng=current_rng(),
+                rng=torch_rng_state(device),
                 data_sha256=data_sha256,
             )
 
@@ -1240,13 +1224,11 @@ def train_diffuser(
     )
     stopped = False
     interval: list[float] = []
-    with torch.random.fork_rng(devices=fork_devices), bar:
+    with forked_torch_rng(device), bar:
         # Dropout draws from torch's global generator, seeded here (and
         # restored on resume) without touching the caller's generator.
         if rng_state is not None:
-            torch.set_rng_state(rng_state["torch"])
-            if device.type == "cuda" and "cuda" in rng_state:
-                torch.cuda.set_rng_state(rng_state["cuda"], device)
+            set_torch_rng_state(rng_state, device)
         else:
             torch.manual_seed(seed)
         clock = time.perf_counter()

@@ -498,17 +498,16 @@ def switching_run(
     )
     h = planning.horizon
     # The window ending at step t (shorter at the start of the run).
-    ends = np.arange(1, steps + 1)
     physical = np.full((steps, len(index)), np.nan)
-    for t in ends:
-        start = max(0, t - h)
+    for end in range(1, steps + 1):
+        start = max(0, end - h)
         row = segment_attributes(
             planning.env,
-            runs.qpos[0, start : t + 1],
-            runs.qvel[0, start : t + 1],
+            runs.qpos[0, start : end + 1],
+            runs.qvel[0, start : end + 1],
             judge.dt,
         )
-        physical[t - 1] = [row[name] for name in attributes]
+        physical[end - 1] = [row[name] for name in attributes]
     full = np.full((steps, k), np.nan)
     full[:, index] = physical
     actual = judge.to_strength(full)[:, index]

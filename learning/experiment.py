@@ -26,20 +26,22 @@ resumes).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import shutil
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
 from learning.algorithms import ALGORITHM_NAMES
 from learning.atomic import atomic_path
+from learning.checkpoints import StoredConfig
 from learning.datasets import BehaviourData, load_dataset
 from learning.policy import ASMScorer, PlanningData, Policy
 from learning.relabel import StrengthLabels
@@ -53,7 +55,7 @@ class ExperimentStopped(Exception):
 
 
 @dataclass(frozen=True)
-class ExperimentSpec:
+class ExperimentSpec(StoredConfig):
     """What one run trains and measures; every default is the cpu-demo scale."""
 
     algorithms: tuple[str, ...] = ALGORITHM_NAMES
@@ -100,20 +102,13 @@ class ExperimentSpec:
         # Checked now, not when the planner first runs after hours of training.
         planner_settings(self, "walker")
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> ExperimentSpec:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown ExperimentSpec fields {unknown}")
+    def from_dict(cls, values: Mapping[str, Any]) -> Self:
         values = dict(values)
         for name in ("algorithms", "seeds", "covering"):
             if name in values:
                 values[name] = tuple(values[name])
-        return cls(**values)
+        return super().from_dict(values)
 
 
 Progress = Callable[[float, str], bool | None]
@@ -677,9 +672,10 @@ def _matching_cached(
 def _mean_or_none(values: list[float | None]) -> float | None:
     """The mean, or None when any value is missing (a run cached before the
     figure existed, or a robot without the rule)."""
-    if not values or any(value is None for value in values):
+    present = [value for value in values if value is not None]
+    if not values or len(present) < len(values):
         return None
-    return float(np.mean(values))
+    return float(np.mean(present))
 
 
 def _table_markdown(rows: list[dict], spec: ExperimentSpec, env: str) -> str:
@@ -839,7 +835,7 @@ def _train_stage(
             spec,
             out_dir,
             progress=progress,
-            report=lambda share, text, stage=stage: stages.report(stage, share, text),
+            report=functools.partial(stages.report, stage),
         )
         if timing_file.exists():
             train_seconds[name] = json.loads(timing_file.read_text())["seconds"]
@@ -918,7 +914,8 @@ def _matching_stage(
             matching[name].append(
                 _matching_cached(
                     out_dir / "trials" / f"{name}-seed{seed}.json",
-                    lambda policy=policy, seed=seed, on_step=on_step: matching_trials(
+                    functools.partial(
+                        matching_trials,
                         policy,
                         data,
                         planning,
@@ -1051,7 +1048,7 @@ def _switching_covering_stage(
                     done_units / units,
                     f"{name}: covering {attribute}",
                 )
-                result = covering_run(
+                covered = covering_run(
                     policy,
                     data,
                     planning,
@@ -1062,7 +1059,7 @@ def _switching_covering_stage(
                     progress=progress,
                     on_step=steps_reporter(f"{name}: covering {attribute}", done_units),
                 )
-                stored["covering"][attribute] = dataclasses.asdict(result)
+                stored["covering"][attribute] = dataclasses.asdict(covered)
                 done_units += 1
             _write_json(cache, stored)
             stored = json.loads(cache.read_text())

@@ -296,7 +296,7 @@ def run_episode(
     noise_rng = np.random.default_rng([spec.seed, 1])
     observation = initial_state(env, spec.seed)
     controller = MPCController(env, spec.mode, config=config, seed=spec.seed)
-    rows = {
+    rows: dict[str, np.ndarray] = {
         "observations": np.zeros((spec.steps, env.obs_dim), np.float32),
         "actions": np.zeros((spec.steps, env.act_dim), np.float32),
         "rewards": np.zeros(spec.steps, np.float32),
@@ -595,6 +595,8 @@ def _init_worker(progress_queue) -> None:
 def _worker_run(args: tuple[str, dict, str]) -> str:
     env_name, spec_dict, shard_dir = args
     spec = EpisodeSpec.from_dict(spec_dict)
+    if _worker_queue is None:
+        raise RuntimeError("_worker_run runs in a pool started by _run_pool")
     return str(generate_shard(env_name, spec, shard_dir, progress=_worker_queue.put))
 
 
@@ -703,20 +705,22 @@ def generate_shards(
     todo = [
         s for s in specs if not shard_is_complete(shard_path(shard_dir, s.index), s)
     ]
-    own_bar = bar is None
-    if own_bar:
-        bar = tqdm(
+    shown = (
+        bar
+        if bar is not None
+        else tqdm(
             total=sum(s.steps for s in todo), unit="step", desc=f"{env_name} episodes"
         )
+    )
     try:
         if workers <= 1:
             for spec in todo:
-                generate_shard(env_name, spec, shard_dir, progress=bar.update)
+                generate_shard(env_name, spec, shard_dir, progress=shown.update)
         elif todo:
-            _run_pool(env_name, todo, shard_dir, workers, bar)
+            _run_pool(env_name, todo, shard_dir, workers, shown)
     finally:
-        if own_bar:
-            bar.close()
+        if bar is None:
+            shown.close()
 
 
 def _run_pool(

@@ -137,9 +137,10 @@ def sorting_table(answers: Iterable[tuple[str, str, str, str, bool]]) -> dict:
         average = []
         for alg in algorithms:
             shares = [
-                pooled[(block, env, alg)].accuracy
+                accuracy
                 for env in envs
                 if (block, env, alg) in pooled
+                and (accuracy := pooled[(block, env, alg)].accuracy) is not None
             ]
             average.append(float(np.mean(shares)) if shares else None)
         blocks.append(
@@ -168,7 +169,7 @@ class TTest:
     note: str = ""  # why t and p are missing, when they are
 
 
-def welch_t_test(a: Sequence[float], b: Sequence[float]) -> TTest:
+def welch_t_test(group_a: Sequence[float], group_b: Sequence[float]) -> TTest:
     """Welch's t-test (scipy's ``ttest_ind(equal_var=False)``), two-sided.
 
     t and p are None, with a note, when a group has fewer than two values or
@@ -176,8 +177,8 @@ def welch_t_test(a: Sequence[float], b: Sequence[float]) -> TTest:
     """
     from scipy import stats
 
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
+    a = np.asarray(group_a, dtype=np.float64)
+    b = np.asarray(group_b, dtype=np.float64)
     mean_a = float(a.mean()) if len(a) else None
     mean_b = float(b.mean()) if len(b) else None
     if len(a) < 2 or len(b) < 2:

@@ -179,9 +179,9 @@ def train_inverse_dynamics(
     high = np.asarray(data.action_high, np.float32)
     scale = np.maximum(np.maximum(np.abs(low), np.abs(high)), 1e-3).astype(np.float32)
     observations = torch.as_tensor((data.observations - obs_mean) / obs_std)
-    known = config.labels == "executed" and data.executed_actions is not None
-    labels = "executed" if known else "recorded"
-    targets = data.executed_actions if known else data.actions
+    executed = data.executed_actions if config.labels == "executed" else None
+    labels = "recorded" if executed is None else "executed"
+    targets = data.actions if executed is None else executed
     actions = torch.as_tensor(np.clip(targets / scale, -1.0, 1.0))
     network = InverseDynamicsNetwork(
         data.observations.shape[1], actions.shape[1], config

@@ -120,7 +120,7 @@ def _speed(env: str) -> dict[str, tuple[str, ...]]:
     }
 
 
-_TORSO_HEIGHT = {
+_TORSO_HEIGHT: dict[str, tuple[str, ...]] = {
     "increase": (
         "Stand taller.",
         "Raise your body.",
@@ -183,7 +183,7 @@ _HEAD_HEIGHT = {
     ),
 }
 
-_STRIDE = {
+_STRIDE: dict[str, tuple[str, ...]] = {
     "increase": (
         "Take longer steps.",
         "Lengthen your stride.",
@@ -212,7 +212,7 @@ _STRIDE = {
     ),
 }
 
-_LEG_PREFERENCE = {
+_LEG_PREFERENCE: dict[str, tuple[str, ...]] = {
     "increase": (
         "Use your left leg more.",
         "Favour your left leg.",
@@ -241,7 +241,7 @@ _LEG_PREFERENCE = {
     ),
 }
 
-_HUMANNESS = {
+_HUMANNESS: dict[str, tuple[str, ...]] = {
     "increase": (
         "Walk more like a human.",
         "Move more like a person.",
@@ -499,9 +499,9 @@ def _direction_cue(text: str, attribute: str) -> tuple[Direction, str] | None:
     """
     words = _WORD.findall(text.lower().replace("\u2019", "'"))
     found: dict[Direction, list[str]] = {"increase": [], "decrease": []}
-    for direction in ("increase", "decrease"):
-        cues = _CUES[attribute][direction] | _GENERIC_CUES[direction]
-        found[direction] = [word for word in words if word in cues]
+    for way in ("increase", "decrease"):
+        cues = _CUES[attribute][way] | _GENERIC_CUES[way]
+        found[way] = [word for word in words if word in cues]
     if bool(found["increase"]) == bool(found["decrease"]):
         return None
     direction: Direction = "increase" if found["increase"] else "decrease"

@@ -512,7 +512,7 @@ class AlignDiffPlanner:
         # states and then (6). Both sorts are stable, so an "any" row (zero
         # error everywhere) takes its first unconditional sample, or the first
         # of those that fall least.
-        if self.settings.fall_guard:
+        if self.settings.fall_guard and fallen is not None:
             order = np.lexsort((error, fallen), axis=-1)  # (b, N)
         else:
             order = np.argsort(error, axis=1, kind="stable")  # (b, N)

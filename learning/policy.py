@@ -18,6 +18,8 @@ and the same labels.
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -119,6 +121,19 @@ class PlanningData:
             action_high=np.asarray(high, dtype=np.float32),
             executed_actions=executed_actions(data),
         )
+
+    def fingerprint(self, fields: tuple[str, ...]) -> str:
+        """sha256 over the env, attributes, horizon and the named array fields:
+        what a model learns from, so a resumed training run can refuse other data."""
+        digest = hashlib.sha256()
+        digest.update(
+            json.dumps([self.env, list(self.attributes), self.horizon]).encode()
+        )
+        for name in fields:
+            array = np.ascontiguousarray(getattr(self, name))
+            digest.update(f"{array.dtype.str}:{array.shape}".encode())
+            digest.update(array.data)
+        return digest.hexdigest()
 
     @property
     def n_windows(self) -> int:

@@ -96,7 +96,7 @@ def random_episodes(
         episode_seed = int(rng.integers(2**31))
         env = make_env(env_name, seed=episode_seed)
         observation = initial_state(env, episode_seed)
-        rows = {
+        rows: dict[str, np.ndarray] = {
             "observations": np.zeros((steps, env.obs_dim), np.float32),
             "actions": np.zeros((steps, env.act_dim), np.float32),
             "rewards": np.zeros(steps, np.float32),

@@ -33,10 +33,10 @@ Humanoid 3, in this convention).
 
 from __future__ import annotations
 
+import abc
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
 
 import torch
 
@@ -149,11 +149,12 @@ class Inpaint:
 # ---------------------------------------------------------------- samplers
 
 
-class Sampler(Protocol):
+class Sampler(abc.ABC):
     """Turns noisy trajectories at step ``t_start`` into clean ones."""
 
     name: str
     steps: int  # network evaluations (S) for a start at T - 1
+    spacing: str
 
     def sample(
         self,
@@ -168,8 +169,36 @@ class Sampler(Protocol):
     ) -> torch.Tensor:
         """Clean trajectories (B, H, D) from ``x`` (B, H, D) ~ q(x_{t_start} | .).
 
-        ``t_start`` None means T - 1: ``x`` is pure noise N(0, I).
+        ``t_start`` None means T - 1: ``x`` is pure noise N(0, I). ``inpaint``
+        writes the known states into every iterate and the result; ``x0_bounds``
+        clips every x_0 prediction.
         """
+        fix = inpaint or _identity
+        visits = schedule.timesteps(self.steps, start=t_start, spacing=self.spacing)
+        abar = schedule.alphas_cumprod.tolist()  # (T,) float64
+        steps = _Steps(eps_model, visits, abar, fix, x0_bounds, generator)
+        return fix(self._denoise(x, steps))
+
+    @abc.abstractmethod
+    def _denoise(self, x: torch.Tensor, steps: _Steps) -> torch.Tensor:
+        """The clean trajectories from ``x`` at ``steps.visits[0]``."""
+
+
+@dataclass(frozen=True)
+class _Steps:
+    """What one `Sampler.sample` call visits and with what."""
+
+    eps_model: EpsModel
+    visits: list[int]  # the steps visited, t_start first
+    abar: list[float]  # (T,) alphas_cumprod
+    fix: Callable[[torch.Tensor], torch.Tensor]  # inpainting (or identity)
+    x0_bounds: tuple[torch.Tensor, torch.Tensor] | None
+    generator: torch.Generator | None
+
+    def x0(self, x: torch.Tensor, t: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(x_0 prediction, eps) of the network at step ``t``."""
+        t_batch = torch.full((len(x),), t, dtype=torch.long, device=x.device)
+        return _predict_x0(x, self.eps_model(x, t_batch), self.abar[t], self.x0_bounds)
 
 
 def _predict_x0(
@@ -199,7 +228,7 @@ def _check_spacing(spacing: str) -> None:
         )
 
 
-class DDIMSampler:
+class DDIMSampler(Sampler):
     """DDIM (Song et al. 2021) over S steps kappa_S > ... > kappa_1, the paper's eq. (5).
 
     With abar the schedule's alphas_cumprod (the paper's xi):
@@ -227,25 +256,11 @@ class DDIMSampler:
         _check_spacing(spacing)
         self.steps, self.eta, self.spacing = int(steps), float(eta), spacing
 
-    def sample(
-        self,
-        eps_model: EpsModel,
-        schedule: NoiseSchedule,
-        x: torch.Tensor,
-        *,
-        t_start: int | None = None,
-        inpaint: Inpaint | None = None,
-        x0_bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
-        generator: torch.Generator | None = None,
-    ) -> torch.Tensor:
-        fix = inpaint or _identity
-        kappa = schedule.timesteps(self.steps, start=t_start, spacing=self.spacing)
-        abar = schedule.alphas_cumprod.tolist()  # (T,) float64
+    def _denoise(self, x: torch.Tensor, steps: _Steps) -> torch.Tensor:
+        kappa, abar = steps.visits, steps.abar
         for i, t in enumerate(kappa):
-            x = fix(x)  # step 1
-            t_batch = torch.full((len(x),), t, dtype=torch.long, device=x.device)
-            eps = eps_model(x, t_batch)  # step 2, (B, H, D)
-            x0, eps = _predict_x0(x, eps, abar[t], x0_bounds)  # step 3
+            x = steps.fix(x)  # step 1
+            x0, eps = steps.x0(x, t)  # steps 2 and 3
             abar_prev = abar[kappa[i + 1]] if i + 1 < len(kappa) else 1.0
             sigma = (
                 self.eta
@@ -258,13 +273,13 @@ class DDIMSampler:
             )  # step 5, (B, H, D)
             if sigma > 0:
                 z = torch.randn(
-                    x.shape, generator=generator, device=x.device, dtype=x.dtype
+                    x.shape, generator=steps.generator, device=x.device, dtype=x.dtype
                 )
                 x = x + sigma * z
-        return fix(x)
+        return x
 
 
-class DPMSolverSampler:
+class DPMSolverSampler(Sampler):
     """DPM-Solver++(2M) (Lu et al. 2022) on a discrete eps model, S network calls.
 
     At the visited steps t_0 = t_start > t_1 > ... > t_{S-1} (default spacing:
@@ -290,29 +305,16 @@ class DPMSolverSampler:
         _check_spacing(spacing)
         self.steps, self.spacing = int(steps), spacing
 
-    def sample(
-        self,
-        eps_model: EpsModel,
-        schedule: NoiseSchedule,
-        x: torch.Tensor,
-        *,
-        t_start: int | None = None,
-        inpaint: Inpaint | None = None,
-        x0_bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
-        generator: torch.Generator | None = None,
-    ) -> torch.Tensor:
-        fix = inpaint or _identity
-        visits = schedule.timesteps(self.steps, start=t_start, spacing=self.spacing)
-        abar = schedule.alphas_cumprod.tolist()  # (T,) float64
+    def _denoise(self, x: torch.Tensor, steps: _Steps) -> torch.Tensor:
+        visits, abar = steps.visits, steps.abar
         alpha = [math.sqrt(abar[t]) for t in visits]
         s = [math.sqrt(1 - abar[t]) for t in visits]
         lam = [math.log(a / b) for a, b in zip(alpha, s, strict=True)]
         previous: torch.Tensor | None = None
         x0 = x
         for i, t in enumerate(visits):
-            x = fix(x)  # step 1
-            t_batch = torch.full((len(x),), t, dtype=torch.long, device=x.device)
-            x0, _ = _predict_x0(x, eps_model(x, t_batch), abar[t], x0_bounds)  # 2
+            x = steps.fix(x)  # step 1
+            x0, _ = steps.x0(x, t)  # step 2
             if i + 1 == len(visits):
                 break  # step 5
             h = lam[i + 1] - lam[i]  # step 3
@@ -323,7 +325,7 @@ class DPMSolverSampler:
                 d = (1 + 1 / (2 * r)) * x0 - (1 / (2 * r)) * previous
             x = (s[i + 1] / s[i]) * x - alpha[i + 1] * math.expm1(-h) * d  # step 4
             previous = x0
-        return fix(x0)
+        return x0
 
 
 SAMPLERS: dict[str, type[Sampler]] = {

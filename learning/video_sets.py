@@ -248,11 +248,12 @@ def render_video_set(
     for i in order:
         pad_mp4(written[i], size)
     paths = [written[i] for i in range(len(level_paths))]
-    if rollouts.before_qpos is not None:
+    before = rollouts.before_qpos, rollouts.before_qvel
+    if before[0] is not None and before[1] is not None and before_path is not None:
         paths.append(
             render_single_video(
                 rollouts.env,
-                (rollouts.before_qpos, rollouts.before_qvel),
+                (before[0], before[1]),
                 before_path,
                 width=width,
                 height=height,

@@ -36,14 +36,44 @@ def _platform_params(request) -> dict[str, str]:
     return {k: source.get(k, "") for k in services.PLATFORM_PARAMS}
 
 
+def _log_in(request, user, destination):
+    """The browser logged in as ``user`` (unless it is already) and sent on to
+    ``destination`` (what `redirect` takes)."""
+    if not request.user.is_authenticated or request.user != user:
+        login(request, user, backend="django.contrib.auth.backends.ModelBackend")
+    return redirect(destination)
+
+
 def _log_in_as_participant(request, participation: Participation):
-    if not request.user.is_authenticated or request.user != participation.user:
-        login(
-            request,
-            participation.user,
-            backend="django.contrib.auth.backends.ModelBackend",
-        )
-    return redirect("annotate", code=participation.study.code)
+    return _log_in(
+        request,
+        participation.user,
+        reverse("annotate", args=[participation.study.code]),
+    )
+
+
+def _resume_link(request, token: str, entries, *, may_open, destination):
+    """A personal resume link: the one way to continue in another browser.
+
+    ``entries`` are the participations or respondents (a queryset) whose
+    ``resume_token`` may be ``token``; ``may_open(user=...)`` says whether a
+    link may open the entry's account; ``destination(entry)`` is where the
+    entry continues.
+    """
+    entry = (
+        entries.filter(resume_token=token).first()
+        if services.TOKEN_PATTERN.fullmatch(token)
+        else None
+    )
+    if entry is None:
+        return _error_page(request, "This resume link is not valid.", 404)
+    if request.user != entry.user:
+        if not may_open(user=entry.user):
+            # An account with a password (an admin who joined a study) is
+            # never opened by a link: its owner logs in and comes back here.
+            return redirect_to_login(request.get_full_path())
+        services.account_move_to_this_browser(user=entry.user)
+    return _log_in(request, entry.user, destination(entry))
 
 
 def _plausible_code(code: str) -> bool:
@@ -185,22 +215,13 @@ def join_code(request):
 @ratelimit(group="join", key="ip", rate=join_rate, block=True)
 def resume(request, token: str):
     """A personal resume link: the one way to continue in another browser."""
-    participation = (
-        Participation.objects.select_related("study", "user")
-        .filter(resume_token=token)
-        .first()
-        if services.TOKEN_PATTERN.fullmatch(token)
-        else None
+    return _resume_link(
+        request,
+        token,
+        Participation.objects.select_related("study", "user"),
+        may_open=services.user_is_platform_worker,
+        destination=lambda entry: reverse("annotate", args=[entry.study.code]),
     )
-    if participation is None:
-        return _error_page(request, "This resume link is not valid.", 404)
-    if request.user != participation.user:
-        if not services.user_is_platform_worker(user=participation.user):
-            # An account with a password (an admin who joined a study) is
-            # never opened by a link: its owner logs in and comes back here.
-            return redirect_to_login(request.get_full_path())
-        services.account_move_to_this_browser(user=participation.user)
-    return _log_in_as_participant(request, participation)
 
 
 def _participation(request, code: str) -> Participation:
@@ -332,6 +353,30 @@ def _json_error(status: int, message: str, **extra) -> JsonResponse:
     return JsonResponse({"error": message, **extra}, status=status)
 
 
+def _refuser(request, what: str):
+    """``refuse(status, message, **extra)``: the JSON error answer to a
+    participant's ``what`` ("submit", "answer"), logged with who sent it."""
+
+    def refuse(status: int, message: str, **extra) -> JsonResponse:
+        logger.warning("rejected %s from %s: %s", what, request.user.username, message)
+        return _json_error(status, message, **extra)
+
+    return refuse
+
+
+def _id_in_body(request, refuse, *, max_bytes: int, field: str):
+    """(body, id): the request's JSON body and its ``field``, which must be an
+    integer id; else ``refuse``'s answer saying what is wrong."""
+    try:
+        body = json_body(request, max_bytes=max_bytes)
+    except BadBody as exc:
+        return refuse(exc.status, str(exc))
+    value = body.get(field)
+    if not isinstance(value, int) or isinstance(value, bool):
+        return refuse(400, f"{field} must be an integer id")
+    return body, value
+
+
 def _api_participation(request, code: str) -> Participation | JsonResponse:
     if not request.user.is_authenticated:
         return _json_error(401, "log in or join the study first")
@@ -361,17 +406,13 @@ def api_submit(request, code: str):
     if isinstance(participation, JsonResponse):
         return participation
 
-    def refuse(status: int, message: str, **extra) -> JsonResponse:
-        logger.warning("rejected submit from %s: %s", request.user.username, message)
-        return _json_error(status, message, **extra)
-
-    try:
-        body = json_body(request, max_bytes=MAX_SUBMIT_BYTES)
-    except BadBody as exc:
-        return refuse(exc.status, str(exc))
-    assignment_id = body.get("assignment")
-    if not isinstance(assignment_id, int) or isinstance(assignment_id, bool):
-        return refuse(400, "assignment must be an integer id")
+    refuse = _refuser(request, "submit")
+    parsed = _id_in_body(
+        request, refuse, max_bytes=MAX_SUBMIT_BYTES, field="assignment"
+    )
+    if isinstance(parsed, JsonResponse):
+        return parsed
+    body, assignment_id = parsed
     try:
         result = services.label_set_submit(
             participation=participation,

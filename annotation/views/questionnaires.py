@@ -15,9 +15,7 @@ import json
 import logging
 
 from django import forms
-from django.contrib.auth import login
 from django.contrib.auth.decorators import login_required
-from django.contrib.auth.views import redirect_to_login
 from django.http import Http404, HttpResponse, JsonResponse
 from django.shortcuts import get_object_or_404, redirect, render
 from django.urls import reverse
@@ -31,12 +29,16 @@ from ..models import Questionnaire, Respondent
 from ..services.questionnaires import ATTRIBUTE_EXPLANATIONS
 from .annotate import (
     _error_page,
+    _id_in_body,
     _json_error,
+    _log_in,
     _platform_params,
     _plausible_code,
+    _refuser,
+    _resume_link,
     already_taking_part,
 )
-from .common import BadBody, _managed_study, _require_admin, join_rate, json_body
+from .common import _managed_study, _require_admin, join_rate
 
 logger = logging.getLogger("annotation.requests")
 
@@ -293,13 +295,7 @@ def _step_url(respondent: Respondent) -> str:
 
 
 def _log_in_as(request, respondent: Respondent):
-    if not request.user.is_authenticated or request.user != respondent.user:
-        login(
-            request,
-            respondent.user,
-            backend="django.contrib.auth.backends.ModelBackend",
-        )
-    return redirect(_step_url(respondent))
+    return _log_in(request, respondent.user, _step_url(respondent))
 
 
 def _entry_refused(request, exc: services.ServiceError):
@@ -360,20 +356,13 @@ def questionnaire_join(request, code: str):
 @ratelimit(group="join", key="ip", rate=join_rate, block=True)
 def questionnaire_resume(request, token: str):
     """A personal resume link: the one way to continue in another browser."""
-    respondent = (
-        Respondent.objects.select_related("questionnaire", "user")
-        .filter(resume_token=token)
-        .first()
-        if services.TOKEN_PATTERN.fullmatch(token)
-        else None
+    return _resume_link(
+        request,
+        token,
+        Respondent.objects.select_related("questionnaire", "user"),
+        may_open=services.user_opens_by_link,
+        destination=_step_url,
     )
-    if respondent is None:
-        return _error_page(request, "This resume link is not valid.", 404)
-    if request.user != respondent.user:
-        if not services.user_opens_by_link(user=respondent.user):
-            return redirect_to_login(request.get_full_path())
-        services.account_move_to_this_browser(user=respondent.user)
-    return _log_in_as(request, respondent)
 
 
 def _respondent(request, code: str) -> Respondent:
@@ -481,17 +470,11 @@ def questionnaire_answer(request, code: str):
     except Http404 as exc:
         return _json_error(404, str(exc))
 
-    def refuse(status: int, message: str, **extra) -> JsonResponse:
-        logger.warning("rejected answer from %s: %s", request.user.username, message)
-        return _json_error(status, message, **extra)
-
-    try:
-        body = json_body(request, max_bytes=MAX_ANSWER_BYTES)
-    except BadBody as exc:
-        return refuse(exc.status, str(exc))
-    question_id = body.get("question")
-    if not isinstance(question_id, int) or isinstance(question_id, bool):
-        return refuse(400, "question must be an integer id")
+    refuse = _refuser(request, "answer")
+    parsed = _id_in_body(request, refuse, max_bytes=MAX_ANSWER_BYTES, field="question")
+    if isinstance(parsed, JsonResponse):
+        return parsed
+    body, question_id = parsed
     try:
         answered = services.question_answer(
             respondent=respondent,

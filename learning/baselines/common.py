@@ -27,18 +27,16 @@ optimizer's state; ``data`` is the `DataSpec`). Beside ``x.pt`` lie
 from __future__ import annotations
 
 import abc
-import contextlib
 import dataclasses
-import hashlib
 import json
 import math
 import os
 import time
 import warnings
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypedDict, TypeVar
 
 import numpy as np
 import torch
@@ -47,6 +45,12 @@ from tqdm import tqdm
 
 from learning.asm import curves_path, metrics_path, pick_device
 from learning.atomic import atomic_path
+from learning.checkpoints import (
+    StoredConfig,
+    forked_torch_rng,
+    set_torch_rng_state,
+    torch_rng_state,
+)
 from learning.checkpoints import read_checkpoint as _read
 from learning.policy import PlanningData
 
@@ -62,6 +66,7 @@ __all__ = [
     "BaselineConfig",
     "ConditionedPolicy",
     "DataSpec",
+    "FitOptions",
     "OnStep",
     "TrainedBaseline",
     "check_planning_data",
@@ -78,7 +83,7 @@ __all__ = [
 ConfigT = TypeVar("ConfigT", bound="BaselineConfig")
 
 
-class BaselineConfig:
+class BaselineConfig(StoredConfig):
     """Methods shared by the baselines' frozen dataclass configs.
 
     Every config carries ``obs_dim``, ``act_dim`` and ``n_attributes`` (None
@@ -89,17 +94,8 @@ class BaselineConfig:
     obs_dim: int | None
     act_dim: int | None
     n_attributes: int | None
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)  # type: ignore[call-overload]
-
-    @classmethod
-    def from_dict(cls: type[ConfigT], values: Mapping[str, Any]) -> ConfigT:
-        known = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown {cls.__name__} fields {unknown}")
-        return cls(**values)
+    steps: int  # training steps (TDL: of TD3+BC, after its reward steps)
+    log_every: int  # steps averaged into one point of the loss curves
 
     def with_data(self: ConfigT, spec: DataSpec) -> ConfigT:
         """This config with the data's sizes; ValueError if they contradict it."""
@@ -236,24 +232,17 @@ def check_planning_data(data: PlanningData) -> None:
         raise ValueError("PlanningData observations or actions contain NaN or inf")
 
 
-def planning_fingerprint(data: PlanningData) -> str:
-    """sha256 over the arrays a baseline learns from (resume refuses other data)."""
-    digest = hashlib.sha256()
-    digest.update(json.dumps([data.env, list(data.attributes), data.horizon]).encode())
-    for array in (
-        data.observations,
-        data.actions,
-        data.episode_ids,
-        data.starts,
-        data.strengths,
-        data.labelled,
-        data.action_low,
-        data.action_high,
-    ):
-        array = np.ascontiguousarray(array)
-        digest.update(f"{array.dtype.str}:{array.shape}".encode())
-        digest.update(array.data)
-    return digest.hexdigest()
+# The arrays of PlanningData a baseline learns from (resume refuses other data).
+FINGERPRINT_FIELDS = (
+    "observations",
+    "actions",
+    "episode_ids",
+    "starts",
+    "strengths",
+    "labelled",
+    "action_low",
+    "action_high",
+)
 
 
 @dataclass
@@ -268,7 +257,7 @@ class DataSpec:
     obs_std: np.ndarray  # (obs_dim,) float32
     action_low: np.ndarray  # (act_dim,) float32
     action_high: np.ndarray  # (act_dim,) float32
-    fingerprint: str  # `planning_fingerprint` of the training data
+    fingerprint: str  # `PlanningData.fingerprint` of the training data
 
     @classmethod
     def from_planning(cls, data: PlanningData) -> DataSpec:
@@ -281,7 +270,7 @@ class DataSpec:
             obs_std=np.asarray(data.obs_std, dtype=np.float32).copy(),
             action_low=np.asarray(data.action_low, dtype=np.float32).copy(),
             action_high=np.asarray(data.action_high, dtype=np.float32).copy(),
-            fingerprint=planning_fingerprint(data),
+            fingerprint=data.fingerprint(FINGERPRINT_FIELDS),
         )
 
     @property
@@ -439,6 +428,9 @@ class TrainedBaseline:
     """A trained baseline with what is needed to use and reproduce it."""
 
     name: ClassVar[str] = ""
+    # What a checkpoint of this baseline rebuilds: its config and network classes.
+    config_class: ClassVar[type[BaselineConfig]]
+    network_class: ClassVar[type[nn.Module]]
 
     model: nn.Module
     config: Any  # the baseline's config, sizes filled in
@@ -604,49 +596,48 @@ class CurveLog:
         self._counts.clear()
 
 
-@contextlib.contextmanager
-def seeded_torch(device: torch.device) -> Iterator[None]:
-    """Torch's global generators forked: what the run draws leaves the caller's be."""
-    devices = [device] if device.type == "cuda" else []
-    with torch.random.fork_rng(devices=devices):
-        yield
+TrainedT = TypeVar("TrainedT", bound=TrainedBaseline)
 
 
-def torch_rng_state(device: torch.device) -> dict[str, Any]:
-    state = {"torch": torch.get_rng_state()}
-    if device.type == "cuda":
-        state["cuda"] = torch.cuda.get_rng_state(device)
-    return state
+class FitOptions(TypedDict, total=False):
+    """How a baseline's training run goes, as each ``train_*`` passes it to `fit`.
 
+    ``progress`` (default True): a tqdm bar; ``on_step``: see `fit`;
+    ``checkpoint_path`` (default None: none written), written every
+    ``checkpoint_every`` steps (default 5000) and at the end; ``resume``
+    (default True): continue the checkpoint found there.
+    """
 
-def set_torch_rng_state(state: Mapping[str, Any], device: torch.device) -> None:
-    torch.set_rng_state(state["torch"])
-    if device.type == "cuda" and "cuda" in state:
-        torch.cuda.set_rng_state(state["cuda"], device)
+    progress: bool
+    on_step: OnStep | None
+    checkpoint_path: str | os.PathLike | None
+    checkpoint_every: int
+    resume: bool
 
 
 def fit(
-    *,
-    baseline: str,
+    trained_class: type[TrainedT],
     config: BaselineConfig,
-    total_steps: int,
     spec: DataSpec,
-    seed: int,
-    device: torch.device,
     build: Callable[[], tuple[nn.Module, dict[str, torch.optim.Optimizer]]],
     make_step: Callable[
         [nn.Module, dict[str, torch.optim.Optimizer]],
         Callable[[int], dict[str, float]],
     ],
-    log_every: int,
-    progress: bool,
-    on_step: OnStep | None,
-    checkpoint_path: str | os.PathLike | None,
-    checkpoint_every: int,
-    resume: bool,
-) -> tuple[nn.Module, int, dict[str, Any], Path | None]:
-    """The training loop of every baseline; returns (model, step, metrics, path).
+    seed: int,
+    device: torch.device,
+    *,
+    total_steps: int | None = None,
+    progress: bool = True,
+    on_step: OnStep | None = None,
+    checkpoint_path: str | os.PathLike | None = None,
+    checkpoint_every: int = 5000,
+    resume: bool = True,
+) -> TrainedT:
+    """The training loop of every baseline; returns the trained ``trained_class``.
 
+    It trains ``total_steps`` steps (default ``config.steps``), averaging the
+    figures over ``config.log_every`` steps into ``metrics["curves"]``.
     ``build()`` makes the model and its optimizers (under ``torch.manual_seed
     (seed)``); ``make_step(model, optimizers)`` gives the function that does
     step ``i`` (0-based) and returns its figures (``"loss"`` first). With
@@ -659,6 +650,10 @@ def fit(
     """
     if checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    baseline = trained_class.name
+    if total_steps is None:
+        total_steps = config.steps
+    log_every = config.log_every
     path = None if checkpoint_path is None else Path(checkpoint_path)
     metrics: dict[str, Any] = {
         "curves": {},  # figure -> [[step, mean over the last log_every steps]]
@@ -667,7 +662,7 @@ def fit(
         "device": str(device),
     }
     step = 0
-    with seeded_torch(device):
+    with forked_torch_rng(device):
         torch.manual_seed(seed)
         model, optimizers = build()
         model.to(device)
@@ -698,8 +693,9 @@ def fit(
             if checkpoint.get("rng"):
                 set_torch_rng_state(checkpoint["rng"], device)
         if step >= total_steps:
-            model.eval()
-            return model, step, metrics, path
+            return _trained(
+                trained_class, model, config, spec, seed, step, metrics, path
+            )
 
         def write_checkpoint() -> None:
             if path is not None:
@@ -764,8 +760,31 @@ def fit(
                     break
     if stopped:
         metrics["stopped"] = True
+    return _trained(trained_class, model, config, spec, seed, step, metrics, path)
+
+
+def _trained(
+    trained_class: type[TrainedT],
+    model: nn.Module,
+    config: Any,
+    spec: DataSpec,
+    seed: int,
+    step: int,
+    metrics: dict[str, Any],
+    path: Path | None,
+) -> TrainedT:
+    if not isinstance(model, trained_class.network_class):
+        raise TypeError(f"{trained_class.name}: built a {type(model).__name__}")
     model.eval()
-    return model, step, metrics, path
+    return trained_class(
+        model=model,
+        config=config,
+        spec=spec,
+        seed=seed,
+        step=step,
+        metrics=metrics,
+        checkpoint_path=path,
+    )
 
 
 # ---------------------------------------------------------------- policies
@@ -872,26 +891,24 @@ class ConditionedPolicy(abc.ABC):
 
 def load_trained(
     path: str | os.PathLike,
+    trained_class: type[TrainedT],
     *,
-    baseline: str,
-    config_cls: type,
-    network_cls: type,
-    trained_cls: type,
     device: str | torch.device | None = None,
-):
+) -> TrainedT:
     """Rebuild a trained baseline from its checkpoint's stored config and weights."""
     path = Path(path)
-    checkpoint = read_checkpoint(path, baseline)
-    config = config_cls.from_dict(checkpoint["config"])
-    model = network_cls(config)
+    checkpoint = read_checkpoint(path, trained_class.name)
+    config = trained_class.config_class.from_dict(checkpoint["config"])
+    model = trained_class.network_class(config)
     model.load_state_dict(checkpoint["model"])
-    model.to(pick_device(device)).eval()
-    return trained_cls(
-        model=model,
-        config=config,
-        spec=DataSpec.from_checkpoint(checkpoint["data"]),
-        seed=int(checkpoint["seed"]),
-        step=int(checkpoint["step"]),
-        metrics=checkpoint["metrics"],
-        checkpoint_path=path,
+    model.to(pick_device(device))
+    return _trained(
+        trained_class,
+        model,
+        config,
+        DataSpec.from_checkpoint(checkpoint["data"]),
+        int(checkpoint["seed"]),
+        int(checkpoint["step"]),
+        checkpoint["metrics"],
+        path,
     )

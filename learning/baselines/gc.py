@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Unpack
 
 import torch
 import torch.nn.functional as F
@@ -38,7 +38,7 @@ from learning.baselines.common import (
     BaselineConfig,
     ConditionedPolicy,
     DataSpec,
-    OnStep,
+    FitOptions,
     TrainedBaseline,
     TrainingTensors,
     check_planning_data,
@@ -147,6 +147,8 @@ def truncated_normal_log_prob(
 @dataclass
 class TrainedGC(TrainedBaseline):
     name: ClassVar[str] = "GC"
+    config_class: ClassVar[type] = GCConfig
+    network_class: ClassVar[type[nn.Module]] = GCNetwork
     model: GCNetwork
     config: GCConfig
 
@@ -165,11 +167,7 @@ def train_gc(
     *,
     seed: int,
     device: str | torch.device | None = None,
-    progress: bool = True,
-    on_step: OnStep | None = None,
-    checkpoint_path: str | os.PathLike | None = None,
-    checkpoint_every: int = 5000,
-    resume: bool = True,
+    **options: Unpack[FitOptions],
 ) -> TrainedGC:
     """Train GC on ``data`` for ``config.steps`` steps; see the module docstring.
 
@@ -177,7 +175,7 @@ def train_gc(
     step (passed to ``on_step`` and averaged into ``metrics["curves"]``):
     ``loss`` (negative log-likelihood (2), summed over action dimensions) and
     ``mse`` (of mu, in unit-box coordinates). Checkpointing, resuming and
-    stopping as in `learning.baselines.common.fit`.
+    stopping (``options``: `FitOptions`) as in `learning.baselines.common.fit`.
     """
     config = resolve_config(config, GC_PRESETS, GCConfig)
     check_planning_data(data)
@@ -209,31 +207,8 @@ def train_gc(
 
         return train_step
 
-    model, step, metrics, path = fit(
-        baseline="GC",
-        config=config,
-        total_steps=config.steps,
-        spec=spec,
-        seed=seed,
-        device=device,
-        build=_build(config),
-        make_step=make_step,
-        log_every=config.log_every,
-        progress=progress,
-        on_step=on_step,
-        checkpoint_path=checkpoint_path,
-        checkpoint_every=checkpoint_every,
-        resume=resume,
-    )
-    assert isinstance(model, GCNetwork)
-    return TrainedGC(
-        model=model,
-        config=config,
-        spec=spec,
-        seed=seed,
-        step=step,
-        metrics=metrics,
-        checkpoint_path=path,
+    return fit(
+        TrainedGC, config, spec, _build(config), make_step, seed, device, **options
     )
 
 
@@ -241,14 +216,7 @@ def load_gc(
     path: str | os.PathLike, *, device: str | torch.device | None = None
 ) -> TrainedGC:
     """Rebuild a trained GC from its checkpoint's stored config and weights."""
-    return load_trained(
-        path,
-        baseline="GC",
-        config_cls=GCConfig,
-        network_cls=GCNetwork,
-        trained_cls=TrainedGC,
-        device=device,
-    )
+    return load_trained(path, TrainedGC, device=device)
 
 
 class GCPolicy(ConditionedPolicy):

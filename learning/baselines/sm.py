@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Unpack
 
 import numpy as np
 import torch
@@ -38,7 +38,7 @@ from learning.baselines.common import (
     BaselineConfig,
     ConditionedPolicy,
     DataSpec,
-    OnStep,
+    FitOptions,
     TrainedBaseline,
     TrainingTensors,
     check_planning_data,
@@ -235,6 +235,8 @@ class SMTransformer(nn.Module):
 @dataclass
 class TrainedSM(TrainedBaseline):
     name: ClassVar[str] = "SM"
+    config_class: ClassVar[type] = SMConfig
+    network_class: ClassVar[type[nn.Module]] = SMTransformer
     model: SMTransformer
     config: SMConfig
 
@@ -263,18 +265,14 @@ def train_sm(
     *,
     seed: int,
     device: str | torch.device | None = None,
-    progress: bool = True,
-    on_step: OnStep | None = None,
-    checkpoint_path: str | os.PathLike | None = None,
-    checkpoint_every: int = 5000,
-    resume: bool = True,
+    **options: Unpack[FitOptions],
 ) -> TrainedSM:
     """Train SM on ``data`` for ``config.steps`` steps; see the module docstring.
 
     ``config`` is an `SMConfig` or a preset name of `SM_PRESETS`; its
     ``context_length`` may not exceed the windows' horizon. Figure per step:
     ``loss`` (the mean squared error (1)). Checkpointing, resuming and
-    stopping as in `learning.baselines.common.fit`.
+    stopping (``options``: `FitOptions`) as in `learning.baselines.common.fit`.
     """
     config = resolve_config(config, SM_PRESETS, SMConfig)
     check_planning_data(data)
@@ -318,31 +316,8 @@ def train_sm(
 
         return train_step
 
-    model, step, metrics, path = fit(
-        baseline="SM",
-        config=config,
-        total_steps=config.steps,
-        spec=spec,
-        seed=seed,
-        device=device,
-        build=_build(config),
-        make_step=make_step,
-        log_every=config.log_every,
-        progress=progress,
-        on_step=on_step,
-        checkpoint_path=checkpoint_path,
-        checkpoint_every=checkpoint_every,
-        resume=resume,
-    )
-    assert isinstance(model, SMTransformer)
-    return TrainedSM(
-        model=model,
-        config=config,
-        spec=spec,
-        seed=seed,
-        step=step,
-        metrics=metrics,
-        checkpoint_path=path,
+    return fit(
+        TrainedSM, config, spec, _build(config), make_step, seed, device, **options
     )
 
 
@@ -350,14 +325,7 @@ def load_sm(
     path: str | os.PathLike, *, device: str | torch.device | None = None
 ) -> TrainedSM:
     """Rebuild a trained SM from its checkpoint's stored config and weights."""
-    return load_trained(
-        path,
-        baseline="SM",
-        config_cls=SMConfig,
-        network_cls=SMTransformer,
-        trained_cls=TrainedSM,
-        device=device,
-    )
+    return load_trained(path, TrainedSM, device=device)
 
 
 class SMPolicy(ConditionedPolicy):

@@ -44,7 +44,7 @@ from __future__ import annotations
 import copy
 import os
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Unpack
 
 import numpy as np
 import torch
@@ -56,7 +56,7 @@ from learning.baselines.common import (
     BaselineConfig,
     ConditionedPolicy,
     DataSpec,
-    OnStep,
+    FitOptions,
     TrainedBaseline,
     TrainingTensors,
     check_act_inputs,
@@ -224,6 +224,8 @@ class TDLNetworks(nn.Module):
 @dataclass
 class TrainedTDL(TrainedBaseline):
     name: ClassVar[str] = "TDL"
+    config_class: ClassVar[type] = TDLConfig
+    network_class: ClassVar[type[nn.Module]] = TDLNetworks
     model: TDLNetworks
     config: TDLConfig
 
@@ -331,11 +333,7 @@ def train_tdl(
     seed: int,
     scorer: StrengthScorer | None = None,
     device: str | torch.device | None = None,
-    progress: bool = True,
-    on_step: OnStep | None = None,
-    checkpoint_path: str | os.PathLike | None = None,
-    checkpoint_every: int = 5000,
-    resume: bool = True,
+    **options: Unpack[FitOptions],
 ) -> TrainedTDL:
     """Distil the reward model, then run TD3+BC; see the module docstring.
 
@@ -465,35 +463,22 @@ def train_tdl(
 
         return train_step
 
+    on_step = options.pop("on_step", None)
+
     def with_phase(step: int, report: dict) -> bool | None:
         phase = "reward" if step <= config.reward_steps else "td3"
         return None if on_step is None else on_step(step, {"phase": phase, **report})
 
-    model, step, metrics, path = fit(
-        baseline="TDL",
-        config=config,
+    return fit(
+        TrainedTDL,
+        config,
+        spec,
+        _build(config),
+        make_step,
+        seed,
+        device,
         total_steps=config.total_steps,
-        spec=spec,
-        seed=seed,
-        device=device,
-        build=_build(config),
-        make_step=make_step,
-        log_every=config.log_every,
-        progress=progress,
-        on_step=with_phase,
-        checkpoint_path=checkpoint_path,
-        checkpoint_every=checkpoint_every,
-        resume=resume,
-    )
-    assert isinstance(model, TDLNetworks)
-    return TrainedTDL(
-        model=model,
-        config=config,
-        spec=spec,
-        seed=seed,
-        step=step,
-        metrics=metrics,
-        checkpoint_path=path,
+        **(options | {"on_step": with_phase}),
     )
 
 
@@ -501,14 +486,7 @@ def load_tdl(
     path: str | os.PathLike, *, device: str | torch.device | None = None
 ) -> TrainedTDL:
     """Rebuild a trained TDL from its checkpoint's stored config and weights."""
-    return load_trained(
-        path,
-        baseline="TDL",
-        config_cls=TDLConfig,
-        network_cls=TDLNetworks,
-        trained_cls=TrainedTDL,
-        device=device,
-    )
+    return load_trained(path, TrainedTDL, device=device)
 
 
 class TDLPolicy(ConditionedPolicy):

@@ -23,7 +23,7 @@
     window.crypto.getRandomValues(bytes);
     return Array.from(bytes, (b) => b.toString(16).padStart(2, "0")).join("");
   }
-  let tokenKey, submitToken, timeKey, spentMs, visibleSince;
+  let tokenKey, submitToken;
   function startAssignment() {
     tokenKey = "submit-token-" + assignment;
     submitToken = sessionStorage.getItem(tokenKey);
@@ -32,26 +32,9 @@
       sessionStorage.setItem(tokenKey, submitToken);
     }
     // Time on task counts only while the page is visible.
-    timeKey = "time-on-task-" + assignment;
-    spentMs = Number(sessionStorage.getItem(timeKey) || 0);
-    visibleSince = document.visibilityState === "visible" ? performance.now() : null;
+    timeOnTask.track("time-on-task-" + assignment);
   }
   startAssignment();
-  function timeOnTask() {
-    return Math.round(spentMs + (visibleSince === null ? 0 : performance.now() - visibleSince));
-  }
-  document.addEventListener("visibilitychange", function () {
-    if (document.visibilityState === "visible") {
-      visibleSince = performance.now();
-    } else if (visibleSince !== null) {
-      spentMs += performance.now() - visibleSince;
-      visibleSince = null;
-      sessionStorage.setItem(timeKey, String(Math.round(spentMs)));
-    }
-  });
-  window.addEventListener("pagehide", function () {
-    sessionStorage.setItem(timeKey, String(timeOnTask()));
-  });
 
   // --- video ---------------------------------------------------------------
   function replay() {
@@ -111,23 +94,6 @@
     errorBox.hidden = false;
   }
 
-  async function send(labels, attempt) {
-    const response = await fetch(submitUrl, {
-      method: "POST",
-      credentials: "same-origin",
-      headers: { "Content-Type": "application/json", "X-CSRFToken": csrf },
-      body: JSON.stringify({
-        assignment: assignment,
-        labels: labels,
-        submit_token: submitToken,
-        time_on_task_ms: timeOnTask(),
-      }),
-    });
-    let body = {};
-    try { body = await response.json(); } catch (err) { body = {}; }
-    return { response: response, body: body };
-  }
-
   async function submit() {
     if (sending) return;
     const missing = unanswered();
@@ -145,29 +111,25 @@
     submitButton.disabled = true;
     submitButton.textContent = "Saving …";
     errorBox.hidden = true;
-    for (let attempt = 0; attempt < 4; attempt++) {
-      try {
-        const { response, body } = await send(labels, attempt);
-        if (response.ok && body.stored) {
-          sessionStorage.removeItem(tokenKey);
-          sessionStorage.removeItem(timeKey);
-          if (!showNext(body.next)) window.location.assign(body.next_url);
-          return;
-        }
-        if (response.status === 409 && body.next_url) {
-          showError(body.error);
-          window.setTimeout(() => window.location.assign(body.next_url), 1500);
-          return;
-        }
-        if (response.status < 500) {
-          showError(body.error || "The server refused the labels (" + response.status + ").");
-          break;
-        }
-      } catch (err) {
-        // A network failure: resend with the same token, the server stores one.
-      }
-      await new Promise((resolve) => window.setTimeout(resolve, 500 * (attempt + 1)));
-      if (attempt === 3) showError("Could not reach the server; your labels are not saved yet. Try again.");
+    const result = await postAnswer(submitUrl, {
+      assignment: assignment,
+      labels: labels,
+      submit_token: submitToken,
+      time_on_task_ms: timeOnTask.ms(),
+    }, csrf);
+    if (result === null) {
+      showError("Could not reach the server; your labels are not saved yet. Try again.");
+    } else if (result.response.ok && result.body.stored) {
+      sessionStorage.removeItem(tokenKey);
+      timeOnTask.forget();
+      if (!showNext(result.body.next)) window.location.assign(result.body.next_url);
+      return;
+    } else if (result.response.status === 409 && result.body.next_url) {
+      showError(result.body.error);
+      window.setTimeout(() => window.location.assign(result.body.next_url), 1500);
+      return;
+    } else {
+      showError(result.body.error || "The server refused the labels (" + result.response.status + ").");
     }
     sending = false;
     submitButton.disabled = false;

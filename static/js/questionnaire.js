@@ -17,24 +17,7 @@
   let sending = false;
 
   // --- time on task: only while the page is visible, across reloads -------
-  const timeKey = "question-time-" + question;
-  let spentMs = Number(sessionStorage.getItem(timeKey) || 0);
-  let visibleSince = document.visibilityState === "visible" ? performance.now() : null;
-  function timeOnTask() {
-    return Math.round(spentMs + (visibleSince === null ? 0 : performance.now() - visibleSince));
-  }
-  document.addEventListener("visibilitychange", function () {
-    if (document.visibilityState === "visible") {
-      visibleSince = performance.now();
-    } else if (visibleSince !== null) {
-      spentMs += performance.now() - visibleSince;
-      visibleSince = null;
-      sessionStorage.setItem(timeKey, String(Math.round(spentMs)));
-    }
-  });
-  window.addEventListener("pagehide", function () {
-    sessionStorage.setItem(timeKey, String(timeOnTask()));
-  });
+  timeOnTask.track("question-time-" + question);
 
   // --- videos ----------------------------------------------------------------
   function replay() {
@@ -111,20 +94,8 @@
   help.addEventListener("click", () => toggleHelp(false));
 
   // --- submit ----------------------------------------------------------------
-  async function send(answer) {
-    const response = await fetch(answerUrl, {
-      method: "POST",
-      credentials: "same-origin",
-      headers: { "Content-Type": "application/json", "X-CSRFToken": csrf },
-      body: JSON.stringify({ question: question, answer: answer, time_on_task_ms: timeOnTask() }),
-    });
-    let body = {};
-    try { body = await response.json(); } catch (err) { body = {}; }
-    return { response: response, body: body };
-  }
-
   function finish(url) {
-    sessionStorage.removeItem(timeKey);
+    timeOnTask.forget();
     window.location.assign(url);
   }
 
@@ -149,26 +120,23 @@
     submitButton.disabled = true;
     submitButton.textContent = "Saving …";
     clearError();
-    for (let attempt = 0; attempt < 4; attempt++) {
-      try {
-        const { response, body } = await send(answer);
-        if (response.ok && body.stored) return finish(body.next_url);
-        // An earlier try of this very answer got through: go on.
-        if (response.status === 409 && body.already_stored) return finish(body.next_url);
-        if (response.status === 409 && body.next_url) {
-          showError(body.error);
-          window.setTimeout(() => window.location.assign(body.next_url), 1500);
-          return;
-        }
-        if (response.status < 500) {
-          showError(body.error || "The server refused the answer (" + response.status + ").");
-          break;
-        }
-      } catch (err) {
-        // A network failure: send again; the server stores one answer only.
-      }
-      await new Promise((resolve) => window.setTimeout(resolve, 500 * (attempt + 1)));
-      if (attempt === 3) showError("Could not reach the server; your answer is not saved yet. Try again.");
+    const result = await postAnswer(answerUrl, {
+      question: question, answer: answer, time_on_task_ms: timeOnTask.ms(),
+    }, csrf);
+    const body = result === null ? {} : result.body;
+    if (result === null) {
+      showError("Could not reach the server; your answer is not saved yet. Try again.");
+    } else if (result.response.ok && body.stored) {
+      return finish(body.next_url);
+    } else if (result.response.status === 409 && body.already_stored) {
+      // An earlier try of this very answer got through: go on.
+      return finish(body.next_url);
+    } else if (result.response.status === 409 && body.next_url) {
+      showError(body.error);
+      window.setTimeout(() => window.location.assign(body.next_url), 1500);
+      return;
+    } else {
+      showError(body.error || "The server refused the answer (" + result.response.status + ").");
     }
     sending = false;
     submitButton.disabled = false;
