@@ -7,7 +7,7 @@ questionnaire work from the first minute, instead of after the hour a
     .venv/bin/python manage.py build_demo_files
 
 which generates the demo's dataset (the plan `annotation.demo.DemoSize`
-declares), runs `learning.experiment.run_experiment` with `DEMO_SPEC` on it and
+declares), runs `learning.evaluation.experiment.run_experiment` with `DEMO_SPEC` on it and
 writes ``annotation/demo_files/``:
 
 ============================  ===============================================
@@ -38,7 +38,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from learning.planner import PLANNER_PRESETS
+from learning.planning.planner import PLANNER_PRESETS
 
 from .services.evaluation import DIFFUSER_CHOICES
 
@@ -143,7 +143,7 @@ def check_demo_files(folder: Path = DEMO_FILES) -> dict[str, Any]:
 
 def _start_states(data, episodes: int):
     """The dataset's first ``episodes`` episodes, as a dataset of their own."""
-    from learning.datasets import episode_bounds, first_steps
+    from learning.data.datasets import episode_bounds, first_steps
 
     bounds = episode_bounds(data)
     if not bounds:
@@ -210,10 +210,14 @@ def build_demo_files(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Generate the dataset (unless given), train and evaluate, write ``out``."""
-    from learning.datasets import dataset_hash, load_dataset, save_dataset
-    from learning.experiment import ExperimentSpec, model_checkpoint, run_experiment
-    from learning.generate import generate_dataset
-    from learning.relabel import load_strengths, save_strengths
+    from learning.data.datasets import dataset_hash, load_dataset, save_dataset
+    from learning.data.generate import generate_dataset
+    from learning.evaluation.experiment import (
+        ExperimentSpec,
+        model_checkpoint,
+        run_experiment,
+    )
+    from learning.models.relabel import load_strengths, save_strengths
 
     started = time.perf_counter()
     plan = dataset_plan()

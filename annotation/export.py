@@ -1,7 +1,7 @@
 """The feedback dataset of a study: one row per (pair, worker), every worker kept.
 
 Rows are read-only selections of stored label sets; the writers turn them into
-JSON lines, CSV or the HDF5 layout of ``learning.feedback`` (which the
+JSON lines, CSV or the HDF5 layout of ``learning.labels.feedback`` (which the
 official AlignDiff code reads). Each attribute's judgement is given relative
 to the pair's segments, never to the screen sides:
 
@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from learning import feedback
-from learning.atomic import atomic_path
+from learning.common.atomic import atomic_path
+from learning.labels import feedback
 
 from .models import Assignment, Study
 
@@ -109,7 +109,7 @@ def feedback_arrays(
     include_excluded: bool = False,
     with_segments: bool = True,
 ) -> feedback.FeedbackData:
-    """The rows as ``learning.feedback`` arrays, observations cut from the
+    """The rows as ``learning.labels.feedback`` arrays, observations cut from the
     study's behaviour dataset file."""
     names = tuple(a["name"] for a in study.attributes)
     missing = [

@@ -7,8 +7,8 @@ import copy
 
 from django import forms
 
-from learning.aggregation import AGGREGATIONS
-from learning.algorithms import ALGORITHM_NAMES
+from learning.evaluation.algorithms import ALGORITHM_NAMES
+from learning.labels.aggregation import AGGREGATIONS
 
 from . import selectors, services
 from .models import BehaviourDataset, Job, ModelArtifact, Respondent, Study
@@ -272,7 +272,7 @@ VIDEO_SIZES = {"160x120": (160, 120), "320x240": (320, 240), "480x360": (480, 36
 
 
 def _attribute_choices() -> list[tuple[str, str]]:
-    from learning.attributes import ATTRIBUTES
+    from learning.data.attributes import ATTRIBUTES
 
     envs: dict[str, list[str]] = {}
     for env, attributes in ATTRIBUTES.items():
@@ -522,7 +522,7 @@ class EvaluateForm(forms.Form):
         return data
 
     def spec(self) -> dict:
-        from learning.planner import PLANNER_PRESETS  # torch: only when used
+        from learning.planning.planner import PLANNER_PRESETS  # torch: only when used
 
         data = self.cleaned_data
         return {

@@ -15,7 +15,7 @@ nothing about it. Files other than the questionnaire videos also get a
 date at all: the three videos of a set are written one after another, so
 their dates differ, and an evaluator must not be able to rank them by
 anything but the motion (the set's videos are also written in a random order
-and padded to one size, `learning.video_sets.render_video_set`; their names
+and padded to one size, `learning.evaluation.video_sets.render_video_set`; their names
 are random, and the ETag is opaque). ``If-Range`` is honoured with either
 validator the file has: a matching ETag, or a date equal to the
 ``Last-Modified`` of a file last changed more than a second ago (RFC 9110

@@ -95,7 +95,7 @@ class WorkerQuality:
     excluded: bool
     excluded_reason: str
     # Dawid-Skene's estimate of the chance that the worker gives the true
-    # class (learning.aggregation), from every label set; None without labels.
+    # class (learning.labels.aggregation), from every label set; None without labels.
     skill: float | None = None
 
     @property
@@ -269,8 +269,8 @@ def _gold_share(sets: list[_LabelSet], attributes: list[str]) -> Share:
 
 def worker_skills(sets: list[_LabelSet], names: list[str]) -> dict[int, float]:
     """Each worker's Dawid-Skene skill over the label sets that judge every
-    attribute, gold pairs' script labels fixed (see learning.aggregation)."""
-    from learning.aggregation import dawid_skene
+    attribute, gold pairs' script labels fixed (see learning.labels.aggregation)."""
+    from learning.labels.aggregation import dawid_skene
 
     whole = [s for s in sets if all(n in s.preferences for n in names)]
     if not whole or not names:

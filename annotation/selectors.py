@@ -281,7 +281,7 @@ def study_jobs(*, study):
 # --- evaluator questionnaires ------------------------------------------------
 #
 # A questionnaire follows its study: its owner and superusers manage it. The
-# statistics themselves are `learning.human_evaluation`'s; these read the
+# statistics themselves are `learning.evaluation.human`'s; these read the
 # stored answers into its inputs.
 
 
@@ -349,8 +349,8 @@ def questionnaire_answer_rows(*, questionnaire) -> list[dict]:
 
 
 def questionnaire_accuracy_table(*, questionnaire) -> dict:
-    """The sorting-accuracy table (`learning.human_evaluation.sorting_table`)."""
-    from learning.human_evaluation import sorting_table, table_block
+    """The sorting-accuracy table (`learning.evaluation.human.sorting_table`)."""
+    from learning.evaluation.human import sorting_table, table_block
 
     from .models import Question
 
@@ -421,7 +421,7 @@ def questionnaire_t_tests(*, questionnaire, splits=DEFAULT_SPLITS) -> list[dict]
     A and of group B; an optional "label"). Evaluators in neither group, as
     those who preferred not to say, are left out.
     """
-    from learning.human_evaluation import welch_t_test
+    from learning.evaluation.human import welch_t_test
 
     people = respondent_accuracies(questionnaire=questionnaire)
     rows = []
@@ -448,7 +448,7 @@ def imported_feedback_list(
     *, dataset: BehaviourDataset
 ) -> list[services.ImportedFeedback]:
     """The dataset's imported feedback files, by name (unreadable ones left out)."""
-    from learning.feedback import FeedbackFileError, feedback_h5_summary
+    from learning.labels.feedback import FeedbackFileError, feedback_h5_summary
 
     folder = services.imported_feedback_dir(dataset)
     if not folder.is_dir():

@@ -31,7 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("MUJOCO_GL", "egl")  # learning imports MuJoCo, as manage.py
 
-from learning.evaluation import mae_area  # noqa: E402
+from learning.evaluation.trials import mae_area  # noqa: E402
 
 ALGORITHM = "AlignDiff"
 

@@ -2,10 +2,10 @@
 how many labels does active pair selection save?
 
 1. Dataset: ``--dataset PATH``, else a 50,000-step Walker dataset generated
-   once with `learning.generate` and cached at ``--cache`` (default
+   once with `learning.data.generate` and cached at ``--cache`` (default
    ``/tmp/asm-bench/walker.h5``).
 2. Pairs of 100-step segments drawn uniformly and labelled by the attribute
-   scripts (`learning.synthetic_labels`): a fixed held-out set (1,000 pairs)
+   scripts (`learning.labels.synthetic_labels`): a fixed held-out set (1,000 pairs)
    and a pool of 4,000; the training sets are the pool's first 800 / 1,600 /
    3,200 pairs (nested, as in the paper's appendix ablation).
 3. One ensemble per training set (``--preset``, seed 0), scored on the
@@ -13,7 +13,7 @@ how many labels does active pair selection save?
    evaluation during training (``accuracy_best``, the paper's protocol).
 4. labels_to_90: from a seed set of 50 pool pairs, rounds add 50 labels
    either uniformly at random or by ensemble disagreement
-   (`learning.active`, on speed and torso height), retraining from scratch
+   (`learning.labels.active`, on speed and torso height), retraining from scratch
    each round, until the held-out accuracy at the end of training is >= 0.90
    on both speed and torso height; the median label count over
    ``--repeats`` seeds for each mode (null if it reached ``--max-labels``
@@ -41,10 +41,11 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from learning.active import select_active_pairs  # noqa: E402
-from learning.asm import ASM_PRESETS, FeedbackPairs, observation_stats, train_asm  # noqa: E402
-from learning.datasets import BehaviourData, load_dataset  # noqa: E402
-from learning.synthetic_labels import label_segment_pairs, sample_segment_pairs  # noqa: E402
+from learning.data.datasets import BehaviourData, load_dataset  # noqa: E402
+from learning.labels.active import select_active_pairs  # noqa: E402
+from learning.labels.pairs import FeedbackPairs  # noqa: E402
+from learning.labels.synthetic_labels import label_segment_pairs, sample_segment_pairs  # noqa: E402
+from learning.models.asm import ASM_PRESETS, observation_stats, train_asm  # noqa: E402
 
 SIZES = (800, 1600, 3200)
 SCRIPTED = ("speed", "torso_height", "stride", "leg_preference")
@@ -57,7 +58,7 @@ def dataset(args: argparse.Namespace) -> tuple[BehaviourData, str]:
         return load_dataset(args.dataset, env="walker"), str(args.dataset)
     cache = Path(args.cache)
     if not cache.exists():
-        from learning.generate import generate_dataset
+        from learning.data.generate import generate_dataset
 
         cache.parent.mkdir(parents=True, exist_ok=True)
         print(

@@ -160,8 +160,8 @@ def study_setup(
     simulated workers need to answer (the pairs' script values by video)."""
     from annotation import services
     from annotation.models import Video
-    from learning.attributes import get_attribute
-    from learning.datasets import load_dataset
+    from learning.data.attributes import get_attribute
+    from learning.data.datasets import load_dataset
 
     data = load_dataset(dataset_path, env="walker")
     dataset = services.dataset_register_file(
@@ -209,7 +209,7 @@ def training_sets(
     """Every training set as an .npz file, and the exclusion's detection."""
     from annotation import export, services
     from annotation.models import Pair, Participation, Study
-    from learning.attributes import get_attribute
+    from learning.data.attributes import get_attribute
 
     study = Study.objects.get(pk=study)
     out = Path(out_dir)
@@ -403,9 +403,10 @@ def score(files: dict[str, str], dataset_path: Path, args) -> dict:
 
     import torch
 
-    from learning.asm import ASM_PRESETS, FeedbackPairs, observation_stats, train_asm
-    from learning.datasets import load_dataset
-    from learning.synthetic_labels import synthetic_feedback
+    from learning.data.datasets import load_dataset
+    from learning.labels.pairs import FeedbackPairs
+    from learning.labels.synthetic_labels import synthetic_feedback
+    from learning.models.asm import ASM_PRESETS, observation_stats, train_asm
 
     torch.set_num_threads(args.threads)
     data = load_dataset(dataset_path, env="walker")

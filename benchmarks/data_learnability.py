@@ -14,7 +14,7 @@ Walker preset's, 32 samples and noise 0.3):
   the action variance of an MLP a = f(s) (behaviour cloning) of the recorded
   actions and of an MLP a = f(s, s') (inverse dynamics) of the executed ones
   (they differ in a dataset made with action noise:
-  `learning.generate.executed_actions`); every 8th 50-step chunk is held
+  `learning.data.generate.executed_actions`); every 8th 50-step chunk is held
   out. 1 is no better than the mean action;
 * ``replay_error``: largest |qpos| difference after replaying 50 executed
   actions from each of 50 recorded states (millimetres at most when the data
@@ -48,12 +48,12 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.data_quality import jerk  # noqa: E402
-from learning.attributes import WALKER_FALL_HEIGHT  # noqa: E402
-from learning.behaviours import PLANNER_PRESETS  # noqa: E402
-from learning.datasets import concatenate, load_dataset  # noqa: E402
-from learning.envs import make_env  # noqa: E402
-from learning.generate import executed_actions, plan_episodes, run_episode  # noqa: E402
-from learning.quantities import segment_quantities  # noqa: E402
+from learning.data.attributes import WALKER_FALL_HEIGHT  # noqa: E402
+from learning.data.behaviours import PLANNER_PRESETS  # noqa: E402
+from learning.data.datasets import concatenate, load_dataset  # noqa: E402
+from learning.data.envs import make_env  # noqa: E402
+from learning.data.generate import executed_actions, plan_episodes, run_episode  # noqa: E402
+from learning.data.quantities import segment_quantities  # noqa: E402
 
 CHUNK = 50  # steps per held-out chunk
 

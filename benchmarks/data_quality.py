@@ -8,9 +8,9 @@ Generates a dataset (into a temporary directory unless --out is given; an
 and ends with one JSON line:
 
 * ``fall_share``: share of steps fallen by the robot's rule
-  (``learning.attributes.FALL_TESTS``; Walker: torso below 0.6 m or tilted past
+  (``learning.data.attributes.FALL_TESTS``; Walker: torso below 0.6 m or tilted past
   60 degrees); null for a robot without one.
-* ``coverage``: per attribute of ``learning.coverage.COVERAGE_TARGETS``, the
+* ``coverage``: per attribute of ``learning.data.coverage.COVERAGE_TARGETS``, the
   share of 100-step segments in each of 6 equal bins over its range (Walker:
   speed 0-3 m/s, torso height 0.8-1.2 m), and whether every bin holds 2%.
 * ``jerk``: mean |a_t - a_{t-1}| over consecutive steps of an episode. Run the
@@ -38,10 +38,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from learning.attributes import FALL_TESTS, segment_attributes  # noqa: E402
-from learning.coverage import COVERAGE_TARGETS, coverage_report  # noqa: E402
-from learning.datasets import BehaviourData, episode_bounds, load_dataset  # noqa: E402
-from learning.generate import generate_dataset  # noqa: E402
+from learning.data.attributes import FALL_TESTS, segment_attributes  # noqa: E402
+from learning.data.coverage import COVERAGE_TARGETS, coverage_report  # noqa: E402
+from learning.data.datasets import BehaviourData, episode_bounds, load_dataset  # noqa: E402
+from learning.data.generate import generate_dataset  # noqa: E402
 
 # The attribute script that measures each robot's height target
 # (BehaviourMode.target_height).

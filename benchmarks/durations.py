@@ -1,4 +1,4 @@
-"""Seconds per unit of work of the long actions, for `learning.durations`.
+"""Seconds per unit of work of the long actions, for `learning.evaluation.durations`.
 
 The forms estimate how long a job will take before it starts (training the
 attribute model, train and evaluate, building a questionnaire, generating
@@ -17,7 +17,7 @@ on this machine, with one torch thread as the workers run:
 4. 50 steps of the data generator.
 
 Ends with one JSON line: {"unit_seconds": {...}, "seconds": ...}, the
-values `learning.durations.UNIT_SECONDS` holds.
+values `learning.evaluation.durations.UNIT_SECONDS` holds.
 
     .venv/bin/python benchmarks/durations.py --dataset /tmp/asm-bench/walker.h5
 """
@@ -91,10 +91,10 @@ def main() -> None:
 
     import torch
 
-    from learning.algorithms import ALGORITHM_NAMES
-    from learning.datasets import first_steps, save_dataset
-    from learning.experiment import ExperimentSpec, run_experiment
-    from learning.generate import plan_episodes, run_episode
+    from learning.data.datasets import first_steps, save_dataset
+    from learning.data.generate import plan_episodes, run_episode
+    from learning.evaluation.algorithms import ALGORITHM_NAMES
+    from learning.evaluation.experiment import ExperimentSpec, run_experiment
 
     torch.set_num_threads(1)
     started = time.perf_counter()
@@ -181,18 +181,18 @@ def main() -> None:
         units["AlignDiff_trial_step_per_denoise"] = per_unit
 
         # One video set of the questionnaire.
-        from learning.asm import load_asm
-        from learning.diffusion import load_diffuser
-        from learning.experiment import load_planner_bundle  # noqa: F401
-        from learning.inverse_dynamics import load_inverse_dynamics
-        from learning.planner import AlignDiffPlanner, PlannerSettings
-        from learning.policy import ASMScorer
-        from learning.relabel import load_strengths
-        from learning.video_sets import (
+        from learning.evaluation.experiment import load_planner_bundle  # noqa: F401
+        from learning.evaluation.video_sets import (
             VideoSetSettings,
             render_video_set,
             rollout_levels,
         )
+        from learning.models.asm import load_asm
+        from learning.models.diffusion import load_diffuser
+        from learning.models.inverse_dynamics import load_inverse_dynamics
+        from learning.models.policy import ASMScorer
+        from learning.models.relabel import load_strengths
+        from learning.planning.planner import AlignDiffPlanner, PlannerSettings
 
         labels = load_strengths(tmp / "run" / "strengths.h5")
         policy = AlignDiffPlanner(

@@ -4,7 +4,7 @@ The planner executes f(s_t, planned s_t+1). In a dataset generated with
 action noise (DART: the simulator ran the controller's action plus noise, the
 row records the controller's), the recorded action is not what moved the
 robot from s_t to s_t+1; the executed one is drawn again from the episode's
-seed (`learning.generate.executed_actions`). This trains the model both ways
+seed (`learning.data.generate.executed_actions`). This trains the model both ways
 on the same steps (``labels`` "recorded" and "executed", the settings of
 `InverseDynamicsConfig` otherwise) and, on held-out transitions of the
 dataset, puts the simulator in s_t, runs the model's action and compares the
@@ -36,15 +36,15 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from learning.datasets import load_dataset  # noqa: E402
-from learning.envs import make_env  # noqa: E402
-from learning.inverse_dynamics import (  # noqa: E402
+from learning.data.datasets import load_dataset  # noqa: E402
+from learning.data.envs import make_env  # noqa: E402
+from learning.models.inverse_dynamics import (  # noqa: E402
     InverseDynamicsConfig,
     split_transitions,
     train_inverse_dynamics,
 )
-from learning.policy import PlanningData  # noqa: E402
-from learning.relabel import StrengthLabels  # noqa: E402
+from learning.models.policy import PlanningData  # noqa: E402
+from learning.models.relabel import StrengthLabels  # noqa: E402
 
 SEED = 0  # of both models' training and held-out split
 

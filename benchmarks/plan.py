@@ -40,10 +40,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from learning.diffusion import load_diffuser  # noqa: E402
-from learning.evaluation import ASMJudge, MatchingSettings, matching_trials  # noqa: E402
-from learning.experiment import load_run_inputs, model_checkpoint  # noqa: E402
-from learning.planner import AlignDiffPlanner, PlannerSettings  # noqa: E402
+from learning.evaluation.experiment import load_run_inputs, model_checkpoint  # noqa: E402
+from learning.evaluation.trials import ASMJudge, MatchingSettings, matching_trials  # noqa: E402
+from learning.models.diffusion import load_diffuser  # noqa: E402
+from learning.planning.planner import AlignDiffPlanner, PlannerSettings  # noqa: E402
 
 REFERENCE = "n_candidates=256,sampler=ddim,steps=10,actions_per_plan=1"
 FAST = (

@@ -60,10 +60,15 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from learning.attributes import walker_upright  # noqa: E402
 from learning.baselines import baseline_policy, load_baseline  # noqa: E402
-from learning.diffusion import load_diffuser  # noqa: E402
-from learning.evaluation import (  # noqa: E402
+from learning.data.attributes import walker_upright  # noqa: E402
+from learning.data.quantities import segment_quantities  # noqa: E402
+from learning.evaluation.experiment import (  # noqa: E402
+    inverse_dynamics_for,
+    load_run_inputs,
+    model_checkpoint,
+)
+from learning.evaluation.trials import (  # noqa: E402
     ASMJudge,
     MatchingSettings,
     ScriptJudge,
@@ -71,14 +76,9 @@ from learning.evaluation import (  # noqa: E402
     matching_trials,
     rollout,
 )
-from learning.experiment import (  # noqa: E402
-    inverse_dynamics_for,
-    load_run_inputs,
-    model_checkpoint,
-)
-from learning.planner import AlignDiffPlanner, PlannerSettings  # noqa: E402
-from learning.quantities import segment_quantities  # noqa: E402
-from learning.samplers import default_guidance  # noqa: E402
+from learning.models.diffusion import load_diffuser  # noqa: E402
+from learning.models.samplers import default_guidance  # noqa: E402
+from learning.planning.planner import AlignDiffPlanner, PlannerSettings  # noqa: E402
 
 
 class Recording:

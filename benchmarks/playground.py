@@ -68,8 +68,8 @@ def main() -> None:
     import torch
     from tqdm import tqdm
 
-    from learning.experiment import load_planner_bundle
-    from learning.playground import (
+    from learning.evaluation.experiment import load_planner_bundle
+    from learning.planning.playground import (
         PLAYGROUND_PLANNER,
         PlaygroundRun,
         start_step,

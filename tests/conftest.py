@@ -22,7 +22,7 @@ TINY_EPISODE = 300
 @pytest.fixture(scope="session")
 def tiny_shards(tmp_path_factory):
     """Shards of a two-episode Walker dataset, made by the real generator."""
-    from learning.generate import generate_shard, plan_episodes
+    from learning.data.generate import generate_shard, plan_episodes
 
     shard_dir = tmp_path_factory.mktemp("tiny-walker") / "tiny.h5.parts"
     shard_dir.mkdir()

@@ -29,6 +29,34 @@ def test_rendering_does_not_import_learning():
     assert offenders == []
 
 
+# learning/'s folders in pipeline order (the package docstring's list).
+LEARNING_STAGES = (
+    "common",
+    "data",
+    "labels",
+    "models",
+    "baselines",
+    "planning",
+    "language",
+    "evaluation",
+)
+
+
+def test_learning_imports_run_one_way_down_the_pipeline():
+    pattern = re.compile(r"^\s*(?:from|import)\s+learning\.(\w+)", re.MULTILINE)
+    folders = {p.name for p in (ROOT / "learning").iterdir() if p.is_dir()}
+    assert folders - {"__pycache__"} == set(LEARNING_STAGES)
+    upward = [
+        f"{path.relative_to(ROOT)} imports learning.{there}"
+        for path in (ROOT / "learning").rglob("*.py")
+        if len(path.relative_to(ROOT / "learning").parts) > 1
+        for there in pattern.findall(path.read_text())
+        if LEARNING_STAGES.index(there)
+        > LEARNING_STAGES.index(path.relative_to(ROOT / "learning").parts[0])
+    ]
+    assert upward == []
+
+
 def test_ruff_finds_nothing():
     result = subprocess.run(
         [sys.executable, "-m", "ruff", "check", "."],

@@ -26,7 +26,7 @@ def dataset_create_generated(
     *, name: str, env: str, steps: int, seed: int = 0, episode_steps: int = 500
 ) -> BehaviourDataset:
     """A dataset row whose file the generator will write, shard by shard."""
-    from learning.generate import plan_episodes
+    from learning.data.generate import plan_episodes
 
     if steps < episode_steps:
         raise ServiceError(
@@ -49,7 +49,7 @@ def dataset_register_file(
 ) -> BehaviourDataset:
     """A ready dataset row for a written file; ``data`` is its loaded
     `BehaviourData`. ``path`` is relative to DATASETS_ROOT, or absolute."""
-    from learning.datasets import dataset_hash
+    from learning.data.datasets import dataset_hash
 
     episodes = len(set(data.episode_ids.tolist()))
     return BehaviourDataset.objects.create(
@@ -70,7 +70,7 @@ def dataset_register_file(
 
 
 def _plan(dataset: BehaviourDataset):
-    from learning.generate import plan_episodes
+    from learning.data.generate import plan_episodes
 
     return plan_episodes(
         dataset.env,
@@ -109,7 +109,7 @@ def dataset_enqueue_missing_shards(*, dataset: BehaviourDataset) -> int:
 
 
 def dataset_generate_shard(*, dataset: BehaviourDataset, index: int) -> Path:
-    from learning.generate import generate_shard
+    from learning.data.generate import generate_shard
 
     plan = _plan(dataset)
     if not 0 <= index < len(plan):
@@ -157,7 +157,7 @@ def dataset_generate_shards_locally(
     *, dataset: BehaviourDataset, indices: Iterable[int], workers: int = 2
 ) -> None:
     """Generate some shards in this process tree (used by the demo start-up)."""
-    from learning.generate import generate_shards
+    from learning.data.generate import generate_shards
 
     plan = _plan(dataset)
     generate_shards(
@@ -188,8 +188,8 @@ def dataset_merge(*, dataset: BehaviourDataset, force: bool = False) -> bool:
     already in use by pairs never move. Two workers merging at once serialise
     on a lock file beside the shards.
     """
-    from learning.datasets import dataset_hash
-    from learning.generate import merge_shards
+    from learning.data.datasets import dataset_hash
+    from learning.data.generate import merge_shards
 
     with _shards_lock(dataset):
         dataset.refresh_from_db()

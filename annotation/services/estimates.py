@@ -1,6 +1,6 @@
 """Estimated durations of the long actions, for the forms that start them.
 
-The figures are `learning.durations`' (measured on a 2-core machine); an
+The figures are `learning.evaluation.durations`' (measured on a 2-core machine); an
 action whose settings it has no figure for (the paper-scale presets) says
 so instead of guessing.
 """
@@ -24,8 +24,8 @@ def _unmeasured(what: str) -> dict:
 
 def evaluate_estimate(*, study: Study, spec: dict, trains: bool = True) -> dict:
     """How long an evaluation job with ExperimentSpec fields ``spec`` takes."""
-    from learning.durations import estimate, experiment_seconds
-    from learning.experiment import ExperimentSpec
+    from learning.evaluation.durations import estimate, experiment_seconds
+    from learning.evaluation.experiment import ExperimentSpec
 
     try:
         parsed = ExperimentSpec.from_dict(spec)
@@ -45,8 +45,8 @@ def evaluate_estimate(*, study: Study, spec: dict, trains: bool = True) -> dict:
 
 def train_asm_estimate(*, preset: str, steps: int | None) -> dict:
     """How long training an attribute model takes."""
-    from learning.asm import ASM_PRESETS
-    from learning.durations import asm_training_seconds, estimate
+    from learning.evaluation.durations import asm_training_seconds, estimate
+    from learning.models.asm import ASM_PRESETS
 
     if preset != MEASURED_PRESET:
         return _unmeasured(f"the {preset} preset")
@@ -64,8 +64,8 @@ def questionnaire_estimate(
     before_seconds: float | None,
 ) -> dict:
     """How long rendering a questionnaire's video sets takes."""
-    from learning.durations import estimate, video_sets_seconds
-    from learning.video_sets import VideoSetSettings
+    from learning.evaluation.durations import estimate, video_sets_seconds
+    from learning.evaluation.video_sets import VideoSetSettings
 
     from .questionnaires import questionnaire_conditions
 

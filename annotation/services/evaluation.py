@@ -1,6 +1,6 @@
 """The evaluation job: train AlignDiff and the baselines, run the trials, publish.
 
-The run folder is the job's work directory (`learning.experiment` documents
+The run folder is the job's work directory (`learning.evaluation.experiment` documents
 its layout); the results page reads ``results.json`` and the PNGs from there.
 A finished run publishes its AlignDiff planner as a model version (kind
 ``planner``) holding everything the playground needs: the diffusion checkpoint,
@@ -36,7 +36,7 @@ RESULTS_NAME = "results.json"
 
 
 def _asm_for(job: Job):
-    from learning.asm import load_asm
+    from learning.models.asm import load_asm
 
     model_id = job.config.get("model")
     if not model_id:
@@ -61,7 +61,7 @@ def models_source(
     evaluates (config ``models_from``), or a ServiceError saying why not.
 
     With ``spec`` (the new job's ExperimentSpec fields), the source must also
-    have trained what that spec would (`learning.experiment.check_reusable`).
+    have trained what that spec would (`learning.evaluation.experiment.check_reusable`).
     """
     source = (
         Job.objects.filter(pk=job_id, kind=Job.Kind.EVALUATE)
@@ -91,7 +91,7 @@ def models_source(
             f"job asks for {describe(ours)}"
         )
     if spec is not None:
-        from learning.experiment import ExperimentSpec, check_reusable
+        from learning.evaluation.experiment import ExperimentSpec, check_reusable
 
         try:
             check_reusable(
@@ -106,7 +106,7 @@ def models_source(
 
 def _planner_bundle(job: Job, results: dict) -> Path:
     """Stage the AlignDiff checkpoint, its ASM and labels in one flat folder."""
-    from learning.experiment import model_checkpoint
+    from learning.evaluation.experiment import model_checkpoint
 
     work = job.work_dir
     bundle = work / "planner-bundle"
@@ -155,7 +155,7 @@ def planner_config(*, job: Job, spec: dict, results: dict) -> dict:
 def run_evaluate(job: Job, report: ProgressReporter) -> dict:
     import torch
 
-    from learning.experiment import ExperimentSpec, run_experiment
+    from learning.evaluation.experiment import ExperimentSpec, run_experiment
 
     torch.set_num_threads(int(os.environ.get("ALIGNDIFF_TORCH_THREADS", "1")))
     study: Study = job.study

@@ -1,7 +1,7 @@
 """Imported feedback: pair labels made elsewhere (the authors' released human
 feedback) stored beside a behaviour dataset, for training attribute models.
 
-An imported file is checked whole by `learning.feedback.load_feedback_h5` and
+An imported file is checked whole by `learning.labels.feedback.load_feedback_h5` and
 written again in this project's feedback layout to
 ``<dataset file stem>.feedback/<name>.h5`` beside the dataset file (through a
 temporary file and a rename), so nothing half-written is ever listed. The
@@ -83,9 +83,13 @@ def feedback_import(
     observation width must be the dataset's and the names must be attributes
     of its environment. A refused file leaves nothing behind.
     """
-    from learning.attributes import ATTRIBUTES
-    from learning.datasets import robot_widths
-    from learning.feedback import FeedbackFileError, load_feedback_h5, save_feedback_h5
+    from learning.data.attributes import ATTRIBUTES
+    from learning.data.datasets import robot_widths
+    from learning.labels.feedback import (
+        FeedbackFileError,
+        load_feedback_h5,
+        save_feedback_h5,
+    )
 
     if slugify(name) != name or not name:
         raise ServiceError(f"name must be a slug (letters, digits, -, _), got {name!r}")
@@ -173,7 +177,11 @@ def _local_copy(src) -> Iterator[Path]:
 
 def feedback_training_pairs(*, dataset: BehaviourDataset, name: str):
     """The imported feedback ``name`` as the attribute model's training pairs."""
-    from learning.feedback import FeedbackFileError, feedback_pairs, load_feedback_h5
+    from learning.labels.feedback import (
+        FeedbackFileError,
+        feedback_pairs,
+        load_feedback_h5,
+    )
 
     path = imported_feedback_path(dataset=dataset, name=name)
     try:

@@ -33,7 +33,7 @@ def _planner_attributes(artifact: ModelArtifact) -> list[str]:
     spec_attrs = artifact.metrics.get("attributes") or artifact.config.get("attributes")
     if spec_attrs:
         return list(spec_attrs)
-    from learning.attributes import attribute_names
+    from learning.data.attributes import attribute_names
 
     return attribute_names(artifact.env)
 
@@ -49,7 +49,7 @@ def playground_start(
         raise ServiceError(
             f"planner {artifact} is for {artifact.env}, the study is {study.env}"
         )
-    from learning.playground import PLAYGROUND_PLANNER
+    from learning.planning.playground import PLAYGROUND_PLANNER
 
     merged = dict(PLAYGROUND_PLANNER)
     for key, value in (options or {}).items():
@@ -191,7 +191,7 @@ def playground_state(*, session: PlaygroundSession) -> dict:
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
-    from learning.atomic import atomic_path
+    from learning.common.atomic import atomic_path
 
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
@@ -202,8 +202,8 @@ def playground_run(*, session_id: int) -> str:
     import numpy as np
     import torch
 
-    from learning.experiment import load_planner_bundle
-    from learning.playground import PlaygroundRun, start_step
+    from learning.evaluation.experiment import load_planner_bundle
+    from learning.planning.playground import PlaygroundRun, start_step
 
     session = PlaygroundSession.objects.select_related("artifact", "study").get(
         pk=session_id

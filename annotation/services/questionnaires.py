@@ -7,7 +7,7 @@ videos shuffled and give each a rank 0, 1 or 2 (each once) or None.
 * **Building.** `questionnaire_create` stores the questionnaire and starts a
   ``video_sets`` job; its runner (`run_video_sets`) rolls out AlignDiff and the
   chosen baselines of each planner's evaluation run and renders every set
-  (`learning.video_sets`). Sets already rendered are kept, so a resumed job
+  (`learning.evaluation.video_sets`). Sets already rendered are kept, so a resumed job
   continues; the questionnaire opens when the last set is stored. A set's
   videos have random names and are rendered, and published to a remote media
   storage, in random orders (`video_set_files_render`), so nothing the
@@ -38,7 +38,7 @@ from django.db import connection, transaction
 from django.db.models import Count
 from django.utils import timezone
 
-from learning.algorithms import ALGORITHM_NAMES, BASELINE_NAMES
+from learning.evaluation.algorithms import ALGORITHM_NAMES, BASELINE_NAMES
 
 from ..media import QUESTIONNAIRE_VIDEOS, media_publish
 from ..models import (
@@ -64,7 +64,7 @@ from .labelling import (
 )
 
 if TYPE_CHECKING:
-    from learning.video_sets import LevelRollouts
+    from learning.evaluation.video_sets import LevelRollouts
 
 logger = logging.getLogger(__name__)
 
@@ -174,7 +174,7 @@ def planner_label_type(*, planner: ModelArtifact) -> str:
 
 
 def _baseline_checkpoint(planner: ModelArtifact, name: str) -> Path | None:
-    from learning.experiment import model_checkpoint
+    from learning.evaluation.experiment import model_checkpoint
 
     job = Job.objects.filter(pk=planner.config.get("evaluation_job")).first()
     if job is None:
@@ -246,7 +246,7 @@ def questionnaire_create(
     completion_redirect_url: str = "",
 ) -> Questionnaire:
     """Store a questionnaire and start the job that renders its video sets."""
-    from learning.video_sets import VideoSetSettings
+    from learning.evaluation.video_sets import VideoSetSettings
 
     if not planners:
         raise ServiceError("choose at least one planner")
@@ -330,7 +330,7 @@ def video_set_files_render(
     upload), so neither a name, a file's time nor the order of the files
     tells the level. Files of a failed render are removed from MEDIA_ROOT.
     """
-    from learning.video_sets import render_video_set
+    from learning.evaluation.video_sets import render_video_set
 
     media = Path(settings.MEDIA_ROOT)
     clips = [_video_path() for _ in rollouts.levels]
@@ -356,7 +356,7 @@ def video_set_files_render(
 def _policies(planner: ModelArtifact, algorithms: list[str], options: dict):
     """(policies by algorithm, dataset, strength labels) of one planner's run."""
     from learning.baselines import baseline_policy, load_baseline
-    from learning.experiment import load_planner_bundle
+    from learning.evaluation.experiment import load_planner_bundle
 
     folder = Path(settings.MEDIA_ROOT) / planner.path
     planner_policy, data, labels = load_planner_bundle(folder, options)
@@ -398,8 +398,8 @@ def _render_sets(
     import numpy as np
     import torch
 
-    from learning.envs import make_env
-    from learning.video_sets import (
+    from learning.data.envs import make_env
+    from learning.evaluation.video_sets import (
         VideoSetSettings,
         current_strength,
         rollout_levels,
@@ -696,7 +696,7 @@ def question_answer(
     ``answer`` holds one value per video as shown: 0, 1, 2 or None, each of
     0, 1, 2 at most once.
     """
-    from learning.human_evaluation import check_ranks, is_correct
+    from learning.evaluation.human import check_ranks, is_correct
 
     question = (
         Question.objects.select_related("video_set")

@@ -22,7 +22,7 @@ class _Segments:
 
 
 def _load_segments(dataset: BehaviourDataset, length: int) -> _Segments:
-    from learning.datasets import load_dataset, segment_starts
+    from learning.data.datasets import load_dataset, segment_starts
 
     data = load_dataset(dataset.file_path, env=dataset.env)
     return _Segments(
@@ -35,6 +35,6 @@ def _load_segments(dataset: BehaviourDataset, length: int) -> _Segments:
 
 
 def _control_dt(metadata: dict, env: str) -> float:
-    from learning.quantities import env_spec
+    from learning.data.quantities import env_spec
 
     return float(metadata.get("control_timestep", env_spec(env).control_dt))

@@ -21,7 +21,7 @@ logger = logging.getLogger(__name__)
 
 
 def default_attributes(env: str) -> list[dict]:
-    from learning.attributes import ATTRIBUTES
+    from learning.data.attributes import ATTRIBUTES
 
     return [
         {"name": a.name, "label": a.label, "definition": a.definition}
@@ -97,7 +97,7 @@ GOLD_ATTRIBUTES = ("speed", "torso_height", "jump_height", "head_height")
 
 
 def _is_gold_candidate(env: str, first: dict, second: dict) -> bool:
-    from learning.attributes import get_attribute
+    from learning.data.attributes import get_attribute
 
     names = [n for n in GOLD_ATTRIBUTES if n in first and n in second]
     if len(names) < 2:
@@ -124,7 +124,7 @@ def study_extend_pairs(*, study: Study, upto: int) -> int:
     truth is clear become gold pairs, up to ``gold_rate`` of the study's size
     (at least 3 when gold is on), which the assignment mixes in at that rate.
     """
-    from learning.attributes import pair_labels, segment_attributes
+    from learning.data.attributes import pair_labels, segment_attributes
 
     upto = min(upto, study.n_pairs)
     have = study.pairs.filter(is_gold=False).count()
@@ -245,8 +245,8 @@ def _latest_asm(env: str):
 
 def _rank_by_disagreement(study: Study, segs: _Segments, proposals):
     """Most disputed first, by the newest attribute model; uniform order without one."""
-    from learning.active import select_active_pairs
-    from learning.asm import load_asm
+    from learning.labels.active import select_active_pairs
+    from learning.models.asm import load_asm
 
     artifact = _latest_asm(study.env)
     if artifact is None or not proposals:

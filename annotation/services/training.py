@@ -46,10 +46,10 @@ def study_feedback_pairs(
     *, study: Study, include_excluded: bool, aggregation: str = "all"
 ):
     """The study's label sets as training pairs (labels +1 = first stronger),
-    combined per pair by ``aggregation`` (see learning.aggregation)."""
-    from learning.aggregation import AGGREGATIONS, aggregate
-    from learning.asm import FeedbackPairs
-    from learning.feedback import feedback_pairs
+    combined per pair by ``aggregation`` (see learning.labels.aggregation)."""
+    from learning.labels.aggregation import AGGREGATIONS, aggregate
+    from learning.labels.feedback import feedback_pairs
+    from learning.labels.pairs import FeedbackPairs
 
     from .. import export
 
@@ -67,7 +67,7 @@ def study_feedback_pairs(
     data = export.feedback_arrays(
         study=study, rows=rows, include_excluded=include_excluded
     )
-    # learning.feedback's pref follows the authors' code (-1: obs1 stronger);
+    # learning.labels.feedback's pref follows the authors' code (-1: obs1 stronger);
     # feedback_pairs turns it into the model's labels (+1: obs1 stronger).
     every = feedback_pairs(data)
     items_of: dict[int, int] = {}
@@ -94,7 +94,7 @@ def study_feedback_pairs(
 
 
 def _check_attributes_known(env: str, attributes) -> None:
-    from learning.attributes import ATTRIBUTES
+    from learning.data.attributes import ATTRIBUTES
 
     if env not in ATTRIBUTES:  # a foreign robot: its names are the file's
         return
@@ -169,9 +169,9 @@ def _publish_artifact(
 def run_train_asm(job: Job, report: ProgressReporter) -> dict:
     import torch
 
-    from learning.asm import ASM_PRESETS, observation_stats, train_asm
-    from learning.datasets import load_dataset
-    from learning.synthetic_labels import split_feedback, synthetic_feedback
+    from learning.data.datasets import load_dataset
+    from learning.labels.synthetic_labels import split_feedback, synthetic_feedback
+    from learning.models.asm import ASM_PRESETS, observation_stats, train_asm
 
     # Workers run several tasks on few cores: one thread each is much faster
     # than threads fighting over the cores (measured: 9 steps/s against 0.7).
@@ -311,8 +311,8 @@ def run_train_asm(job: Job, report: ProgressReporter) -> dict:
 
 @runner(Job.Kind.RELABEL)
 def run_relabel(job: Job, report: ProgressReporter) -> dict:
-    from learning.asm import load_asm
-    from learning.relabel import relabel_file
+    from learning.models.asm import load_asm
+    from learning.models.relabel import relabel_file
 
     study = job.study
     artifact = ModelArtifact.objects.filter(

@@ -185,7 +185,7 @@ def video_render(*, video: Video) -> Video:
     or failed with its attempts used up."""
     from celery.exceptions import SoftTimeLimitExceeded
 
-    from learning.datasets import load_dataset
+    from learning.data.datasets import load_dataset
     from rendering.cache import render_pair_cached
 
     if video.status == Video.Status.READY and video.file:

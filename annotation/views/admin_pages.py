@@ -21,7 +21,7 @@ from django.urls import reverse
 from django.views.decorators.cache import never_cache
 from django.views.decorators.http import require_GET, require_http_methods, require_POST
 
-from learning.datasets import DatasetError
+from learning.data.datasets import DatasetError
 
 from .. import export, quality, services
 from ..forms import (

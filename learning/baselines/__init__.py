@@ -1,5 +1,5 @@
 """The paper's baselines (section 5, appendix C), on the same relabelled data
-(`learning.policy.PlanningData`) and the same attribute model as AlignDiff:
+(`learning.models.policy.PlanningData`) and the same attribute model as AlignDiff:
 
 - GC (`learning.baselines.gc`): goal-conditioned behaviour cloning, RvS-style.
 - SM (`learning.baselines.sm`): a Decision-Transformer-style causal transformer.
@@ -51,7 +51,7 @@ from learning.baselines.tdl import (
     load_tdl,
     train_tdl,
 )
-from learning.policy import PlanningData
+from learning.models.policy import PlanningData
 
 
 class Baseline(NamedTuple):
@@ -127,7 +127,7 @@ def load_baseline(
 def baseline_policy(
     trained: TrainedBaseline, *, device: str | None = None
 ) -> ConditionedPolicy:
-    """The `learning.policy.Policy` acting with ``trained``."""
+    """The `learning.models.policy.Policy` acting with ``trained``."""
     if not isinstance(trained, TrainedBaseline):
         raise TypeError(f"expected a trained baseline, got {type(trained).__name__}")
     return _entry(trained.name).policy(trained, device=device)

@@ -43,16 +43,18 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from learning.asm import curves_path, metrics_path, pick_device
-from learning.atomic import atomic_path
-from learning.checkpoints import (
+from learning.common.atomic import atomic_path
+from learning.common.checkpoints import (
     StoredConfig,
+    curves_path,
     forked_torch_rng,
+    metrics_path,
+    pick_device,
     set_torch_rng_state,
     torch_rng_state,
 )
-from learning.checkpoints import read_checkpoint as _read
-from learning.policy import PlanningData
+from learning.common.checkpoints import read_checkpoint as _read
+from learning.models.policy import PlanningData
 
 CHECKPOINT_FORMAT = "aligndiff-baseline"
 CHECKPOINT_VERSION = 1
@@ -834,7 +836,7 @@ def check_act_inputs(
 
 
 class ConditionedPolicy(abc.ABC):
-    """A `learning.policy.Policy` over a trained baseline's network.
+    """A `learning.models.policy.Policy` over a trained baseline's network.
 
     Subclasses give ``unit_actions(obs, condition)``: standardised states (B,
     obs_dim) and conditions (B, 2k) to actions in [-1, 1] (B, act_dim). The

@@ -51,7 +51,7 @@ from learning.baselines.common import (
     sample_steps,
     step_rng,
 )
-from learning.policy import PlanningData
+from learning.models.policy import PlanningData
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -220,7 +220,7 @@ def load_gc(
 
 
 class GCPolicy(ConditionedPolicy):
-    """GC as a `learning.policy.Policy`: the mode mu of (1), deterministic."""
+    """GC as a `learning.models.policy.Policy`: the mode mu of (1), deterministic."""
 
     name = "GC"
     trained: TrainedGC

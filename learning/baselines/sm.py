@@ -50,7 +50,7 @@ from learning.baselines.common import (
     sample_steps,
     step_rng,
 )
-from learning.policy import PlanningData
+from learning.models.policy import PlanningData
 
 
 @dataclass(frozen=True)
@@ -329,7 +329,7 @@ def load_sm(
 
 
 class SMPolicy(ConditionedPolicy):
-    """SM as a `learning.policy.Policy`, with one history per trial.
+    """SM as a `learning.models.policy.Policy`, with one history per trial.
 
     The trials of one `reset` step in lock-step: every `act` call must pass
     one row per trial. The preference may change between calls (the

@@ -70,7 +70,7 @@ from learning.baselines.common import (
     sample_steps,
     step_rng,
 )
-from learning.policy import PlanningData, StrengthScorer
+from learning.models.policy import PlanningData, StrengthScorer
 
 
 @dataclass(frozen=True)
@@ -490,7 +490,7 @@ def load_tdl(
 
 
 class TDLPolicy(ConditionedPolicy):
-    """TDL as a `learning.policy.Policy`: the deterministic actor pi(s, v, m)."""
+    """TDL as a `learning.models.policy.Policy`: the deterministic actor pi(s, v, m)."""
 
     name = "TDL"
     trained: TrainedTDL

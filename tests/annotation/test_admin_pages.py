@@ -11,7 +11,7 @@ from django.utils.html import escape
 
 from annotation import services
 from annotation.models import BehaviourDataset, Invitation, Participation, Role, Study
-from learning import feedback
+from learning.labels import feedback
 from tests.annotation.factories import make_admin, make_study, make_worker
 from tests.annotation.test_quality import (
     make_fixed_study,

@@ -10,7 +10,7 @@ from annotation.models import BehaviourDataset, Pair, Study, Video
 
 
 def test_merge_only_takes_the_contiguous_prefix(tiny_dataset, tmp_path):
-    from learning.datasets import load_dataset
+    from learning.data.datasets import load_dataset
 
     data = load_dataset(tiny_dataset.file_path, env="walker")
     assert tiny_dataset.episodes_merged == tiny_dataset.episodes_total == 2

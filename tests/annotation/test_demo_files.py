@@ -53,8 +53,8 @@ def test_the_start_states_are_the_dataset_the_demo_generates():
     states bit for bit: the planner was trained on the data the demo generates
     (same plan, same physics). The whole episode, since a fall late in it can
     rewind it to an early step."""
-    from learning.datasets import load_dataset
-    from learning.generate import plan_episodes, run_episode
+    from learning.data.datasets import load_dataset
+    from learning.data.generate import plan_episodes, run_episode
 
     plan = dataset_plan()
     first = plan_episodes(
@@ -121,7 +121,7 @@ def test_installing_gives_a_finished_evaluation_and_a_planner_once(demo_study, c
 
     from django.conf import settings
 
-    from learning.experiment import load_planner_bundle
+    from learning.evaluation.experiment import load_planner_bundle
 
     policy, data, labels = load_planner_bundle(Path(settings.MEDIA_ROOT) / planner.path)
     assert labels.env == "walker" and data.n_steps == START_EPISODES * 500

@@ -1,5 +1,5 @@
 """Every long action says how long it will take for the chosen settings before
-it starts (learning.durations' measured figures, on the forms and as JSON)."""
+it starts (learning.evaluation.durations' measured figures, on the forms and as JSON)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 
 from annotation import services
 from annotation.models import Role
-from learning.durations import UNIT_SECONDS, describe, experiment_seconds
-from learning.experiment import ExperimentSpec
+from learning.evaluation.durations import UNIT_SECONDS, describe, experiment_seconds
+from learning.evaluation.experiment import ExperimentSpec
 
 
 def test_every_unit_has_a_measured_figure():

@@ -89,7 +89,7 @@ def test_an_inverse_dynamics_planner_trains_its_model_into_the_run(study):
     assert results["spec"]["planner"]["action_source"] == "inverse_dynamics"
     # The published planner loads as evaluated (inverse dynamics, 2 elites),
     # with the caller's settings over those.
-    from learning.experiment import load_planner_bundle
+    from learning.evaluation.experiment import load_planner_bundle
 
     artifact = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
     folder = Path(settings.MEDIA_ROOT) / artifact.path

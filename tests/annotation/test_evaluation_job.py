@@ -169,9 +169,9 @@ def test_the_playground_runs_the_planner_as_it_was_evaluated(evaluated, owner):
 
     from django.conf import settings
 
-    from learning.experiment import load_planner_bundle
-    from learning.planner import PlannerSettings
-    from learning.playground import PLAYGROUND_PLANNER
+    from learning.evaluation.experiment import load_planner_bundle
+    from learning.planning.planner import PlannerSettings
+    from learning.planning.playground import PLAYGROUND_PLANNER
 
     study, _ = evaluated
     planner = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
@@ -245,8 +245,8 @@ def _evaluate_form(owner, **fields):
 @pytest.mark.django_db
 @pytest.mark.parametrize("choice", ["fast", "idm", "paper", ""])
 def test_the_evaluate_forms_planner_choice_gives_real_planner_settings(owner, choice):
-    from learning.experiment import ExperimentSpec, planner_settings
-    from learning.planner import PlannerSettings
+    from learning.evaluation.experiment import ExperimentSpec, planner_settings
+    from learning.planning.planner import PlannerSettings
 
     form = _evaluate_form(owner, algorithms=["AlignDiff"], planner=choice)
     assert form.is_valid(), form.errors
@@ -266,8 +266,8 @@ def test_the_evaluate_forms_planner_choice_gives_real_planner_settings(owner, ch
 
 @pytest.mark.django_db
 def test_the_evaluate_forms_long_training_is_the_readme_runs_diffuser(owner):
-    from learning.diffusion import preset_for
-    from learning.experiment import ExperimentSpec, _with_overrides
+    from learning.evaluation.experiment import ExperimentSpec, _with_overrides
+    from learning.models.diffusion import preset_for
 
     form = _evaluate_form(owner, diffuser="long")
     assert form.is_valid(), form.errors

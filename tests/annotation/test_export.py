@@ -1,5 +1,5 @@
 """The feedback export: one row per (pair, worker), three formats, and the
-loader in learning.feedback that reads them back."""
+loader in learning.labels.feedback that reads them back."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 
 from annotation import export, services
 from annotation.models import Label
-from learning import feedback
+from learning.labels import feedback
 from tests.annotation.test_quality import (
     SPEED,
     TORSO,

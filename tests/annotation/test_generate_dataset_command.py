@@ -3,7 +3,7 @@
 import pytest
 from django.core.management import CommandError, call_command
 
-from learning.datasets import load_dataset
+from learning.data.datasets import load_dataset
 
 
 def _generate(out, *arguments):

@@ -17,8 +17,8 @@ from django.urls import reverse
 from annotation import export, selectors, services
 from annotation.management.commands.import_dataset import ENVS
 from annotation.models import BehaviourDataset, Job, ModelArtifact
-from learning.datasets import dataset_envs, load_dataset
-from learning.relabel import load_strengths, strengths_path
+from learning.data.datasets import dataset_envs, load_dataset
+from learning.models.relabel import load_strengths, strengths_path
 from tests.annotation.factories import make_admin
 from tests.annotation.test_quality import make_fixed_study, write_behaviour_file
 from tests.learning.test_authors_files import (
@@ -255,7 +255,7 @@ def test_the_command_offers_every_dataset_environment():
 def test_an_evaluation_uses_a_model_trained_on_imported_feedback(
     tiny_dataset, tmp_path
 ):
-    from learning.datasets import segment_starts
+    from learning.data.datasets import segment_starts
     from tests.annotation.test_evaluation_job import TINY_SPEC
 
     data = load_dataset(tiny_dataset.file_path)
@@ -300,7 +300,7 @@ def test_an_evaluation_uses_a_model_trained_on_imported_feedback(
     # The planner ranks with that model: its attribute model is the imported one.
     from django.conf import settings
 
-    from learning.asm import load_asm
+    from learning.models.asm import load_asm
 
     planner = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
     used = load_asm(Path(settings.MEDIA_ROOT) / planner.path / "asm.pt")

@@ -5,7 +5,7 @@ from django.urls import reverse
 
 from annotation import services
 from annotation.models import Job, ModelArtifact, Role
-from learning.datasets import load_dataset
+from learning.data.datasets import load_dataset
 from tests.annotation.factories import make_study
 
 
@@ -56,8 +56,8 @@ def test_a_synthetic_training_job_publishes_a_model_version(
     assert "published" in job.log
 
     # Active pair selection now draws the pairs this ensemble disputes most.
-    from learning.active import pair_disagreement
-    from learning.asm import load_asm
+    from learning.labels.active import pair_disagreement
+    from learning.models.asm import load_asm
 
     asm = load_asm(folder / "asm.pt")
 
@@ -90,7 +90,7 @@ def test_a_synthetic_training_job_publishes_a_model_version(
     )
     relabel = services.job_run(job=relabel)
     assert relabel.status == Job.Status.DONE, relabel.error
-    from learning.relabel import load_strengths, strengths_path
+    from learning.models.relabel import load_strengths, strengths_path
 
     labels = load_strengths(strengths_path(tiny_dataset.file_path))
     assert labels.normalised.min() >= 0 and labels.normalised.max() <= 1

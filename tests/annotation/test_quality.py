@@ -14,7 +14,7 @@ from django.db.models import F
 
 from annotation import quality, services
 from annotation.models import Assignment, Pair, Participation
-from learning.datasets import BehaviourData, save_dataset
+from learning.data.datasets import BehaviourData, save_dataset
 from tests.annotation.factories import make_study, make_worker
 
 # Speed preferences (+1 first segment stronger, -1 second, 0 equal) of three

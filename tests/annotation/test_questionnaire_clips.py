@@ -37,14 +37,14 @@ PER_FILE = {"ETag", "Content-Disposition"}
 
 @pytest.fixture(scope="module")
 def walker_data(tiny_shards, tmp_path_factory):
-    from learning.generate import merge_shards
+    from learning.data.generate import merge_shards
 
     return merge_shards(tiny_shards, tmp_path_factory.mktemp("clips") / "tiny.h5")
 
 
 def rendered_questionnaire(data) -> Questionnaire:
     """An open questionnaire of one video set whose videos are rendered."""
-    from learning.video_sets import VideoSetSettings, rollout_levels
+    from learning.evaluation.video_sets import VideoSetSettings, rollout_levels
 
     video = VideoSetSettings(seconds=0.25, before_seconds=0.1, width=64, height=48)
     rollouts = rollout_levels(LevelSeekingPolicy(), data, 100, "speed", video)

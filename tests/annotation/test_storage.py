@@ -124,7 +124,7 @@ def test_rendering_uploads_the_video_to_the_bucket(bucket, tiny_dataset):
 def test_questionnaire_videos_are_uploaded_and_play_from_the_bucket(
     bucket, db, tiny_shards, tmp_path
 ):
-    from learning.generate import merge_shards
+    from learning.data.generate import merge_shards
     from tests.annotation.questionnaire_factories import make_respondent
     from tests.annotation.test_questionnaire_clips import rendered_questionnaire
 
@@ -158,7 +158,7 @@ def test_questionnaire_videos_are_uploaded_and_play_from_the_bucket(
 def test_a_set_whose_upload_fails_leaves_no_videos_behind(
     bucket, db, tiny_shards, tmp_path
 ):
-    from learning.generate import merge_shards
+    from learning.data.generate import merge_shards
     from tests.annotation.test_questionnaire_clips import rendered_questionnaire
 
     data = merge_shards(tiny_shards, tmp_path / "tiny.h5")

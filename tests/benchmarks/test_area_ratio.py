@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from benchmarks import area_ratio
-from learning.evaluation import mae_area
+from learning.evaluation.trials import mae_area
 
 
 def write_run(folder, maes: dict, *, seeds=(0, 1), shuffle: str | None = None):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from benchmarks import data_learnability
-from learning.generate import merge_shards
+from learning.data.generate import merge_shards
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from benchmarks import data_quality
-from learning.attributes import walker_fallen_observations
-from learning.generate import merge_shards
+from learning.data.attributes import walker_fallen_observations
+from learning.data.generate import merge_shards
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,7 @@ def test_the_command_measures_a_dataset_file_and_ends_with_json(
     tiny, tmp_path, monkeypatch, capsys
 ):
     path = tmp_path / "tiny.h5"
-    from learning.datasets import save_dataset
+    from learning.data.datasets import save_dataset
 
     save_dataset(path, tiny)
     monkeypatch.setattr(

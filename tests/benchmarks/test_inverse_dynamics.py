@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from benchmarks import inverse_dynamics
-from learning.generate import generate_dataset
+from learning.data.generate import generate_dataset
 
 
 def test_the_executed_actions_replay_the_step_and_both_models_are_measured(tmp_path):

@@ -19,7 +19,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 @pytest.fixture(scope="session")
 def real_pair_video(tiny_shards, tmp_path_factory) -> Path:
     """One pair video rendered by the real pipeline from generated behaviour."""
-    from learning.datasets import load_dataset
+    from learning.data.datasets import load_dataset
     from rendering.pipeline import render_pair_video
 
     data = load_dataset(tiny_shards / "episode_00000.h5", env="walker")

@@ -5,7 +5,7 @@ import pytest
 @pytest.fixture(scope="session")
 def tiny_behaviour(tiny_shards, tmp_path_factory):
     """The two-episode Walker dataset merged into memory (BehaviourData)."""
-    from learning.generate import merge_shards
+    from learning.data.generate import merge_shards
 
     out = tmp_path_factory.mktemp("tiny-merged") / "tiny.h5"
     return merge_shards(tiny_shards, out)
@@ -19,11 +19,11 @@ def tiny_planning(tiny_behaviour):
     [0, 1]; humanness has no script, so it is unlabelled. No attribute model is
     trained: learners' tests only need consistent labels.
     """
-    from learning.attributes import attribute_names
-    from learning.datasets import segment_starts
-    from learning.policy import PlanningData
-    from learning.relabel import StrengthLabels
-    from learning.synthetic_labels import script_values
+    from learning.data.attributes import attribute_names
+    from learning.data.datasets import segment_starts
+    from learning.labels.synthetic_labels import script_values
+    from learning.models.policy import PlanningData
+    from learning.models.relabel import StrengthLabels
 
     horizon = 32
     starts = np.asarray(segment_starts(tiny_behaviour, horizon, stride=2))

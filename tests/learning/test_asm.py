@@ -5,26 +5,25 @@ import numpy as np
 import pytest
 import torch
 
-from learning.active import pair_disagreement, select_active_pairs
-from learning.asm import (
-    ASM_PRESETS,
-    ASMConfig,
-    AttributeStrengthEnsemble,
-    FeedbackPairs,
-    bradley_terry_loss,
-    curves_path,
-    load_asm,
-    metrics_path,
-    pair_accuracy,
-    train_asm,
-)
-from learning.datasets import BehaviourData
-from learning.quantities import env_spec
-from learning.synthetic_labels import (
+from learning.common.checkpoints import curves_path, metrics_path
+from learning.data.datasets import BehaviourData
+from learning.data.quantities import env_spec
+from learning.labels.active import pair_disagreement, select_active_pairs
+from learning.labels.pairs import FeedbackPairs
+from learning.labels.synthetic_labels import (
     label_segment_pairs,
     sample_segment_pairs,
     split_feedback,
     synthetic_feedback,
+)
+from learning.models.asm import (
+    ASM_PRESETS,
+    ASMConfig,
+    AttributeStrengthEnsemble,
+    bradley_terry_loss,
+    load_asm,
+    pair_accuracy,
+    train_asm,
 )
 
 TINY = ASMConfig(

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from learning.attributes import (
+from learning.data.attributes import (
     ATTRIBUTES,
     WALKER_FALL_HEIGHT,
     attribute_names,
@@ -10,7 +10,7 @@ from learning.attributes import (
     pair_labels,
     segment_attributes,
 )
-from learning.quantities import ENV_TASKS, env_model, env_spec, segment_quantities
+from learning.data.quantities import ENV_TASKS, env_model, env_spec, segment_quantities
 
 T = 100
 
@@ -242,9 +242,9 @@ def test_pair_labels_compare_two_segments():
 def test_walker_fallen_observations_agree_with_the_physics_test():
     """The observation test gives what `walker_upright` gives from qpos, for
     standing, tilted, low and lying Walker states."""
-    from learning.attributes import walker_fallen_observations, walker_upright
-    from learning.envs import make_env
-    from learning.quantities import segment_quantities
+    from learning.data.attributes import walker_fallen_observations, walker_upright
+    from learning.data.envs import make_env
+    from learning.data.quantities import segment_quantities
 
     env = make_env("walker", seed=0)
     env.reset(seed=0)

@@ -8,11 +8,11 @@ import h5py
 import numpy as np
 import pytest
 
-from learning.asm import ASM_PRESETS, observation_stats, train_asm
-from learning.datasets import DatasetError, import_dataset, load_dataset
-from learning.envs import make_env
-from learning.feedback import FeedbackFileError, feedback_pairs, load_feedback_h5
-from learning.relabel import authors_window_starts, load_authors_strengths
+from learning.data.datasets import DatasetError, import_dataset, load_dataset
+from learning.data.envs import make_env
+from learning.labels.feedback import FeedbackFileError, feedback_pairs, load_feedback_h5
+from learning.models.asm import ASM_PRESETS, observation_stats, train_asm
+from learning.models.relabel import authors_window_starts, load_authors_strengths
 
 
 def write_authors_feedback(path, *, n=40, length=8, obs_dim=24, n_attr=2, acts=False):

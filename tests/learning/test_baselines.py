@@ -31,7 +31,7 @@ from learning.baselines import (
 )
 from learning.baselines.gc import truncated_normal_log_prob
 from learning.baselines.tdl import proximity_labels
-from learning.policy import Policy
+from learning.models.policy import Policy
 
 GC_TINY = GCConfig(width=64, batch_size=64, lr=1e-3, steps=100, log_every=10)
 SM_TINY = SMConfig(

@@ -5,7 +5,7 @@ import h5py
 import numpy as np
 import pytest
 
-from learning.datasets import (
+from learning.data.datasets import (
     ARRAY_KEYS,
     BehaviourData,
     DatasetError,
@@ -17,7 +17,7 @@ from learning.datasets import (
     save_dataset,
     segment_starts,
 )
-from learning.quantities import env_spec
+from learning.data.quantities import env_spec
 
 
 def make_data(env="walker", episode_lengths=(30, 12, 25), seed=0) -> BehaviourData:

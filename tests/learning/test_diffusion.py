@@ -1,5 +1,5 @@
-"""The AlignDiff diffusion model (`learning.diffusion`) and its samplers
-(`learning.samplers`): the maths pinned on small tensors, training and
+"""The AlignDiff diffusion model (`learning.models.diffusion`) and its samplers
+(`learning.models.samplers`): the maths pinned on small tensors, training and
 checkpoints on the tiny Walker dataset."""
 
 import dataclasses
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from learning.diffusion import (
+from learning.models.diffusion import (
     DIFFUSION_PRESETS,
     AttributeEncoder,
     NoiseSchedule,
@@ -22,7 +22,7 @@ from learning.diffusion import (
     load_diffuser,
     train_diffuser,
 )
-from learning.samplers import (
+from learning.models.samplers import (
     ClassifierFreeGuidance,
     DDIMSampler,
     DPMSolverSampler,

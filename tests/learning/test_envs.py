@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from learning.envs import ENV_SPECS, make_env
+from learning.data.envs import ENV_SPECS, make_env
 
 
 @pytest.mark.parametrize("name", sorted(ENV_SPECS))

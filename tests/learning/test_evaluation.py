@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from learning.evaluation import (
+from learning.evaluation.trials import (
     ASMJudge,
     MatchingSettings,
     ScriptJudge,

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from learning.experiment import ExperimentSpec, run_experiment
+from learning.evaluation.experiment import ExperimentSpec, run_experiment
 
 
 def test_switching_and_covering_report_their_steps(tiny_shards, tmp_path):
-    from learning.generate import merge_shards
+    from learning.data.generate import merge_shards
 
     merge_shards(tiny_shards, tmp_path / "tiny.h5")
     spec = ExperimentSpec.from_dict(

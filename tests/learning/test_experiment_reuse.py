@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from learning.experiment import ExperimentSpec, run_experiment
+from learning.evaluation.experiment import ExperimentSpec, run_experiment
 
 BASE = {
     "algorithms": ["GC"],
@@ -25,7 +25,7 @@ BASE = {
 
 @pytest.fixture(scope="module")
 def finished(tiny_shards, tmp_path_factory):
-    from learning.generate import merge_shards
+    from learning.data.generate import merge_shards
 
     folder = tmp_path_factory.mktemp("reuse")
     merge_shards(tiny_shards, folder / "tiny.h5")
@@ -99,7 +99,7 @@ def test_a_run_that_trained_otherwise_is_refused_and_nothing_is_written(
 def test_an_unfinished_run_or_a_used_folder_is_refused(finished, tmp_path):
     import shutil
 
-    from learning.experiment import reuse_trained
+    from learning.evaluation.experiment import reuse_trained
 
     dataset, first = finished
     spec = ExperimentSpec.from_dict(BASE)

@@ -3,12 +3,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from learning import generate
-from learning.behaviours import PLANNER_PRESETS, BehaviourMode, behaviour_modes
-from learning.coverage import coverage_report
-from learning.datasets import BehaviourData, load_dataset
-from learning.envs import ENV_SPECS, make_env
-from learning.generate import (
+from learning.data import generate
+from learning.data.behaviours import PLANNER_PRESETS, BehaviourMode, behaviour_modes
+from learning.data.coverage import coverage_report
+from learning.data.datasets import BehaviourData, load_dataset
+from learning.data.envs import ENV_SPECS, make_env
+from learning.data.generate import (
     EpisodeSpec,
     generate_dataset,
     generate_shard,
@@ -359,8 +359,8 @@ def test_executed_actions_are_drawn_again_from_each_episodes_seed(tmp_path):
     recorded ones do not. Without noise they are the recorded actions, a
     robustness mix's random episodes keep theirs, and a dataset whose episodes
     do not match its metadata, or that no generator made, has none."""
-    from learning.generate import executed_actions
-    from learning.robustness import mixed_dataset
+    from learning.data.generate import executed_actions
+    from learning.evaluation.robustness import mixed_dataset
 
     noisy = generate_dataset(
         "walker", total_steps=24, episode_steps=8, out_path=tmp_path / "n.h5",

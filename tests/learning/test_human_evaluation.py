@@ -7,7 +7,7 @@ import math
 import pytest
 from scipy import stats
 
-from learning.human_evaluation import (
+from learning.evaluation.human import (
     accuracy_counts,
     check_ranks,
     is_correct,

@@ -16,7 +16,7 @@ os.environ["HF_HUB_OFFLINE"] = "1"
 os.environ["TRANSFORMERS_OFFLINE"] = "1"
 
 from learning import language  # noqa: E402
-from learning.attributes import attribute_names  # noqa: E402
+from learning.data.attributes import attribute_names  # noqa: E402
 from learning.language import (  # noqa: E402
     CORPUS,
     DEFAULT_THRESHOLD,

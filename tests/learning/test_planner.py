@@ -1,4 +1,4 @@
-"""The AlignDiff planner (`learning.planner`) on a tiny diffusion model of the
+"""The AlignDiff planner (`learning.planning.planner`) on a tiny diffusion model of the
 tiny Walker dataset, scored by a deterministic stand-in for the attribute
 strength model."""
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from learning.diffusion import DIFFUSION_PRESETS, train_diffuser
-from learning.planner import AlignDiffPlanner, PlannerSettings
-from learning.policy import Policy
+from learning.models.diffusion import DIFFUSION_PRESETS, train_diffuser
+from learning.models.policy import Policy
+from learning.planning.planner import AlignDiffPlanner, PlannerSettings
 
 TINY = dataclasses.replace(
     DIFFUSION_PRESETS["cpu-demo"],
@@ -398,7 +398,7 @@ def test_guidance_setting_overrides_the_env_default(trained, scorer):
 def test_inverse_dynamics_reads_the_action_off_the_next_planned_state(
     trained, scorer, tiny_planning, tmp_path
 ):
-    from learning.inverse_dynamics import (
+    from learning.models.inverse_dynamics import (
         InverseDynamicsConfig,
         load_inverse_dynamics,
         train_inverse_dynamics,
@@ -461,7 +461,10 @@ def test_inverse_dynamics_learns_the_executed_actions_where_they_are_known(
     """A dataset made with action noise records the controller's actions; the
     model learns the ones that ran (`executed_actions`) unless told otherwise,
     and the recorded ones where the executed are unknown."""
-    from learning.inverse_dynamics import InverseDynamicsConfig, train_inverse_dynamics
+    from learning.models.inverse_dynamics import (
+        InverseDynamicsConfig,
+        train_inverse_dynamics,
+    )
 
     recorded = tiny_planning.actions
     ran = np.clip(0.5 - recorded, tiny_planning.action_low, tiny_planning.action_high)
@@ -489,14 +492,17 @@ def test_inverse_dynamics_learns_the_executed_actions_where_they_are_known(
 def test_a_runs_inverse_dynamics_is_trained_again_only_for_other_settings(
     tiny_planning, tmp_path
 ):
-    from learning.experiment import (
+    from learning.evaluation.experiment import (
         ExperimentSpec,
         _with_overrides,
         inverse_dynamics_config,
         inverse_dynamics_for,
         model_checkpoint,
     )
-    from learning.inverse_dynamics import InverseDynamicsConfig, load_inverse_dynamics
+    from learning.models.inverse_dynamics import (
+        InverseDynamicsConfig,
+        load_inverse_dynamics,
+    )
 
     small = InverseDynamicsConfig(width=16, batch_size=32, steps=20)
     first = inverse_dynamics_for(
@@ -552,7 +558,7 @@ def test_fall_guard_chooses_the_candidates_that_fall_least(
     """Candidates are ranked on their fallen planned states first and the
     masked error (6) second; the elites follow the same order, and the
     counters say how many chosen plans fall."""
-    from learning.attributes import walker_fallen_observations
+    from learning.data.attributes import walker_fallen_observations
 
     n, elites = 16, 3
     planner = _planner(trained, scorer, n_candidates=n, elites=elites, fall_guard=True)

@@ -4,10 +4,11 @@ import h5py
 import numpy as np
 import pytest
 
-from learning.asm import ASMConfig, observation_stats, train_asm
-from learning.datasets import BehaviourData, dataset_hash, save_dataset
-from learning.quantities import env_spec
-from learning.relabel import (
+from learning.data.datasets import BehaviourData, dataset_hash, save_dataset
+from learning.data.quantities import env_spec
+from learning.labels.synthetic_labels import synthetic_feedback
+from learning.models.asm import ASMConfig, observation_stats, train_asm
+from learning.models.relabel import (
     DEFAULT_HORIZONS,
     load_strengths,
     normalise_strengths,
@@ -15,7 +16,6 @@ from learning.relabel import (
     relabel_file,
     strengths_path,
 )
-from learning.synthetic_labels import synthetic_feedback
 
 TINY = ASMConfig(
     embed_dim=16,

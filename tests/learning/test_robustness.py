@@ -5,14 +5,19 @@ import json
 import numpy as np
 import pytest
 
-from learning.datasets import episode_bounds, load_dataset
-from learning.evaluation import initial_states
-from learning.experiment import ExperimentSpec
-from learning.robustness import Variant, mixed_dataset, random_episodes, run_robustness
+from learning.data.datasets import episode_bounds, load_dataset
+from learning.evaluation.experiment import ExperimentSpec
+from learning.evaluation.robustness import (
+    Variant,
+    mixed_dataset,
+    random_episodes,
+    run_robustness,
+)
+from learning.evaluation.trials import initial_states
 
 
 def test_random_episodes_are_random_actions_in_bounds():
-    from learning.envs import make_env
+    from learning.data.envs import make_env
 
     data = random_episodes("walker", 250, episode_steps=100, seed=3)
     env = make_env("walker")
@@ -45,7 +50,7 @@ def test_mixed_dataset_replaces_a_share_and_trials_start_in_behaviour(tiny_behav
 
 
 def test_run_robustness_trains_one_aligndiff_per_variant(tiny_shards, tmp_path):
-    from learning.generate import merge_shards
+    from learning.data.generate import merge_shards
 
     merge_shards(tiny_shards, tmp_path / "tiny.h5")
     spec = ExperimentSpec.from_dict(

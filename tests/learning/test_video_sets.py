@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from learning.video_sets import (
+from learning.evaluation.video_sets import (
     LEVELS,
     VideoSetSettings,
     current_strength,

@@ -18,8 +18,8 @@ class Command(BaseCommand):
         parser.add_argument("--segment-length", type=int, default=100)
 
     def handle(self, *args, path, segment_length, **options):
-        from learning.coverage import coverage_report
-        from learning.datasets import DatasetError, load_dataset
+        from learning.data.coverage import coverage_report
+        from learning.data.datasets import DatasetError, load_dataset
 
         try:
             data = load_dataset(path)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from django.core.management.base import BaseCommand, CommandError
 
-from learning.algorithms import ALGORITHM_NAMES
+from learning.evaluation.algorithms import ALGORITHM_NAMES
 
 
 class Command(BaseCommand):
@@ -85,7 +85,7 @@ class Command(BaseCommand):
     def handle(self, *args, **options):
         from annotation import services
         from annotation.models import Job, Study
-        from learning.experiment import ExperimentSpec
+        from learning.evaluation.experiment import ExperimentSpec
 
         if options["resume"]:
             job = Job.objects.filter(
@@ -164,8 +164,8 @@ class Command(BaseCommand):
         import json
         import shutil
 
-        from learning.experiment import ExperimentSpec
-        from learning.robustness import run_robustness
+        from learning.evaluation.experiment import ExperimentSpec
+        from learning.evaluation.robustness import run_robustness
 
         results = json.loads((job.work_dir / "results.json").read_text())
         spec = ExperimentSpec.from_dict(job.config.get("spec", {}))

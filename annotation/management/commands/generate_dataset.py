@@ -29,7 +29,7 @@ class Command(BaseCommand):
             default=[],
             metavar="NAME=VALUE",
             help="MPC settings over the environment's preset, e.g. n_samples=128 "
-            "temperature=0.05 (names: those of learning.behaviours.PlannerConfig)",
+            "temperature=0.05 (names: those of learning.data.behaviours.PlannerConfig)",
         )
         parser.add_argument(
             "--action-noise",
@@ -104,8 +104,8 @@ class Command(BaseCommand):
                 env=env, steps=steps, out=out, seed=seed, episode_steps=episode_steps
             )
             return
-        from learning.durations import describe, generation_seconds
-        from learning.generate import generate_dataset
+        from learning.data.generate import generate_dataset
+        from learning.evaluation.durations import describe, generation_seconds
 
         seconds = generation_seconds(env=env, steps=steps, workers=workers)
         if seconds is not None and config is None:
@@ -146,7 +146,7 @@ class Command(BaseCommand):
 
     def _register(self, env, out, seed):
         from annotation import services
-        from learning.datasets import load_dataset
+        from learning.data.datasets import load_dataset
 
         # An absolute path is kept as it is under DATASETS_ROOT's join.
         dataset = services.dataset_register_file(
@@ -162,7 +162,7 @@ class Command(BaseCommand):
         """The preset with ``NAME=VALUE`` options applied (None: no options)."""
         if not options:
             return None
-        from learning.behaviours import PLANNER_PRESETS
+        from learning.data.behaviours import PLANNER_PRESETS
 
         values = {}
         for option in options:

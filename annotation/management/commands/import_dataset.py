@@ -7,7 +7,7 @@ from pathlib import Path
 from django.conf import settings
 from django.core.management.base import BaseCommand, CommandError
 
-# Every environment a dataset may be for (learning.datasets.dataset_envs).
+# Every environment a dataset may be for (learning.data.datasets.dataset_envs).
 ENVS = ("walker", "hopper", "humanoid", "gym-hopper", "gym-humanoid")
 
 
@@ -62,8 +62,8 @@ class Command(BaseCommand):
 
         from annotation import services
         from annotation.models import BehaviourDataset
-        from learning.datasets import DatasetError, import_dataset
-        from learning.relabel import (
+        from learning.data.datasets import DatasetError, import_dataset
+        from learning.models.relabel import (
             load_authors_strengths,
             save_strengths,
             strengths_path,

@@ -31,7 +31,7 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
-from learning.attributes import ATTRIBUTES, attribute_names
+from learning.data.attributes import ATTRIBUTES, attribute_names
 
 Direction = Literal["increase", "decrease"]
 

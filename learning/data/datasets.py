@@ -53,8 +53,8 @@ from typing import Any
 import h5py
 import numpy as np
 
-from learning.atomic import atomic_path
-from learning.quantities import ENV_TASKS, env_spec
+from learning.common.atomic import atomic_path
+from learning.data.quantities import ENV_TASKS, env_spec
 
 FORMAT_NAME = "aligndiff-behaviour"
 FORMAT_VERSION = 1

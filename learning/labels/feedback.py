@@ -67,8 +67,8 @@ from typing import Any
 import h5py
 import numpy as np
 
-from learning.atomic import atomic_path
-from learning.datasets import BehaviourData, DatasetError
+from learning.common.atomic import atomic_path
+from learning.data.datasets import BehaviourData, DatasetError
 
 FORMAT_NAME = "aligndiff-feedback"
 FORMAT_VERSION = 1
@@ -180,12 +180,12 @@ class FeedbackData:
 def feedback_pairs(data: FeedbackData):
     """The attribute strength model's training pairs of ``data``.
 
-    Returns a `learning.asm.FeedbackPairs` whose ``labels`` are +1 when the
+    Returns a `learning.labels.pairs.FeedbackPairs` whose ``labels`` are +1 when the
     first segment is stronger: the negative of the authors' ``pref``. Every
     label counts (mask all True). The segments are the observations, so
     feedback without dataset indices trains exactly like a study's.
     """
-    from learning.asm import FeedbackPairs
+    from learning.labels.pairs import FeedbackPairs
 
     if data.obs1 is None or data.obs2 is None:
         raise FeedbackFileError(

@@ -39,12 +39,12 @@ from typing import Any, Self
 
 import numpy as np
 
-from learning.algorithms import ALGORITHM_NAMES
-from learning.atomic import atomic_path
-from learning.checkpoints import StoredConfig
-from learning.datasets import BehaviourData, load_dataset
-from learning.policy import ASMScorer, PlanningData, Policy
-from learning.relabel import StrengthLabels
+from learning.common.atomic import atomic_path
+from learning.common.checkpoints import StoredConfig
+from learning.data.datasets import BehaviourData, load_dataset
+from learning.evaluation.algorithms import ALGORITHM_NAMES
+from learning.models.policy import ASMScorer, PlanningData, Policy
+from learning.models.relabel import StrengthLabels
 
 JUDGES = ("asm", "script")
 HELD_OUT_SHARE = 0.2
@@ -165,9 +165,9 @@ def prepare_strengths(
     Both are kept in ``out_dir`` (``asm/asm.pt``, ``strengths.h5``) and reused
     by a later call.
     """
-    from learning.asm import ASM_PRESETS, load_asm, observation_stats, train_asm
-    from learning.relabel import load_strengths, relabel_dataset, save_strengths
-    from learning.synthetic_labels import split_feedback, synthetic_feedback
+    from learning.labels.synthetic_labels import split_feedback, synthetic_feedback
+    from learning.models.asm import ASM_PRESETS, load_asm, observation_stats, train_asm
+    from learning.models.relabel import load_strengths, relabel_dataset, save_strengths
 
     out_dir = Path(out_dir)
     strengths_file = out_dir / "strengths.h5"
@@ -232,8 +232,8 @@ def load_run_inputs(
     dataset_path: str | os.PathLike, out_dir: str | os.PathLike
 ) -> tuple[BehaviourData, PlanningData, ASMScorer]:
     """The dataset, planning data and scorer of a prepared run folder."""
-    from learning.asm import load_asm
-    from learning.relabel import load_strengths
+    from learning.models.asm import load_asm
+    from learning.models.relabel import load_strengths
 
     out_dir = Path(out_dir)
     data = load_dataset(dataset_path)
@@ -290,9 +290,9 @@ def training_steps(spec: ExperimentSpec, env: str) -> dict[str, int]:
     reward model and policy together), the attribute model ("asm") and
     AlignDiff's inverse dynamics model ("idm", 0 when the planner reads
     actions off the plans)."""
-    from learning.asm import ASM_PRESETS
     from learning.baselines import preset_for as baseline_preset
-    from learning.diffusion import preset_for
+    from learning.models.asm import ASM_PRESETS
+    from learning.models.diffusion import preset_for
 
     steps = {"asm": spec.asm_steps or ASM_PRESETS[spec.asm_preset].steps}
     for name in spec.algorithms:
@@ -327,7 +327,7 @@ def _train_algorithm(
             report(step / max(total, 1), f"training {name}: step {step} of {total}")
 
     if name == "AlignDiff":
-        from learning.diffusion import preset_for, train_diffuser
+        from learning.models.diffusion import preset_for, train_diffuser
 
         config = _with_overrides(preset_for(spec.preset, planning.env), name, spec)
         total_steps = config.steps
@@ -363,7 +363,7 @@ def _train_algorithm(
 
 def planner_settings(spec: ExperimentSpec, env: str):
     """AlignDiff's `PlannerSettings` for this run (the spec's overrides)."""
-    from learning.planner import PlannerSettings
+    from learning.planning.planner import PlannerSettings
 
     known = {f.name for f in dataclasses.fields(PlannerSettings)}
     unknown = sorted(set(spec.planner) - known)
@@ -380,7 +380,7 @@ IDM_OPTION = "idm_"
 def inverse_dynamics_config(spec: ExperimentSpec):
     """AlignDiff's `InverseDynamicsConfig`: the defaults with the spec's
     AlignDiff ``train_options`` named ``idm_<field>``, e.g. ``idm_steps``."""
-    from learning.inverse_dynamics import InverseDynamicsConfig
+    from learning.models.inverse_dynamics import InverseDynamicsConfig
 
     options = {
         key.removeprefix(IDM_OPTION): value
@@ -412,7 +412,7 @@ def inverse_dynamics_for(
     a run with older defaults, say) is trained again with these; without,
     the stored one is taken as it is. ``on_train`` is called before training.
     """
-    from learning.inverse_dynamics import (
+    from learning.models.inverse_dynamics import (
         InverseDynamicsConfig,
         load_inverse_dynamics,
         train_inverse_dynamics,
@@ -448,7 +448,7 @@ def _policy(
     on_idm_train: Callable[[], None] | None = None,
 ):
     if name == "AlignDiff":
-        from learning.planner import AlignDiffPlanner
+        from learning.planning.planner import AlignDiffPlanner
 
         settings = planner_settings(spec, planning.env)
         idm = None
@@ -477,10 +477,10 @@ def load_planner_bundle(folder: str | os.PathLike, options: dict | None = None):
     ones. The dataset is where runs start; the labels give the planner's
     env, horizon and attribute names.
     """
-    from learning.asm import load_asm
-    from learning.diffusion import load_diffuser
-    from learning.planner import AlignDiffPlanner, PlannerSettings
-    from learning.relabel import load_strengths
+    from learning.models.asm import load_asm
+    from learning.models.diffusion import load_diffuser
+    from learning.models.relabel import load_strengths
+    from learning.planning.planner import AlignDiffPlanner, PlannerSettings
 
     folder = Path(folder)
     meta = json.loads((folder / "bundle.json").read_text())
@@ -496,7 +496,7 @@ def load_planner_bundle(folder: str | os.PathLike, options: dict | None = None):
     settings = PlannerSettings.for_env(labels.env, **options)
     idm = None
     if settings.action_source == "inverse_dynamics":
-        from learning.inverse_dynamics import load_inverse_dynamics
+        from learning.models.inverse_dynamics import load_inverse_dynamics
 
         idm = load_inverse_dynamics(folder / IDM_NAME)
     return (
@@ -548,7 +548,7 @@ def check_reusable(
 ) -> list[Path]:
     """ValueError unless finished run ``source_dir`` trained what ``spec``
     would train on this dataset; else the pieces to copy (`reuse_trained`)."""
-    from learning.datasets import dataset_hash
+    from learning.data.datasets import dataset_hash
 
     source_dir = Path(source_dir)
     results_file = source_dir / "results.json"
@@ -716,7 +716,7 @@ def run_experiment(
     training, policies, matching trials, their summary, switching and
     covering, plots and the results file.
     """
-    from learning.evaluation import ASMJudge, ScriptJudge
+    from learning.evaluation.trials import ASMJudge, ScriptJudge
 
     started = time.perf_counter()
     out_dir = Path(out_dir)
@@ -737,7 +737,7 @@ def run_experiment(
     planning = PlanningData.from_labels(data, labels)
     scorer = ASMScorer(asm, labels)
     if not (out_dir / "asm" / "asm.pt").exists():  # a given model: keep a copy
-        from learning.asm import save_asm
+        from learning.models.asm import save_asm
 
         save_asm(asm, out_dir / "asm" / "asm.pt")
 
@@ -894,7 +894,7 @@ def _matching_stage(
     progress: bool,
 ) -> dict[str, list[dict]]:
     """Every policy's matching trials, one cached result per seed."""
-    from learning.evaluation import MatchingSettings, matching_trials
+    from learning.evaluation.trials import MatchingSettings, matching_trials
 
     settings = MatchingSettings(n_trials=spec.n_trials, steps=spec.trial_steps)
     matching: dict[str, list[dict]] = {}
@@ -944,7 +944,7 @@ class _Summary:
 def _summary_stage(
     matching: dict[str, list[dict]], judges: list, train_seconds: dict[str, float]
 ) -> _Summary:
-    from learning.evaluation import mae_curve, mae_thresholds
+    from learning.evaluation.trials import mae_curve, mae_thresholds
 
     thresholds = mae_thresholds()
     curves: dict[str, dict[str, list[float]]] = {judge.name: {} for judge in judges}
@@ -994,7 +994,7 @@ def _switching_covering_stage(
 ) -> tuple[dict[str, dict], dict[str, dict[str, dict]]]:
     """The switching run and the covering runs the spec asks for, per policy
     (cached in trials/<name>-extra.json): (switching, covering[attribute])."""
-    from learning.evaluation import covering_run, switching_run
+    from learning.evaluation.trials import covering_run, switching_run
 
     switching: dict[str, dict] = {}
     covering: dict[str, dict[str, dict]] = {}
@@ -1080,8 +1080,8 @@ def _plots_stage(
     out_dir: Path,
 ) -> None:
     """mae_curves.png, switching.png and covering_<attribute>.png."""
-    from learning.eval_plots import plot_covering, plot_mae_curves, plot_switching
-    from learning.evaluation import covering_histogram
+    from learning.evaluation.plots import plot_covering, plot_mae_curves, plot_switching
+    from learning.evaluation.trials import covering_histogram
 
     plot_mae_curves(
         summary.thresholds,
@@ -1135,8 +1135,8 @@ def _results(
     dataset_path: str | os.PathLike,
 ) -> dict[str, Any]:
     """What results.json holds (less the run's seconds)."""
-    from learning.datasets import dataset_hash
-    from learning.evaluation import DEFAULT_TRIAL_STEPS
+    from learning.data.datasets import dataset_hash
+    from learning.evaluation.trials import DEFAULT_TRIAL_STEPS
 
     trial_steps = spec.trial_steps or DEFAULT_TRIAL_STEPS.get(
         planning.env, 5 * planning.horizon

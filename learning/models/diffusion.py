@@ -19,8 +19,8 @@ The pieces, kept apart as the style guide asks:
       q(x_t | x_0) = N(sqrt(abar_t) x_0, (1 - abar_t) I),   t = 0 .. T-1,       (1)
 
   ``abar`` being the paper's xi. Step index ``t`` here is the paper's t + 1.
-* The samplers and classifier-free guidance live in `learning.samplers`; the
-  planner that scores candidates in `learning.planner`.
+* The samplers and classifier-free guidance live in `learning.models.samplers`; the
+  planner that scores candidates in `learning.planning.planner`.
 
 Training minimises the paper's noise-prediction loss (eq. 3),
 
@@ -64,16 +64,18 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
-from learning.asm import curves_path, metrics_path, pick_device
-from learning.atomic import atomic_path
-from learning.checkpoints import (
+from learning.common.atomic import atomic_path
+from learning.common.checkpoints import (
     StoredConfig,
+    curves_path,
     forked_torch_rng,
+    metrics_path,
+    pick_device,
     read_checkpoint,
     set_torch_rng_state,
     torch_rng_state,
 )
-from learning.policy import PlanningData
+from learning.models.policy import PlanningData
 
 CHECKPOINT_FORMAT = "aligndiff-diffuser"
 CHECKPOINT_VERSION = 1

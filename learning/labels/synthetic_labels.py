@@ -4,7 +4,7 @@ The paper's "-S" settings replace the crowd with scripts that read physical
 quantities off MuJoCo (appendix A). Here a pair of 100-step segments (the
 length of the annotators' 3-second clips) is drawn uniformly from the
 windows of a behaviour dataset and every scripted attribute is labelled with
-`learning.attributes.pair_label`: first stronger (1), equal within the
+`learning.data.attributes.pair_label`: first stronger (1), equal within the
 attribute's threshold (0), second stronger (-1). Attributes without a script
 (humanness) keep ``mask = False``.
 
@@ -20,10 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from learning.asm import FeedbackPairs
-from learning.attributes import ATTRIBUTES, pair_label, segment_attributes
-from learning.datasets import BehaviourData, DatasetError, segment_starts
-from learning.quantities import env_spec
+from learning.data.attributes import ATTRIBUTES, pair_label, segment_attributes
+from learning.data.datasets import BehaviourData, DatasetError, segment_starts
+from learning.data.quantities import env_spec
+from learning.labels.pairs import FeedbackPairs
 
 SEGMENT_LENGTH = 100  # steps per clip, as the paper's 100-step videos
 

@@ -35,8 +35,8 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from learning.atomic import atomic_path
-from learning.policy import PlanningData
+from learning.common.atomic import atomic_path
+from learning.models.policy import PlanningData
 
 CHECKPOINT_FORMAT = "aligndiff-inverse-dynamics"
 

@@ -39,7 +39,7 @@ from typing import Literal
 
 import numpy as np
 
-from learning.quantities import env_model, forward_velocity, segment_quantities
+from learning.data.quantities import env_model, forward_velocity, segment_quantities
 
 PairLabel = Literal["left", "equal", "right"]
 

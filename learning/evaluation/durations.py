@@ -39,11 +39,11 @@ def _unit(name: str) -> float:
 def experiment_seconds(
     spec, env: str, *, dataset_steps: int, trains: bool = True
 ) -> dict[str, float]:
-    """Seconds per stage of `learning.experiment.run_experiment` for
+    """Seconds per stage of `learning.evaluation.experiment.run_experiment` for
     ``spec`` (an `ExperimentSpec`) on a dataset of ``dataset_steps`` steps,
     and their "total"; ``trains=False``: the models come from another run."""
-    from learning.evaluation import DEFAULT_TRIAL_STEPS
-    from learning.experiment import planner_settings, training_steps
+    from learning.evaluation.experiment import planner_settings, training_steps
+    from learning.evaluation.trials import DEFAULT_TRIAL_STEPS
 
     stages: dict[str, float] = {}
     steps = training_steps(spec, env)

@@ -72,10 +72,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from learning.attributes import FALL_TESTS
-from learning.diffusion import TrainedDiffuser
-from learning.policy import StrengthScorer
-from learning.samplers import (
+from learning.data.attributes import FALL_TESTS
+from learning.models.diffusion import TrainedDiffuser
+from learning.models.policy import StrengthScorer
+from learning.models.samplers import (
     SAMPLERS,
     ClassifierFreeGuidance,
     Inpaint,
@@ -104,7 +104,7 @@ class PlannerSettings:
     max_batch: int | None = None  # sequences per network forward (None: all)
     seed: int = 0  # seeds the planner's noise generator
     # "plan": execute the plan's own action (the authors' code); "inverse_dynamics":
-    # a = f(current observation, the plan's next state) (learning.inverse_dynamics).
+    # a = f(current observation, the plan's next state) (learning.models.inverse_dynamics).
     action_source: str = "plan"
     # Actions executed: the mean of the ``elites`` best-scoring candidates'
     # actions (1: the chosen plan's own, as the paper), planned or read off by
@@ -246,7 +246,7 @@ class AlignDiffPlanner:
         if settings.action_source == "inverse_dynamics" and inverse_dynamics is None:
             raise ValueError(
                 'action_source "inverse_dynamics" needs a trained inverse dynamics '
-                "model (learning.inverse_dynamics)"
+                "model (learning.models.inverse_dynamics)"
             )
         if tuple(scorer.attributes) != tuple(trained.attributes):
             raise ValueError(

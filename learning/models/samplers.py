@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import torch
 
-from learning.diffusion import NoiseSchedule, TrajectoryDiT
+from learning.models.diffusion import NoiseSchedule, TrajectoryDiT
 
 EpsModel = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 """eps(x_t (B, H, D), t (B,) int64) -> predicted noise (B, H, D)."""

@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from learning.atomic import atomic_path  # noqa: E402
+from learning.common.atomic import atomic_path  # noqa: E402
 
 COLOURS = {
     "AlignDiff": "#c0392b",

@@ -1,7 +1,7 @@
 """Does a behaviour dataset cover the attribute ranges annotators will compare?
 
 Every `segment_length`-step window inside an episode (non-overlapping by
-default) is scored with the attribute scripts of `learning.attributes`
+default) is scored with the attribute scripts of `learning.data.attributes`
 (speed: torso displacement over time; torso height: its mean), and the values
 are binned over each target range. The dataset passes when every bin holds at
 least `min_fraction` of all segments.
@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from learning.attributes import get_attribute, segment_attributes
-from learning.datasets import BehaviourData, segment_starts
-from learning.quantities import env_spec
+from learning.data.attributes import get_attribute, segment_attributes
+from learning.data.datasets import BehaviourData, segment_starts
+from learning.data.quantities import env_spec
 
 # env -> attribute -> (low, high) that the segments must spread over.
 COVERAGE_TARGETS: dict[str, dict[str, tuple[float, float]]] = {

@@ -1,7 +1,7 @@
 """Active pair selection: ask annotators about the pairs the ensemble disputes.
 
 Each member m of a trained ensemble gives P_m,i = P_i[tau1 > tau2] (eq. (1)
-of `learning.asm`) for a candidate pair. Where the members agree the label
+of `learning.models.asm`) for a candidate pair. Where the members agree the label
 would teach little; where they disagree about which side is stronger, a
 label settles it. Two scores per pair, summed over the chosen attributes:
 
@@ -25,7 +25,7 @@ Method = Literal["variance", "vote"]
 
 
 class PairScorer(Protocol):
-    """What selection needs of a model (`learning.asm.TrainedASM` has it)."""
+    """What selection needs of a model (`learning.models.asm.TrainedASM` has it)."""
 
     attributes: tuple[str, ...]
 

@@ -16,10 +16,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from learning.attributes import segment_attributes
-from learning.envs import make_env
-from learning.planner import PLANNER_PRESETS
-from learning.policy import Policy
+from learning.data.attributes import segment_attributes
+from learning.data.envs import make_env
+from learning.models.policy import Policy
+from learning.planning.planner import PLANNER_PRESETS
 
 JPEG_QUALITY = 80
 # Planner settings over the evaluated ones (bundle.json) that keep a live run
@@ -40,7 +40,7 @@ def start_step(data, rng: np.random.Generator) -> int:
     upright from for `UPRIGHT_AHEAD` steps in its episode."""
     steps = np.arange(data.n_steps)
     if data.env == "walker":
-        from learning.attributes import walker_fallen_observations
+        from learning.data.attributes import walker_fallen_observations
 
         fallen = walker_fallen_observations(data.observations).astype(np.int64)
         # fallen steps in [t, t + UPRIGHT_AHEAD), by a running sum
@@ -174,8 +174,8 @@ def steady_run(
 ) -> SteadyRun:
     """Hold ``run`` at (``target``, ``mask``) for ``seconds`` of simulated time
     (as the page does when nobody moves a slider); Walker only, whose torso
-    height and fall rule `learning.attributes` defines."""
-    from learning.attributes import (
+    height and fall rule `learning.data.attributes` defines."""
+    from learning.data.attributes import (
         WALKER_OBS_HEIGHT,
         segment_attributes,
         walker_fallen_observations,

@@ -13,9 +13,9 @@ import numpy as np
 from dm_control import suite
 from dm_control.rl.control import PhysicsError
 
-from learning.quantities import ENV_TASKS
+from learning.data.quantities import ENV_TASKS
 
-# name -> (dm_control domain, task); the one table lives in `learning.quantities`
+# name -> (dm_control domain, task); the one table lives in `learning.data.quantities`
 # (walker: walk, hopper: hop, humanoid: walk).
 ENV_SPECS: dict[str, tuple[str, str]] = ENV_TASKS
 

@@ -49,9 +49,8 @@ import h5py
 import numpy as np
 from tqdm import tqdm
 
-from learning.asm import TrainedASM
-from learning.atomic import atomic_path
-from learning.datasets import (
+from learning.common.atomic import atomic_path
+from learning.data.datasets import (
     BehaviourData,
     DatasetError,
     _open_hdf5,
@@ -61,6 +60,7 @@ from learning.datasets import (
     load_dataset,
     segment_starts,
 )
+from learning.models.asm import TrainedASM
 
 FORMAT_NAME = "aligndiff-strengths"
 FORMAT_VERSION = 1

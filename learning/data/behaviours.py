@@ -17,7 +17,7 @@ episode is always stepped by the unmodified dm_control environment.
 Quality, honestly: Walker walks, runs, crouches, stands and limps. A fall
 (torso below 0.6 m or tilted past 60 degrees) is undone by the generator,
 which takes the episode back to an upright step and plans again
-(`learning.generate.run_episode`); in the 50,000-step demo no recorded step is
+(`learning.data.generate.run_episode`); in the 50,000-step demo no recorded step is
 fallen, for 27% more simulated steps (237 rewinds), and the actions change by
 0.158 a step on average (0.190 before the finer planning model and the
 smoothness term); `benchmarks/data_quality.py` measures all of it. The
@@ -43,7 +43,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from learning.envs import Env, check_env_name
+from learning.data.envs import Env, check_env_name
 
 
 @dataclass(frozen=True)

@@ -39,11 +39,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from learning.attributes import FALL_TESTS, get_attribute, segment_attributes
-from learning.datasets import BehaviourData
-from learning.envs import make_env
-from learning.policy import PlanningData, Policy, StrengthScorer
-from learning.quantities import env_spec
+from learning.data.attributes import FALL_TESTS, get_attribute, segment_attributes
+from learning.data.datasets import BehaviourData
+from learning.data.envs import make_env
+from learning.data.quantities import env_spec
+from learning.models.policy import PlanningData, Policy, StrengthScorer
 
 # T per environment: five planning horizons for Walker (4 s at 40 Hz), four
 # for Hopper and Humanoid (100-step horizons).
@@ -222,7 +222,7 @@ def initial_states(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(qpos, qvel) of ``n`` random dataset steps: the trials' start states.
 
-    A dataset mixed with random-action episodes (`learning.robustness`)
+    A dataset mixed with random-action episodes (`learning.evaluation.robustness`)
     names the first of them in ``metadata["random_episodes_from"]``; trials
     start only in the episodes before it, so every variant of a robustness
     run is tested from the same kind of states.

@@ -3,14 +3,14 @@ the relabelled training windows.
 
 A *policy* is anything that turns observations and a preference
 ``(target, mask)`` into actions: the AlignDiff planner and the baselines GC,
-SM and TDL all implement `Policy`, so the evaluation (`learning.evaluation`)
+SM and TDL all implement `Policy`, so the evaluation (`learning.evaluation.trials`)
 runs any of them the same way. Calls are batched over independent trials: row
 ``b`` of every argument belongs to trial ``b``, and ``reset`` starts fresh
 trials (a policy with memory, SM's history or the planner's warm start, forgets
 it there).
 
 `PlanningData` pairs a behaviour dataset with its strength labels
-(`learning.relabel`): window ``j`` covers steps ``starts[j] .. starts[j]+H-1``
+(`learning.models.relabel`): window ``j`` covers steps ``starts[j] .. starts[j]+H-1``
 of one episode and carries the strength vector ``strengths[j]`` in [0, 1]^k.
 Every learner samples its batches from here, so all of them see the same data
 and the same labels.
@@ -25,8 +25,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from learning.datasets import BehaviourData
-from learning.relabel import StrengthLabels
+from learning.data.datasets import BehaviourData
+from learning.models.relabel import StrengthLabels
 
 _STD_FLOOR = 1e-3  # a constant observation dimension is divided by this, not 0
 
@@ -71,7 +71,7 @@ class PlanningData:
     action_high: np.ndarray  # (act_dim,) float32
     # (N, act_dim) float32: what the simulator executed at each step, where it
     # differs from `actions` (a generated dataset's DART noise; see
-    # learning.generate.executed_actions); None when unknown.
+    # learning.data.generate.executed_actions); None when unknown.
     executed_actions: np.ndarray | None = None
 
     @classmethod
@@ -84,7 +84,7 @@ class PlanningData:
         action_high: np.ndarray | None = None,
     ) -> PlanningData:
         """Join ``data`` and the strength labels relabelled from it."""
-        from learning.generate import executed_actions  # loads the simulator
+        from learning.data.generate import executed_actions  # loads the simulator
 
         if labels.env != data.env:
             raise ValueError(
@@ -228,7 +228,7 @@ class ASMScorer:
         self.batch_size = batch_size
 
     def __call__(self, observations: np.ndarray) -> np.ndarray:
-        from learning.relabel import normalise_strengths
+        from learning.models.relabel import normalise_strengths
 
         raw, _ = self.asm.predict(
             np.asarray(observations, dtype=np.float32), batch_size=self.batch_size

@@ -10,7 +10,7 @@ evaluators were told ("its current strength value").
 
 Videos play in real time: one frame per control step at ``1 / dt`` frames per
 second, so 5 seconds of motion make a 5-second video. A trial whose simulation
-fails is frozen at its last good state (`learning.evaluation.rollout`), so the
+fails is frozen at its last good state (`learning.evaluation.trials.rollout`), so the
 three videos of a set are always equally long.
 """
 
@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from learning.datasets import BehaviourData
-from learning.policy import Policy, StrengthScorer
+from learning.data.datasets import BehaviourData
+from learning.models.policy import Policy, StrengthScorer
 
 LEVELS = (0.1, 0.5, 0.9)  # the paper's levels 0, 1 and 2
 UNMASKED_TARGET = 0.5  # the value of masked-out attributes (ignored by the policy)
@@ -166,8 +166,8 @@ def rollout_levels(
     settings: VideoSetSettings = VideoSetSettings(),
 ) -> LevelRollouts:
     """Run ``policy`` from dataset step ``start`` once per level (see the module)."""
-    from learning.envs import make_env
-    from learning.evaluation import rollout
+    from learning.data.envs import make_env
+    from learning.evaluation.trials import rollout
 
     env = policy.env
     dt = make_env(env).control_timestep

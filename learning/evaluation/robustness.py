@@ -1,7 +1,7 @@
 """Robustness of AlignDiff (paper, "Robustness" and the noisy-dataset table).
 
 Two kinds of variation, each trained and evaluated as its own AlignDiff run
-by `learning.experiment.run_experiment`:
+by `learning.evaluation.experiment.run_experiment`:
 
 * noisy data: a share of the dataset's steps is replaced by episodes of
   uniformly random actions (same start postures as the generator's episodes,
@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from learning.atomic import atomic_path
-from learning.datasets import (
+from learning.common.atomic import atomic_path
+from learning.data.datasets import (
     BehaviourData,
     concatenate,
     episode_bounds,
@@ -79,8 +79,8 @@ def random_episodes(
 ) -> BehaviourData:
     """``n_steps`` steps of uniformly random actions in episodes of
     ``episode_steps`` (the last one shorter), recorded as the generator does."""
-    from learning.envs import make_env
-    from learning.generate import initial_state
+    from learning.data.envs import make_env
+    from learning.data.generate import initial_state
 
     if n_steps < 1 or episode_steps < 1:
         raise ValueError(
@@ -196,8 +196,8 @@ def run_robustness(
     ``base_results`` (a finished run's results.json) adds the unchanged
     setting as the first row, named "dataset".
     """
-    from learning.eval_plots import plot_robustness
-    from learning.experiment import ExperimentSpec, run_experiment
+    from learning.evaluation.experiment import ExperimentSpec, run_experiment
+    from learning.evaluation.plots import plot_robustness
 
     spec = ExperimentSpec() if spec is None else spec
     spec = dataclasses.replace(

@@ -13,6 +13,23 @@ from typing import Any, Self
 import torch
 
 
+def pick_device(device: str | torch.device | None = None) -> torch.device:
+    """``device`` as a torch.device; None chooses CUDA when available."""
+    if device is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def curves_path(checkpoint_path: str | os.PathLike) -> Path:
+    """Where the loss / accuracy PNG of a checkpoint goes (``x.pt`` -> ``x.curves.png``)."""
+    return Path(checkpoint_path).with_suffix(".curves.png")
+
+
+def metrics_path(checkpoint_path: str | os.PathLike) -> Path:
+    """Where config, seed and metrics of a checkpoint go as JSON."""
+    return Path(checkpoint_path).with_suffix(".metrics.json")
+
+
 class StoredConfig:
     """A frozen dataclass config as a checkpoint stores it: a plain dict."""
 

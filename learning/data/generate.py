@@ -32,8 +32,8 @@ import mujoco
 import numpy as np
 from tqdm import tqdm
 
-from learning.attributes import FALL_TESTS
-from learning.behaviours import (
+from learning.data.attributes import FALL_TESTS
+from learning.data.behaviours import (
     COSTS,
     PLANNER_PRESETS,
     BehaviourMode,
@@ -41,7 +41,7 @@ from learning.behaviours import (
     PlannerConfig,
     behaviour_modes,
 )
-from learning.datasets import (
+from learning.data.datasets import (
     BehaviourData,
     DatasetError,
     concatenate,
@@ -49,7 +49,7 @@ from learning.datasets import (
     load_dataset,
     save_dataset,
 )
-from learning.envs import Env, check_env_name, make_env
+from learning.data.envs import Env, check_env_name, make_env
 
 GENERATOR_NAME = "mpc-predictive-sampling"
 

@@ -1,0 +1,1 @@
+"""Behaviour data: the simulated robots, their attributes, the generator, dataset files and their coverage."""
