@@ -29,10 +29,8 @@ from __future__ import annotations
 import abc
 import dataclasses
 import json
-import math
 import os
 import time
-import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,6 +52,7 @@ from learning.common.checkpoints import (
     torch_rng_state,
 )
 from learning.common.checkpoints import read_checkpoint as _read
+from learning.common.plots import Panel, Series, plot_panels
 from learning.models.policy import PlanningData
 
 CHECKPOINT_FORMAT = "aligndiff-baseline"
@@ -532,41 +531,8 @@ def plot_loss_curves(
 
     False (and a warning) without matplotlib or without any point to draw.
     """
-    curves = {name: points for name, points in curves.items() if points}
-    if not curves:
-        return False
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        warnings.warn(
-            "matplotlib is not installed: no training curves written", stacklevel=2
-        )
-        return False
-    n = len(curves)
-    columns = min(n, 3)
-    rows = math.ceil(n / columns)
-    fig, axes = plt.subplots(
-        rows, columns, figsize=(4.2 * columns, 3.4 * rows), squeeze=False
-    )
-    for ax, (name, points) in zip(axes.flat, curves.items(), strict=False):
-        values = np.asarray(points, dtype=float).reshape(-1, 2)
-        ax.plot(values[:, 0], values[:, 1], lw=1.0)
-        ax.set(xlabel="step", title=name)
-        ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[n:]:
-        ax.axis("off")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    try:
-        with atomic_path(path, suffix=".png") as tmp:
-            fig.savefig(tmp, dpi=90)
-    finally:
-        plt.close(fig)
-    return True
+    panels = [Panel(name, [Series(name, points)]) for name, points in curves.items()]
+    return plot_panels(panels, path, title=title)
 
 
 # ---------------------------------------------------------------- training loop

@@ -40,7 +40,6 @@ import json
 import math
 import os
 import time
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,6 +62,7 @@ from learning.common.checkpoints import (
     set_torch_rng_state,
     torch_rng_state,
 )
+from learning.common.plots import Panel, Series, plot_panels
 from learning.labels.pairs import FeedbackPairs
 
 CHECKPOINT_FORMAT = "aligndiff-asm"
@@ -566,62 +566,33 @@ def plot_curves(
     metrics: dict[str, Any], path: str | os.PathLike, *, title: str = ""
 ) -> bool:
     """Training loss and held-out accuracy per step as a PNG; False without matplotlib."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        warnings.warn(
-            "matplotlib is not installed: no training curves written", stacklevel=2
-        )
-        return False
-    path = Path(path)
-    fig, (ax_loss, ax_acc) = plt.subplots(1, 2, figsize=(11, 4))
-    loss = np.asarray(metrics.get("loss", []), dtype=float).reshape(-1, 2)
-    if len(loss):
-        ax_loss.plot(loss[:, 0], loss[:, 1], lw=0.6, alpha=0.4, label="train")
-        window = max(1, len(loss) // 50)
-        smooth = np.convolve(loss[:, 1], np.ones(window) / window, mode="valid")
-        ax_loss.plot(
-            loss[window - 1 :, 0], smooth, lw=1.5, label=f"train ({window}-step mean)"
-        )
     held = metrics.get("held_out", [])
-    if held:
-        ax_loss.plot(
-            [h["step"] for h in held],
-            [h["loss"] for h in held],
-            "o-",
-            ms=3,
-            label="held-out",
-        )
-        for name in held[0]["accuracy"]:
-            points = [
-                (h["step"], h["accuracy"][name])
-                for h in held
-                if h["accuracy"][name] is not None
-            ]
-            if points:
-                steps, values = zip(*points, strict=True)
-                ax_acc.plot(steps, values, "o-", ms=3, label=name)
-    ax_loss.set(xlabel="step", ylabel="Bradley-Terry loss", title="loss")
-    ax_acc.set(
-        xlabel="step", ylabel="accuracy (Left/Right labels)", title="held-out accuracy"
+    loss = Panel(
+        "loss",
+        [
+            Series("train", metrics.get("loss", []), "train"),
+            Series("held-out", [[h["step"], h["loss"]] for h in held], "points"),
+        ],
+        ylabel="Bradley-Terry loss",
     )
-    ax_acc.set_ylim(0.4, 1.0)
-    for ax in (ax_loss, ax_acc):
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=8)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    try:
-        with atomic_path(path, suffix=".png") as tmp:
-            fig.savefig(tmp, dpi=100)
-    finally:
-        plt.close(fig)
-    return True
+    accuracy = Panel(
+        "held-out accuracy",
+        [
+            Series(
+                name,
+                [
+                    [h["step"], h["accuracy"][name]]
+                    for h in held
+                    if h["accuracy"][name] is not None
+                ],
+                "points",
+            )
+            for name in (held[0]["accuracy"] if held else ())
+        ],
+        ylabel="accuracy (Left/Right labels)",
+        ylim=(0.4, 1.0),
+    )
+    return plot_panels([loss, accuracy], path, title=title)
 
 
 def save_asm(

@@ -52,7 +52,6 @@ import json
 import math
 import os
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -75,6 +74,7 @@ from learning.common.checkpoints import (
     set_torch_rng_state,
     torch_rng_state,
 )
+from learning.common.plots import Panel, Series, plot_panels
 from learning.models.policy import PlanningData
 
 CHECKPOINT_FORMAT = "aligndiff-diffuser"
@@ -732,44 +732,16 @@ def plot_loss_curves(
 
     False without matplotlib.
     """
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        warnings.warn(
-            "matplotlib is not installed: no training curves written", stacklevel=2
-        )
-        return False
-    path = Path(path)
-    fig, ax = plt.subplots(figsize=(7, 4))
-    loss = np.asarray(metrics.get("loss", []), dtype=float).reshape(-1, 2)
-    if len(loss):
-        ax.plot(loss[:, 0], loss[:, 1], lw=0.6, alpha=0.4, label="train")
-        window = max(1, len(loss) // 50)
-        smooth = np.convolve(loss[:, 1], np.ones(window) / window, mode="valid")
-        ax.plot(
-            loss[window - 1 :, 0], smooth, lw=1.5, label=f"train ({window}-pt mean)"
-        )
-    evaluation = np.asarray(metrics.get("eval_loss", []), dtype=float).reshape(-1, 2)
-    if len(evaluation):
-        ax.plot(
-            evaluation[:, 0], evaluation[:, 1], "o-", ms=3, label="EMA, fixed batch"
-        )
-    ax.set(xlabel="step", ylabel="noise-prediction MSE", title=title or "loss")
-    if len(loss) and (loss[:, 1] > 0).all():
-        ax.set_yscale("log")
-    ax.grid(alpha=0.3)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    try:
-        with atomic_path(path, suffix=".png") as tmp:
-            fig.savefig(tmp, dpi=100)
-    finally:
-        plt.close(fig)
-    return True
+    panel = Panel(
+        title or "loss",
+        [
+            Series("train", metrics.get("loss", []), "train"),
+            Series("EMA, fixed batch", metrics.get("eval_loss", []), "points"),
+        ],
+        ylabel="noise-prediction MSE",
+        log_y=True,
+    )
+    return plot_panels([panel], path)
 
 
 def _state_to_cpu(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
