@@ -121,8 +121,8 @@ def feedback_arrays(
             f"label set {assignment} has no {name!r} label; the HDF5 layout needs "
             "every attribute"
         )
-    pref = np.array(
-        [[feedback.PREF_OF_WORD[r[f"label_{n}"]] for n in names] for r in rows],
+    labels = np.array(
+        [[feedback.LABEL_OF_WORD[r[f"label_{n}"]] for n in names] for r in rows],
         dtype=np.int8,
     ).reshape(len(rows), len(names))
     start1 = np.array([r["start1"] for r in rows], dtype=np.int64)
@@ -130,7 +130,7 @@ def feedback_arrays(
     dataset = study.dataset
     data = feedback.FeedbackData(
         attributes=names,
-        pref=pref,
+        labels=labels,
         start1=start1,
         start2=start2,
         segment_length=study.segment_length,

@@ -177,15 +177,11 @@ def _local_copy(src) -> Iterator[Path]:
 
 def feedback_training_pairs(*, dataset: BehaviourDataset, name: str):
     """The imported feedback ``name`` as the attribute model's training pairs."""
-    from learning.labels.feedback import (
-        FeedbackFileError,
-        feedback_pairs,
-        load_feedback_h5,
-    )
+    from learning.labels.feedback import FeedbackFileError, load_feedback_h5
 
     path = imported_feedback_path(dataset=dataset, name=name)
     try:
-        return feedback_pairs(load_feedback_h5(path))
+        return load_feedback_h5(path).pairs()
     except FeedbackFileError as exc:
         raise ServiceError(str(exc)) from exc
 

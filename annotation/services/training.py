@@ -48,7 +48,6 @@ def study_feedback_pairs(
     """The study's label sets as training pairs (labels +1 = first stronger),
     combined per pair by ``aggregation`` (see learning.labels.aggregation)."""
     from learning.labels.aggregation import AGGREGATIONS, aggregate
-    from learning.labels.feedback import feedback_pairs
     from learning.labels.pairs import FeedbackPairs
 
     from .. import export
@@ -67,9 +66,7 @@ def study_feedback_pairs(
     data = export.feedback_arrays(
         study=study, rows=rows, include_excluded=include_excluded
     )
-    # learning.labels.feedback's pref follows the authors' code (-1: obs1 stronger);
-    # feedback_pairs turns it into the model's labels (+1: obs1 stronger).
-    every = feedback_pairs(data)
+    every = data.pairs()
     items_of: dict[int, int] = {}
     items = np.array([items_of.setdefault(r["pair_id"], len(items_of)) for r in rows])
     combined = aggregate(

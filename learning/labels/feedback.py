@@ -37,7 +37,10 @@ back into numpy arrays for the attribute strength model:
   their ``AttrFunc.update`` reads 0 as "traj0 (obs1) is preferred" and 1 as
   "traj1 (obs2) is preferred". So ``pref = -1`` means the first segment
   (``obs1``) shows the attribute more strongly. ``y`` carries the same
-  judgement without any sign to remember.
+  judgement without any sign to remember. In memory, `FeedbackData.labels`
+  is in this project's sign (+1: obs1 stronger, as `Label.preference` and
+  `FeedbackPairs`); the files' ``pref`` is its negative, turned around only
+  where a file is written or read.
 
 * **JSON lines**, one object per (pair, worker) with ``start1``, ``start2``,
   ``segment_length`` and ``label_<attribute>`` in ``{"first", "equal",
@@ -69,6 +72,7 @@ import numpy as np
 
 from learning.common.atomic import atomic_path
 from learning.data.datasets import BehaviourData, DatasetError
+from learning.labels.pairs import FeedbackPairs
 
 FORMAT_NAME = "aligndiff-feedback"
 FORMAT_VERSION = 1
@@ -76,9 +80,10 @@ PREF_CONVENTION = (
     "-1: obs1 stronger, 1: obs2 stronger, 0: equal "
     "(AlignDiff train_attr_func.py trains on (pref + 1) / 2)"
 )
-# Label words relative to the pair's segments, and their pref values.
+# Label words relative to the pair's segments, and their labels in this
+# project's sign (+1: the first segment stronger; a file's pref is the negative).
 LABEL_WORDS = ("first", "equal", "second")
-PREF_OF_WORD = {"first": -1, "equal": 0, "second": 1}
+LABEL_OF_WORD = {"first": 1, "equal": 0, "second": -1}
 # The paper's y = (P[first stronger], P[second stronger]) for each word.
 Y_OF_WORD = {"first": (1.0, 0.0), "equal": (0.5, 0.5), "second": (0.0, 1.0)}
 
@@ -91,8 +96,10 @@ class FeedbackFileError(DatasetError):
 class FeedbackData:
     """Feedback as arrays; ``obs1`` etc. are None when no observations exist."""
 
-    attributes: tuple[str, ...]  # column order of pref and y
-    pref: np.ndarray  # (N, n_attr) int8, -1 obs1 stronger, +1 obs2, 0 equal
+    attributes: tuple[str, ...]  # column order of labels and y
+    # (N, n_attr) int8, this project's sign: +1 obs1 stronger, -1 obs2, 0
+    # equal (the files' pref is its negative: `pref`).
+    labels: np.ndarray
     # (N,) int64 dataset step index of each segment's first step; None when
     # the segments came as observations only (the authors' files).
     start1: np.ndarray | None
@@ -111,24 +118,51 @@ class FeedbackData:
     rows: list[dict] | None = None
 
     def __len__(self) -> int:
-        return int(len(self.pref))
+        return int(len(self.labels))
+
+    @property
+    def pref(self) -> np.ndarray:
+        """The labels in the authors' sign, as the files store them: -1 when
+        obs1 is stronger (their loader trains on (pref + 1) / 2)."""
+        return (-self.labels).astype(np.int8)
 
     @property
     def y(self) -> np.ndarray:
         """The paper's labels, (N, n_attr, 2): (1, 0) when obs1 is stronger."""
-        first = (1.0 - self.pref.astype(np.float32)) / 2.0  # (N, n_attr)
+        first = (1.0 + self.labels.astype(np.float32)) / 2.0  # (N, n_attr)
         return np.stack([first, 1.0 - first], axis=-1)
 
+    def pairs(self) -> FeedbackPairs:
+        """The attribute strength model's training pairs: every label counts
+        (mask all True) and the segments are the observations, so feedback
+        without dataset indices trains exactly like a study's."""
+        if self.obs1 is None or self.obs2 is None:
+            raise FeedbackFileError(
+                None,
+                "obs1",
+                "no observations; cut them out of the behaviour dataset first "
+                "(load_feedback_jsonl(..., behaviour=...))",
+            )
+        return FeedbackPairs(
+            obs1=self.obs1,
+            obs2=self.obs2,
+            labels=self.labels,
+            mask=np.ones_like(self.labels, dtype=bool),
+            attributes=tuple(self.attributes),
+        )
+
     def validate(self, source: str | os.PathLike | None = None) -> None:
-        n, n_attr = len(self.pref), len(self.attributes)
-        if self.pref.ndim != 2 or self.pref.shape[1] != n_attr:
+        """FeedbackFileError naming the first field of the wrong shape or
+        values (the labels by the files' name, pref)."""
+        n, n_attr = len(self.labels), len(self.attributes)
+        if self.labels.ndim != 2 or self.labels.shape[1] != n_attr:
             raise FeedbackFileError(
                 source,
                 "pref",
                 f"needs shape (N, {n_attr}) for attributes {list(self.attributes)}, "
-                f"got {self.pref.shape}",
+                f"got {self.labels.shape}",
             )
-        bad = ~np.isin(self.pref, (-1, 0, 1))
+        bad = ~np.isin(self.labels, (-1, 0, 1))
         if bad.any():
             row = int(np.argwhere(bad)[0][0])
             raise FeedbackFileError(
@@ -177,33 +211,6 @@ class FeedbackData:
         return array
 
 
-def feedback_pairs(data: FeedbackData):
-    """The attribute strength model's training pairs of ``data``.
-
-    Returns a `learning.labels.pairs.FeedbackPairs` whose ``labels`` are +1 when the
-    first segment is stronger: the negative of the authors' ``pref``. Every
-    label counts (mask all True). The segments are the observations, so
-    feedback without dataset indices trains exactly like a study's.
-    """
-    from learning.labels.pairs import FeedbackPairs
-
-    if data.obs1 is None or data.obs2 is None:
-        raise FeedbackFileError(
-            None,
-            "obs1",
-            "no observations; cut them out of the behaviour dataset first "
-            "(load_feedback_jsonl(..., behaviour=...))",
-        )
-    labels = -data.pref.astype(np.int8)  # (N, n_attr), +1: obs1 stronger
-    return FeedbackPairs(
-        obs1=data.obs1,
-        obs2=data.obs2,
-        labels=labels,
-        mask=np.ones_like(labels, dtype=bool),
-        attributes=tuple(data.attributes),
-    )
-
-
 # --------------------------------------------------------------------- HDF5
 
 # What the authors' train_attr_func.py reads; everything else is optional.
@@ -242,7 +249,7 @@ def save_feedback_h5(path: str | os.PathLike, data: FeedbackData) -> None:
         )
         h5.create_dataset("y", data=data.y.astype(np.float32))
         for key, dtype in _DTYPES.items():
-            array = getattr(data, key)
+            array = getattr(data, key)  # pref: the labels in the authors' sign
             if array is not None:
                 h5.create_dataset(key, data=np.asarray(array, dtype=dtype))
 
@@ -319,7 +326,7 @@ def load_feedback_h5(
     assert obs1 is not None
     data = FeedbackData(
         attributes=attributes,
-        pref=pref,
+        labels=(-pref).astype(np.int8),  # the authors' sign -> this project's
         start1=arrays["start1"],
         start2=arrays["start2"],
         segment_length=int(length) if length is not None else int(obs1.shape[1]),
@@ -486,7 +493,7 @@ def load_feedback_jsonl(
     attributes = tuple(attributes)
 
     n = len(rows)
-    pref = np.zeros((n, len(attributes)), dtype=np.int8)
+    labels = np.zeros((n, len(attributes)), dtype=np.int8)
     start1 = np.zeros(n, dtype=np.int64)
     start2 = np.zeros(n, dtype=np.int64)
     participation = np.zeros(n, dtype=np.int64)
@@ -498,13 +505,13 @@ def load_feedback_jsonl(
         where = f"line {i + 1}"
         for j, name in enumerate(attributes):
             word = _field(row, f"label_{name}", path, where)
-            if word not in PREF_OF_WORD:
+            if word not in LABEL_OF_WORD:
                 raise FeedbackFileError(
                     path,
                     f"{where} label_{name}",
                     f"must be one of {', '.join(LABEL_WORDS)}, got {word!r}",
                 )
-            pref[i, j] = PREF_OF_WORD[word]
+            labels[i, j] = LABEL_OF_WORD[word]
         start1[i] = _int_field(row, "start1", path, where)
         start2[i] = _int_field(row, "start2", path, where)
         lengths.add(_int_field(row, "segment_length", path, where))
@@ -520,7 +527,7 @@ def load_feedback_jsonl(
 
     data = FeedbackData(
         attributes=attributes,
-        pref=pref,
+        labels=labels,
         start1=start1,
         start2=start2,
         segment_length=length,

@@ -92,9 +92,9 @@ def test_hdf5_round_trip_in_the_authors_layout(fixed, tmp_path):
     rows = export.feedback_rows(study=study)
     for i, row in enumerate(rows):
         k = [w.pk for w in workers].index(row["participation_id"])
-        # Authors' sign: -1 when obs1 (the first segment) is stronger.
-        assert data.pref[i, 0] == -SPEED[row["pair_index"]][k]
-        assert data.pref[i, 1] == -TORSO
+        # This project's sign: +1 when obs1 (the first segment) is stronger.
+        assert data.labels[i, 0] == SPEED[row["pair_index"]][k]
+        assert data.labels[i, 1] == TORSO
         s1, s2 = row["start1"], row["start2"]
         assert (data.start1[i], data.start2[i]) == (s1, s2)
         np.testing.assert_array_equal(

@@ -10,7 +10,7 @@ import pytest
 
 from learning.data.datasets import DatasetError, import_dataset, load_dataset
 from learning.data.envs import make_env
-from learning.labels.feedback import FeedbackFileError, feedback_pairs, load_feedback_h5
+from learning.labels.feedback import FeedbackFileError, load_feedback_h5
 from learning.models.asm import ASM_PRESETS, observation_stats, train_asm
 from learning.models.relabel import authors_window_starts, load_authors_strengths
 
@@ -48,7 +48,7 @@ def test_the_authors_feedback_layout_loads_with_attribute_names(tmp_path):
     np.testing.assert_array_equal(data.obs2, obs2)
     assert data.act1.shape == (40, 8, 6)
     # The model's labels: +1 when the first segment is stronger.
-    pairs = feedback_pairs(data)
+    pairs = data.pairs()
     np.testing.assert_array_equal(pairs.labels, -pref.astype(np.int8))
     np.testing.assert_array_equal(pairs.obs1, obs1)
     assert pairs.mask.all() and pairs.attributes == data.attributes
@@ -132,7 +132,7 @@ def test_corrupt_and_truncated_feedback_files_are_refused(tmp_path):
 def test_the_model_trains_on_segments_given_as_observations(tmp_path):
     path = tmp_path / "walker_hum_train.hdf5"
     write_authors_feedback(path, n=200, n_attr=1)
-    pairs = feedback_pairs(load_feedback_h5(path, attributes=["speed"]))
+    pairs = load_feedback_h5(path, attributes=["speed"]).pairs()
     train, held_out = pairs.subset(range(160)), pairs.subset(range(160, 200))
     mean, std = observation_stats(np.concatenate(pairs.obs1))
     config = ASM_PRESETS["cpu-demo"]
