@@ -443,8 +443,8 @@ class EvaluateForm(forms.Form):
             ("fast", "fast: 32 plans, 3 DPM-Solver steps, 4 actions a plan"),
             (
                 "idm",
-                "fast, actions by inverse dynamics from the 4 best plans "
-                "(the README's measured runs)",
+                "fast, actions by inverse dynamics from the 4 best plans, "
+                "guidance 1 (the README's measured runs)",
             ),
             ("paper", "paper: 256 plans, 10 DDIM steps, a plan every step"),
         ],
