@@ -1,7 +1,8 @@
 """AlignDiff's learning side, one folder per stage of the pipeline; a folder
 imports only from the folders above it in this list:
 
-- `learning.common`: atomic writes, checkpoints, torch devices and generators;
+- `learning.common`: atomic writes, checkpoints, the training loop, plots,
+  torch devices and generators;
 - `learning.data`: the robots, their attributes, behaviour generation, datasets;
 - `learning.labels`: feedback pairs, label files, aggregation, active pair choice;
 - `learning.models`: the attribute strength model, relabelling, the diffusion

@@ -28,9 +28,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
-import json
 import os
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,20 +37,17 @@ from typing import Any, ClassVar, TypedDict, TypeVar
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
-from learning.common.atomic import atomic_path
 from learning.common.checkpoints import (
     StoredConfig,
-    curves_path,
     forked_torch_rng,
-    metrics_path,
     pick_device,
-    set_torch_rng_state,
     torch_rng_state,
+    write_checkpoint,
 )
 from learning.common.checkpoints import read_checkpoint as _read
 from learning.common.plots import Panel, Series, plot_panels
+from learning.common.training import OnStep, check_resumable, restore, run_steps
 from learning.models.policy import PlanningData
 
 CHECKPOINT_FORMAT = "aligndiff-baseline"
@@ -60,8 +55,6 @@ CHECKPOINT_VERSION = 1
 
 _HALF_RANGE_FLOOR = 1e-6  # a constant action dimension is divided by this, not 0
 _STRENGTH_TOLERANCE = 1e-5  # strengths this far outside [0, 1] are rounding
-
-OnStep = Callable[[int, dict[str, Any]], bool | None]
 
 __all__ = [
     "BaselineConfig",
@@ -454,11 +447,6 @@ class TrainedBaseline:
         return self.spec.attributes
 
 
-def _atomic_write_text(text: str, path: Path) -> None:
-    with atomic_path(path) as tmp:
-        tmp.write_text(text)
-
-
 def save_checkpoint(
     path: str | os.PathLike,
     *,
@@ -474,7 +462,6 @@ def save_checkpoint(
 ) -> Path:
     """Write one checkpoint dict (tmp + rename), its metrics JSON and curves PNG."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     checkpoint = {
         "format": CHECKPOINT_FORMAT,
         "format_version": CHECKPOINT_VERSION,
@@ -491,23 +478,17 @@ def save_checkpoint(
         "data": spec.to_checkpoint(),
         "rng": rng,
     }
-    with atomic_path(path) as tmp:
-        torch.save(checkpoint, tmp)
-    summary = {
-        "baseline": baseline,
-        "config": config.to_dict(),
-        "seed": seed,
-        "step": step,
-        "data": spec.summary(),
-        "metrics": metrics,
-    }
-    _atomic_write_text(json.dumps(summary, indent=1) + "\n", metrics_path(path))
-    plot_loss_curves(
-        metrics.get("curves", {}),
-        curves_path(path),
-        title=f"{baseline} {path.name} step {step} seed {seed}",
+    return write_checkpoint(
+        path,
+        checkpoint,
+        ("baseline", "config", "seed", "step", "metrics"),
+        also={"data": spec.summary()},
+        plot=lambda png: plot_loss_curves(
+            metrics.get("curves", {}),
+            png,
+            title=f"{baseline} {path.name} step {step} seed {seed}",
+        ),
     )
-    return path
 
 
 def read_checkpoint(
@@ -616,12 +597,9 @@ def fit(
     is written when ``checkpoint_path`` is set) and sets
     ``metrics["stopped"]``.
     """
-    if checkpoint_every < 1:
-        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
     baseline = trained_class.name
     if total_steps is None:
         total_steps = config.steps
-    log_every = config.log_every
     path = None if checkpoint_path is None else Path(checkpoint_path)
     metrics: dict[str, Any] = {
         "curves": {},  # figure -> [[step, mean over the last log_every steps]]
@@ -634,100 +612,68 @@ def fit(
         torch.manual_seed(seed)
         model, optimizers = build()
         model.to(device)
+        # Training draws on from where building left the generator.
+        rng: dict[str, Any] = torch_rng_state(device)
         if path is not None and resume and path.exists():
             checkpoint = read_checkpoint(path, baseline)
-            stored = type(config).from_dict(checkpoint["config"])
-            if dataclasses.replace(stored, steps=config.steps) != config:  # type: ignore[type-var]
-                raise ValueError(
-                    f"{path}: stored config {stored} differs from {config}; "
-                    "pass resume=False to start again"
-                )
-            if int(checkpoint["seed"]) != seed:
-                raise ValueError(
-                    f"{path}: trained with seed {checkpoint['seed']}, not {seed}; "
-                    "pass resume=False to start again"
-                )
-            if checkpoint["data"]["fingerprint"] != spec.fingerprint:
-                raise ValueError(
-                    f"{path}: trained on different data; pass resume=False to start "
-                    "again"
-                )
-            model.load_state_dict(checkpoint["model"])
-            for name, state in (checkpoint["optimizer"] or {}).items():
-                optimizers[name].load_state_dict(state)
-            step = int(checkpoint["step"])
-            metrics = checkpoint["metrics"]
-            metrics.pop("stopped", None)
-            if checkpoint.get("rng"):
-                set_torch_rng_state(checkpoint["rng"], device)
-        if step >= total_steps:
-            return _trained(
-                trained_class, model, config, spec, seed, step, metrics, path
+            check_resumable(
+                path,
+                checkpoint,
+                config=config,
+                seed=seed,
+                fingerprint=spec.fingerprint,
+                stored_fingerprint=checkpoint["data"]["fingerprint"],
+            )
+            step, metrics, stored_rng = restore(
+                checkpoint, {"model": model}, optimizers
+            )
+            rng = stored_rng or rng
+    if step >= total_steps:
+        return _trained(trained_class, model, config, spec, seed, step, metrics, path)
+
+    def save(done: int, rng_state: dict[str, Any]) -> None:
+        if path is not None:
+            save_checkpoint(
+                path,
+                baseline=baseline,
+                model=model,
+                optimizers=optimizers,
+                config=config,
+                step=done,
+                metrics=metrics,
+                seed=seed,
+                spec=spec,
+                rng=rng_state,
             )
 
-        def write_checkpoint() -> None:
-            if path is not None:
-                save_checkpoint(
-                    path,
-                    baseline=baseline,
-                    model=model,
-                    optimizers=optimizers,
-                    config=config,
-                    step=step,
-                    metrics=metrics,
-                    seed=seed,
-                    spec=spec,
-                    rng=torch_rng_state(device),
-                )
+    step_figures = make_step(model, optimizers)
 
-        train_step = make_step(model, optimizers)
-        log = CurveLog(metrics["curves"], log_every)
-        stopped = False
-        first_step, session_seconds = step, 0.0
-        bar = tqdm(
-            total=total_steps,
-            initial=step,
-            desc=baseline,
-            unit="step",
-            disable=not progress,
-        )
-        with bar:
-            clock = time.perf_counter()
-            while step < total_steps:
-                model.train()
-                figures = train_step(step)
-                step += 1
-                log.add(step, figures)
-                last = step == total_steps
-                bar.set_postfix(
-                    {name: f"{value:.4g}" for name, value in figures.items()},
-                    refresh=False,
-                )
-                bar.update(1)
-                if (
-                    on_step is not None
-                    and on_step(step, {"steps": total_steps, **figures}) is False
-                ):
-                    stopped = True
-                now = time.perf_counter()
-                session_seconds += now - clock
-                metrics["train_seconds"] += now - clock
-                clock = now
-                if last or stopped:
-                    log.flush(step)
-                    metrics["steps_per_second"] = (step - first_step) / max(
-                        session_seconds, 1e-9
-                    )
-                if step % checkpoint_every == 0 or last or stopped:
-                    metrics["steps_per_second"] = (step - first_step) / max(
-                        session_seconds, 1e-9
-                    )
-                    write_checkpoint()
-                    clock = time.perf_counter()  # writing is not training time
-                if stopped:
-                    break
-    if stopped:
-        metrics["stopped"] = True
+    def train_step(i: int) -> dict[str, float]:
+        model.train()
+        return step_figures(i)
+
+    log = CurveLog(metrics["curves"], config.log_every)
+
+    def after_step(done: int, figures: dict[str, float], last: bool) -> dict[str, Any]:
+        log.add(done, figures)
+        return {}
+
+    step, _ = run_steps(
+        train_step,
+        step=step,
+        total_steps=total_steps,
+        metrics=metrics,
+        device=device,
+        seed=seed,
+        rng_state=rng,
+        desc=baseline,
+        after_step=after_step,
+        finish=log.flush,
+        save=save,
+        checkpoint_every=checkpoint_every,
+        on_step=on_step,
+        progress=progress,
+    )
     return _trained(trained_class, model, config, spec, seed, step, metrics, path)
 
 

@@ -1,16 +1,20 @@
-"""Reading the project's torch checkpoints (one check of file, format and
-version), the configs they store and the torch generator state they carry."""
+"""Writing and reading the project's torch checkpoints (one check of file,
+format and version), the configs they store and the torch generator state
+they carry."""
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Self
 
 import torch
+
+from learning.common.atomic import atomic_path
 
 
 def pick_device(device: str | torch.device | None = None) -> torch.device:
@@ -38,12 +42,38 @@ class StoredConfig:
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> Self:
-        """The config of ``values``; ValueError naming the fields it does not have."""
-        known = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-        unknown = sorted(set(values) - known)
+        """The config of ``values``; ValueError naming the fields it does not
+        have and the valid ones."""
+        known = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+        unknown = sorted(set(values) - set(known))
         if unknown:
-            raise ValueError(f"unknown {cls.__name__} fields {unknown}")
+            raise ValueError(
+                f"unknown {cls.__name__} fields {unknown}; valid: {', '.join(known)}"
+            )
         return cls(**values)
+
+
+def write_checkpoint(
+    path: str | os.PathLike,
+    checkpoint: Mapping[str, Any],
+    summary: Sequence[str],
+    *,
+    also: Mapping[str, Any] | None = None,
+    plot: Callable[[Path], object] | None = None,
+) -> Path:
+    """Write ``checkpoint`` at ``path`` (whole or not at all), its ``summary``
+    entries and ``also`` as JSON at `metrics_path` and, with ``plot``,
+    ``plot(curves_path)``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        torch.save(dict(checkpoint), tmp)
+    values = {**{key: checkpoint[key] for key in summary}, **(also or {})}
+    with atomic_path(metrics_path(path)) as tmp:
+        tmp.write_text(json.dumps(values, indent=1) + "\n")
+    if plot is not None:
+        plot(curves_path(path))
+    return path
 
 
 def read_checkpoint(

@@ -39,7 +39,6 @@ import hashlib
 import json
 import math
 import os
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,18 +50,14 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
-from learning.common.atomic import atomic_path
 from learning.common.checkpoints import (
     StoredConfig,
-    curves_path,
-    forked_torch_rng,
-    metrics_path,
     pick_device,
     read_checkpoint,
-    set_torch_rng_state,
-    torch_rng_state,
+    write_checkpoint,
 )
 from learning.common.plots import Panel, Series, plot_panels
+from learning.common.training import check_resumable, restore, run_steps
 from learning.labels.pairs import FeedbackPairs
 
 CHECKPOINT_FORMAT = "aligndiff-asm"
@@ -552,16 +547,6 @@ def _check_attributes(pairs: FeedbackPairs, attributes: Sequence[str]) -> None:
 # ---------------------------------------------------------------- checkpoints
 
 
-def _atomic_torch_save(obj: dict[str, Any], path: Path) -> None:
-    with atomic_path(path) as tmp:
-        torch.save(obj, tmp)
-
-
-def _atomic_write_text(text: str, path: Path) -> None:
-    with atomic_path(path) as tmp:
-        tmp.write_text(text)
-
-
 def plot_curves(
     metrics: dict[str, Any], path: str | os.PathLike, *, title: str = ""
 ) -> bool:
@@ -605,7 +590,6 @@ def save_asm(
 ) -> Path:
     """Write ``asm`` as one checkpoint dict (tmp + rename), plus metrics JSON and curves."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     checkpoint = {
         "format": CHECKPOINT_FORMAT,
         "format_version": CHECKPOINT_VERSION,
@@ -621,20 +605,15 @@ def save_asm(
         "rng": rng,
         "data_sha256": data_sha256,
     }
-    _atomic_torch_save(checkpoint, path)
-    summary = {
-        "config": asm.config.to_dict(),
-        "seed": asm.seed,
-        "step": asm.step,
-        "attributes": list(asm.attributes),
-        "version": asm.version,
-        "metrics": asm.metrics,
-    }
-    _atomic_write_text(json.dumps(summary, indent=1) + "\n", metrics_path(path))
-    plot_curves(
-        asm.metrics, curves_path(path), title=f"ASM {path.name} step {asm.step}"
+    return write_checkpoint(
+        path,
+        checkpoint,
+        ("config", "seed", "step", "attributes", "metrics"),
+        also={"version": asm.version},
+        plot=lambda png: plot_curves(
+            asm.metrics, png, title=f"ASM {path.name} step {asm.step}"
+        ),
     )
-    return path
 
 
 def _read_checkpoint(path: Path) -> dict[str, Any]:
@@ -866,31 +845,21 @@ def train_asm(
     checkpoint_path = None if checkpoint_path is None else Path(checkpoint_path)
     if checkpoint_path is not None and resume and checkpoint_path.exists():
         checkpoint = _read_checkpoint(checkpoint_path)
-        stored = ASMConfig.from_dict(checkpoint["config"])
-        if dataclasses.replace(stored, steps=config.steps) != config:
+        if tuple(checkpoint["attributes"]) != attributes:
             raise ValueError(
-                f"{checkpoint_path}: stored config {stored} differs from {config}; "
-                "pass resume=False to start again"
+                f"{checkpoint_path}: trained on {checkpoint['attributes']}, not "
+                f"{list(attributes)}; pass resume=False to start again"
             )
-        if (
-            int(checkpoint["seed"]) != seed
-            or tuple(checkpoint["attributes"]) != attributes
-        ):
-            raise ValueError(
-                f"{checkpoint_path}: trained with seed {checkpoint['seed']} on "
-                f"{checkpoint['attributes']}, not seed {seed} on {list(attributes)}"
-            )
-        if checkpoint.get("data_sha256") != data_sha256:
-            raise ValueError(
-                f"{checkpoint_path}: trained on different pairs; pass resume=False to start again"
-            )
-        model.load_state_dict(checkpoint["model"])
-        if checkpoint["optimizer"] is not None:
-            optimizer.load_state_dict(checkpoint["optimizer"])
-        step = int(checkpoint["step"])
-        metrics = checkpoint["metrics"]
-        metrics.pop("stopped", None)
-        rng_state = checkpoint.get("rng")
+        check_resumable(
+            checkpoint_path,
+            checkpoint,
+            config=config,
+            seed=seed,
+            fingerprint=data_sha256,
+            stored_fingerprint=checkpoint.get("data_sha256"),
+            data="pairs",
+        )
+        step, metrics, rng_state = restore(checkpoint, {"model": model}, optimizer)
 
     asm = TrainedASM(
         model=model,
@@ -914,90 +883,72 @@ def train_asm(
     ]
     length = pairs.segment_length
 
-    def write_checkpoint() -> None:
+    def save(done: int, rng: dict[str, Any]) -> None:
         if checkpoint_path is not None:
-            asm.step = step
+            asm.step = done
             save_asm(
                 asm,
                 checkpoint_path,
                 optimizer=optimizer,
-                rng=torch_rng_state(device),
+                rng=rng,
                 data_sha256=data_sha256,
             )
 
-    bar = tqdm(
-        total=config.steps,
-        initial=step,
+    def train_step(i: int) -> dict[str, float]:
+        model.train()
+        batches = np.stack([order.batch(i) for order in orders])  # (E, B)
+        index = torch.from_numpy(batches).to(device)  # (E, B)
+        e, b = index.shape
+        obs1, obs2 = train.obs1[index], train.obs2[index]  # (E, B, L, d)
+        pad1, pad2 = (
+            padding_mask_from_lengths(
+                None if lengths is None else lengths[index], length, b, device
+            ).expand(e, b, length)  # (E, B, L)
+            for lengths in (train.lengths1, train.lengths2)
+        )
+        out = model(
+            torch.cat([obs1, obs2], dim=1), torch.cat([pad1, pad2], dim=1)
+        )  # (E, 2B, k)
+        out1, out2 = out[:, :b], out[:, b:]  # (E, B, k) each
+        member_loss = bradley_terry_loss(
+            out1, out2, train.labels[index], train.mask[index]
+        )  # (E,)
+        optimizer.zero_grad(set_to_none=True)
+        # Members share no weights: the sum gives each its own loss's gradient.
+        member_loss.sum().backward()
+        optimizer.step()
+        return {"loss": float(member_loss.detach().mean())}
+
+    def after_step(done: int, figures: dict[str, float], last: bool) -> dict[str, Any]:
+        metrics["loss"].append([done, figures["loss"]])
+        if held_out is None or not (done % config.eval_every == 0 or last):
+            return {}
+        evaluation = {"step": done, **_evaluate(asm, held_out)}
+        metrics["held_out"].append(evaluation)
+        metrics["held_out_accuracy"] = evaluation["accuracy"]
+        metrics["best_held_out_accuracy"] = _best(metrics["held_out"], attributes)
+        return {"held_out": evaluation}
+
+    def postfix(report: dict[str, Any]) -> dict[str, str]:
+        accuracy = report.get("held_out", {}).get("accuracy", {})
+        shown = {name[:6]: f"{v:.3f}" for name, v in accuracy.items() if v is not None}
+        return {**shown, "loss": f"{report['loss']:.4f}"}
+
+    asm.step, _ = run_steps(
+        train_step,
+        step=step,
+        total_steps=config.steps,
+        metrics=metrics,
+        device=device,
+        seed=seed,
+        rng_state=rng_state,
         desc=f"ASM x{config.n_ensemble}",
-        unit="step",
-        disable=not progress,
+        after_step=after_step,
+        postfix=postfix,
+        save=save,
+        checkpoint_every=checkpoint_every,
+        on_step=on_step,
+        progress=progress,
     )
-    stopped = False
-    postfix: dict[str, str] = {}
-    with forked_torch_rng(device), bar:
-        # Dropout draws from torch's global generator, seeded here (and
-        # restored on resume) without touching the caller's generator.
-        if rng_state is not None:
-            set_torch_rng_state(rng_state, device)
-        else:
-            torch.manual_seed(seed)
-        clock = time.perf_counter()
-        while step < config.steps:
-            model.train()
-            batches = np.stack([order.batch(step) for order in orders])  # (E, B)
-            index = torch.from_numpy(batches).to(device)  # (E, B)
-            e, b = index.shape
-            obs1, obs2 = train.obs1[index], train.obs2[index]  # (E, B, L, d)
-            pad1, pad2 = (
-                padding_mask_from_lengths(
-                    None if lengths is None else lengths[index], length, b, device
-                ).expand(e, b, length)  # (E, B, L)
-                for lengths in (train.lengths1, train.lengths2)
-            )
-            out = model(
-                torch.cat([obs1, obs2], dim=1), torch.cat([pad1, pad2], dim=1)
-            )  # (E, 2B, k)
-            out1, out2 = out[:, :b], out[:, b:]  # (E, B, k) each
-            member_loss = bradley_terry_loss(
-                out1, out2, train.labels[index], train.mask[index]
-            )  # (E,)
-            optimizer.zero_grad(set_to_none=True)
-            # Members share no weights: the sum gives each its own loss's gradient.
-            member_loss.sum().backward()
-            optimizer.step()
-            step += 1
-
-            loss_value = float(member_loss.detach().mean())
-            metrics["loss"].append([step, loss_value])
-            report: dict[str, Any] = {"loss": loss_value, "steps": config.steps}
-            last = step == config.steps
-            if held_out is not None and (step % config.eval_every == 0 or last):
-                evaluation = {"step": step, **_evaluate(asm, held_out)}
-                metrics["held_out"].append(evaluation)
-                metrics["held_out_accuracy"] = evaluation["accuracy"]
-                metrics["best_held_out_accuracy"] = _best(
-                    metrics["held_out"], attributes
-                )
-                report["held_out"] = evaluation
-                for name, value in evaluation["accuracy"].items():
-                    if value is not None:
-                        postfix[name[:6]] = f"{value:.3f}"
-            postfix["loss"] = f"{loss_value:.4f}"
-            bar.set_postfix(postfix, refresh=False)
-            bar.update(1)
-            if on_step is not None and on_step(step, report) is False:
-                stopped = True
-            now = time.perf_counter()
-            metrics["train_seconds"] += now - clock
-            clock = now
-            if step % checkpoint_every == 0 or last or stopped:
-                write_checkpoint()
-                clock = time.perf_counter()  # writing is not training time
-            if stopped:
-                break
-
-    asm.step = step
-    if stopped:
-        metrics["stopped"] = True
     model.eval()
     return asm

@@ -51,7 +51,6 @@ import hashlib
 import json
 import math
 import os
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,20 +60,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
-from tqdm import tqdm
 
-from learning.common.atomic import atomic_path
 from learning.common.checkpoints import (
     StoredConfig,
-    curves_path,
-    forked_torch_rng,
-    metrics_path,
     pick_device,
     read_checkpoint,
-    set_torch_rng_state,
-    torch_rng_state,
+    write_checkpoint,
 )
 from learning.common.plots import Panel, Series, plot_panels
+from learning.common.training import check_resumable, ema_update, restore, run_steps
 from learning.models.policy import PlanningData
 
 CHECKPOINT_FORMAT = "aligndiff-diffuser"
@@ -720,11 +714,6 @@ class TrainedDiffuser:
 # ---------------------------------------------------------------- checkpoints
 
 
-def _atomic_write_text(text: str, path: Path) -> None:
-    with atomic_path(path) as tmp:
-        tmp.write_text(text)
-
-
 def plot_loss_curves(
     metrics: dict[str, Any], path: str | os.PathLike, *, title: str = ""
 ) -> bool:
@@ -765,7 +754,6 @@ def save_diffuser(
     ``action_high``, ``x_low``, ``x_high``, ``seed``, ``rng``, ``data_sha256``.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     ema = _state_to_cpu(trained.network.state_dict())
     model = ema if trained.model_state is None else _state_to_cpu(trained.model_state)
     checkpoint = {
@@ -792,24 +780,15 @@ def save_diffuser(
         "rng": rng,
         "data_sha256": data_sha256,
     }
-    with atomic_path(path) as tmp:
-        torch.save(checkpoint, tmp)
-    summary = {
-        "config": trained.config.to_dict(),
-        "seed": trained.seed,
-        "step": trained.step,
-        "env": trained.env,
-        "attributes": list(trained.attributes),
-        "version": trained.version,
-        "metrics": trained.metrics,
-    }
-    _atomic_write_text(json.dumps(summary, indent=1) + "\n", metrics_path(path))
-    plot_loss_curves(
-        trained.metrics,
-        curves_path(path),
-        title=f"diffuser {path.name} step {trained.step}",
+    return write_checkpoint(
+        path,
+        checkpoint,
+        ("config", "seed", "step", "env", "attributes", "metrics"),
+        also={"version": trained.version},
+        plot=lambda png: plot_loss_curves(
+            trained.metrics, png, title=f"diffuser {path.name} step {trained.step}"
+        ),
     )
-    return path
 
 
 def _read_checkpoint(path: Path) -> dict[str, Any]:
@@ -1037,12 +1016,6 @@ def learning_rate(config: DiffusionConfig, step: int) -> float:
     return config.lr * 0.5 * (1.0 + math.cos(math.pi * done))
 
 
-@torch.no_grad()
-def _ema_update(ema: nn.Module, model: nn.Module, decay: float) -> None:
-    for ema_p, p in zip(ema.parameters(), model.parameters(), strict=True):
-        ema_p.lerp_(p.detach(), 1.0 - decay)
-
-
 def train_diffuser(
     data: PlanningData,
     config: DiffusionConfig,
@@ -1115,29 +1088,18 @@ def train_diffuser(
     checkpoint_path = None if checkpoint_path is None else Path(checkpoint_path)
     if checkpoint_path is not None and resume and checkpoint_path.exists():
         checkpoint = _read_checkpoint(checkpoint_path)
-        stored = DiffusionConfig.from_dict(checkpoint["config"])
-        if dataclasses.replace(stored, steps=config.steps) != config:
-            raise ValueError(
-                f"{checkpoint_path}: stored config {stored} differs from {config}; "
-                "pass resume=False to start again"
-            )
-        if int(checkpoint["seed"]) != seed:
-            raise ValueError(
-                f"{checkpoint_path}: trained with seed {checkpoint['seed']}, not {seed}"
-            )
-        if checkpoint.get("data_sha256") != data_sha256:
-            raise ValueError(
-                f"{checkpoint_path}: trained on different planning data; "
-                "pass resume=False to start again"
-            )
-        model.load_state_dict(checkpoint["model"])
-        ema.load_state_dict(checkpoint["ema"])
-        if checkpoint["optimizer"] is not None:
-            optimizer.load_state_dict(checkpoint["optimizer"])
-        step = int(checkpoint["step"])
-        metrics = checkpoint["metrics"]
-        metrics.pop("stopped", None)
-        rng_state = checkpoint.get("rng")
+        check_resumable(
+            checkpoint_path,
+            checkpoint,
+            config=config,
+            seed=seed,
+            fingerprint=data_sha256,
+            stored_fingerprint=checkpoint.get("data_sha256"),
+            data="planning data",
+        )
+        step, metrics, rng_state = restore(
+            checkpoint, {"model": model, "ema": ema}, optimizer
+        )
 
     trained = TrainedDiffuser(
         network=ema,
@@ -1170,85 +1132,68 @@ def train_diffuser(
         0, config.n_diffusion_steps - 1, n_eval, device=device
     ).long()
 
-    def write_checkpoint() -> None:
+    def save(done: int, rng: dict[str, Any]) -> None:
         if checkpoint_path is not None:
-            trained.step = step
+            trained.step = done
             save_diffuser(
                 trained,
                 checkpoint_path,
                 optimizer=optimizer,
-                rng=torch_rng_state(device),
+                rng=rng,
                 data_sha256=data_sha256,
             )
 
-    @torch.no_grad()
-    def evaluate() -> float:
-        return float(
-            diffusion_loss(
-                ema, schedule, eval_batch, trajectories.weights, data.obs_dim
-            )
+    def train_step(i: int) -> dict[str, float]:
+        model.train()
+        batch = trajectories.batch([seed, 0, i], config.batch_size)
+        for group in optimizer.param_groups:
+            group["lr"] = learning_rate(config, i)
+        loss = diffusion_loss(
+            model, schedule, batch, trajectories.weights, data.obs_dim
         )
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if config.grad_clip is not None:
+            nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+        optimizer.step()
+        ema_update(ema, model, min(config.ema_decay, (1 + i) / (10 + i)))
+        return {"loss": float(loss.detach())}
 
-    bar = tqdm(
-        total=config.steps,
-        initial=step,
-        desc="AlignDiff diffuser",
-        unit="step",
-        disable=not progress,
-    )
-    stopped = False
     interval: list[float] = []
-    with forked_torch_rng(device), bar:
-        # Dropout draws from torch's global generator, seeded here (and
-        # restored on resume) without touching the caller's generator.
-        if rng_state is not None:
-            set_torch_rng_state(rng_state, device)
-        else:
-            torch.manual_seed(seed)
-        clock = time.perf_counter()
-        while step < config.steps:
-            model.train()
-            batch = trajectories.batch([seed, 0, step], config.batch_size)
-            for group in optimizer.param_groups:
-                group["lr"] = learning_rate(config, step)
-            loss = diffusion_loss(
-                model, schedule, batch, trajectories.weights, data.obs_dim
+
+    @torch.no_grad()
+    def after_step(done: int, figures: dict[str, float], last: bool) -> dict[str, Any]:
+        interval.append(figures["loss"])
+        if done % config.log_every == 0 or last:
+            metrics["loss"].append([done, float(np.mean(interval))])
+            interval.clear()
+        if done % config.eval_every == 0 or last:
+            value = float(
+                diffusion_loss(
+                    ema, schedule, eval_batch, trajectories.weights, data.obs_dim
+                )
             )
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if config.grad_clip is not None:
-                nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-            optimizer.step()
-            _ema_update(ema, model, min(config.ema_decay, (1 + step) / (10 + step)))
-            step += 1
+            metrics["eval_loss"].append([done, value])
+            return {"eval_loss": value}
+        return {}
 
-            loss_value = float(loss.detach())
-            interval.append(loss_value)
-            last = step == config.steps
-            if step % config.log_every == 0 or last:
-                metrics["loss"].append([step, float(np.mean(interval))])
-                interval = []
-            report: dict[str, Any] = {"loss": loss_value, "steps": config.steps}
-            if step % config.eval_every == 0 or last:
-                value = evaluate()
-                metrics["eval_loss"].append([step, value])
-                report["eval_loss"] = value
-                bar.set_postfix(eval=f"{value:.4f}", refresh=False)
-            bar.update(1)
-            if on_step is not None and on_step(step, report) is False:
-                stopped = True
-            now = time.perf_counter()
-            metrics["train_seconds"] += now - clock
-            clock = now
-            if step % checkpoint_every == 0 or last or stopped:
-                metrics["steps_per_second"] = step / max(metrics["train_seconds"], 1e-9)
-                write_checkpoint()
-                clock = time.perf_counter()  # writing is not training time
-            if stopped:
-                break
+    def postfix(report: dict[str, Any]) -> dict[str, str]:
+        return {"eval": f"{report['eval_loss']:.4f}"} if "eval_loss" in report else {}
 
-    trained.step = step
-    metrics["steps_per_second"] = step / max(metrics["train_seconds"], 1e-9)
-    if stopped:
-        metrics["stopped"] = True
+    trained.step, _ = run_steps(
+        train_step,
+        step=step,
+        total_steps=config.steps,
+        metrics=metrics,
+        device=device,
+        seed=seed,
+        rng_state=rng_state,
+        desc="AlignDiff diffuser",
+        after_step=after_step,
+        postfix=postfix,
+        save=save,
+        checkpoint_every=checkpoint_every,
+        on_step=on_step,
+        progress=progress,
+    )
     return trained

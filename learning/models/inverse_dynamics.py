@@ -33,9 +33,10 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
-from learning.common.atomic import atomic_path
+from learning.common.checkpoints import forked_torch_rng, write_checkpoint
+from learning.common.plots import Panel, Series, plot_panels
+from learning.common.training import OnStep, run_steps
 from learning.models.policy import PlanningData
 
 CHECKPOINT_FORMAT = "aligndiff-inverse-dynamics"
@@ -116,25 +117,35 @@ class TrainedInverseDynamics:
         return np.clip(actions, self.action_low, self.action_high).astype(np.float32)
 
     def save(self, path: str | os.PathLike) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_path(path) as tmp:
-            torch.save(
-                {
-                    "format": CHECKPOINT_FORMAT,
-                    "config": dataclasses.asdict(self.config),
-                    "state": {k: v.cpu() for k, v in self.network.state_dict().items()},
-                    "obs_mean": self.obs_mean.tolist(),
-                    "obs_std": self.obs_std.tolist(),
-                    "action_scale": self.action_scale.tolist(),
-                    "action_low": self.action_low.tolist(),
-                    "action_high": self.action_high.tolist(),
-                    "env": self.env,
-                    "metrics": self.metrics,
-                },
-                tmp,
-            )
-        return path
+        """The weights and scales at ``path``, the config and metrics as JSON
+        beside it (`metrics_path`), the loss curve as a PNG (`curves_path`)."""
+        checkpoint = {
+            "format": CHECKPOINT_FORMAT,
+            "config": dataclasses.asdict(self.config),
+            "state": {k: v.cpu() for k, v in self.network.state_dict().items()},
+            "obs_mean": self.obs_mean.tolist(),
+            "obs_std": self.obs_std.tolist(),
+            "action_scale": self.action_scale.tolist(),
+            "action_low": self.action_low.tolist(),
+            "action_high": self.action_high.tolist(),
+            "env": self.env,
+            "metrics": self.metrics,
+        }
+        loss = Panel(
+            "inverse dynamics",
+            [Series("train", self.metrics.get("loss", []), "train")],
+            ylabel="action MSE (scaled)",
+            log_y=True,
+        )
+        return write_checkpoint(
+            path,
+            checkpoint,
+            ("config", "env", "metrics"),
+            plot=lambda png: plot_panels([loss], png),
+        )
+
+
+_LOG_EVERY = 100  # steps per point of the loss curve
 
 
 def _transitions(data: PlanningData) -> np.ndarray:
@@ -161,16 +172,19 @@ def train_inverse_dynamics(
     *,
     seed: int = 0,
     progress: bool = True,
+    on_step: OnStep | None = None,
     checkpoint_path: str | os.PathLike | None = None,
 ) -> TrainedInverseDynamics:
     """Fit f(s_t, s_t+1) -> a_t by mean squared error on ``data``'s steps.
 
     a_t is the executed action where ``data`` knows it and ``config.labels``
     asks for it, else the recorded one; ``metrics["labels"]`` says which.
+    ``on_step`` as in `learning.common.training.run_steps`; trained on the
+    CPU.
     """
     started = time.perf_counter()
+    device = torch.device("cpu")
     rng = np.random.default_rng(seed)
-    torch.manual_seed(seed)
     held, train = split_transitions(data, config.held_out, rng)
     n_held = len(held)
     obs_mean = np.asarray(data.obs_mean, np.float32)
@@ -183,20 +197,42 @@ def train_inverse_dynamics(
     labels = "recorded" if executed is None else "executed"
     targets = data.actions if executed is None else executed
     actions = torch.as_tensor(np.clip(targets / scale, -1.0, 1.0))
-    network = InverseDynamicsNetwork(
-        data.observations.shape[1], actions.shape[1], config
-    )
+    with forked_torch_rng(device):
+        torch.manual_seed(seed)
+        network = InverseDynamicsNetwork(
+            data.observations.shape[1], actions.shape[1], config
+        )
     optimizer = torch.optim.Adam(network.parameters(), lr=config.lr)
-    losses = []
-    bar = tqdm(range(config.steps), desc="inverse dynamics", disable=not progress)
-    for _ in bar:
+    losses: list[float] = []
+    metrics: dict[str, Any] = {"loss": []}  # [step, mean over the last 100 steps]
+
+    def train_step(_: int) -> dict[str, float]:
         batch = torch.as_tensor(rng.choice(train, size=config.batch_size))
         predicted = network(observations[batch], observations[batch + 1])
         loss = ((predicted - actions[batch]) ** 2).mean()
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
-        losses.append(loss.item())
+        return {"loss": loss.item()}
+
+    def after_step(done: int, figures: dict[str, float], last: bool) -> dict[str, Any]:
+        losses.append(figures["loss"])
+        if done % _LOG_EVERY == 0 or last:
+            metrics["loss"].append([done, float(np.mean(losses[-_LOG_EVERY:]))])
+        return {}
+
+    run_steps(
+        train_step,
+        step=0,
+        total_steps=config.steps,
+        metrics=metrics,
+        device=device,
+        seed=seed,
+        desc="inverse dynamics",
+        after_step=after_step,
+        on_step=on_step,
+        progress=progress,
+    )
     network.eval()
     held_mse = None
     if n_held:
@@ -204,6 +240,13 @@ def train_inverse_dynamics(
             index = torch.as_tensor(held)
             predicted = network(observations[index], observations[index + 1])
             held_mse = float(((predicted - actions[index]) ** 2).mean())
+    metrics.update(
+        train_mse_last_100=float(np.mean(losses[-_LOG_EVERY:])),
+        held_out_mse=held_mse,
+        labels=labels,
+        transitions=int(len(held) + len(train)),
+        seconds=round(time.perf_counter() - started, 1),
+    )
     trained = TrainedInverseDynamics(
         network=network,
         config=config,
@@ -213,13 +256,7 @@ def train_inverse_dynamics(
         action_low=low,
         action_high=high,
         env=data.env,
-        metrics={
-            "train_mse_last_100": float(np.mean(losses[-100:])),
-            "held_out_mse": held_mse,
-            "labels": labels,
-            "transitions": int(len(held) + len(train)),
-            "seconds": round(time.perf_counter() - started, 1),
-        },
+        metrics=metrics,
     )
     if checkpoint_path is not None:
         trained.save(checkpoint_path)
