@@ -522,13 +522,13 @@ class EvaluateForm(forms.Form):
         return data
 
     def spec(self) -> dict:
-        from learning.planning.planner import PLANNER_PRESETS  # torch: only when used
+        from learning.planning.planner import planner_preset  # torch: only when used
 
         data = self.cleaned_data
         return {
             "algorithms": list(data["algorithms"]),
             "preset": data["preset"],
-            "planner": dict(PLANNER_PRESETS[data["planner"] or "fast"]),
+            "planner": planner_preset(data["planner"] or "fast").to_dict(),
             "labels": data["labels"],
             "seeds": list(range(data["seeds"])),
             "n_trials": data["trials"],

@@ -95,6 +95,7 @@ def main() -> None:
     from learning.data.generate import plan_episodes, run_episode
     from learning.evaluation.algorithms import ALGORITHM_NAMES
     from learning.evaluation.experiment import ExperimentSpec, run_experiment
+    from learning.planning.planner import PlannerSettings
 
     torch.set_num_threads(1)
     started = time.perf_counter()
@@ -127,7 +128,7 @@ def main() -> None:
             asm_steps=ASM_STEPS,
             seeds=(0,),
             n_trials=TRIALS,
-            planner=idm_planner,
+            planner=PlannerSettings.from_dict(idm_planner),
             switching=False,
             covering=(),
         )
@@ -166,7 +167,10 @@ def main() -> None:
             dataset,
             tmp / "again",
             dataclasses.replace(
-                spec, algorithms=("AlignDiff",), planner=other, n_trials=OTHER_TRIALS
+                spec,
+                algorithms=("AlignDiff",),
+                planner=PlannerSettings.from_dict(other),
+                n_trials=OTHER_TRIALS,
             ),
             models_from=tmp / "run",
             progress=False,
@@ -192,13 +196,13 @@ def main() -> None:
         from learning.models.inverse_dynamics import load_inverse_dynamics
         from learning.models.policy import ASMScorer
         from learning.models.relabel import load_strengths
-        from learning.planning.planner import AlignDiffPlanner, PlannerSettings
+        from learning.planning.planner import AlignDiffPlanner
 
         labels = load_strengths(tmp / "run" / "strengths.h5")
         policy = AlignDiffPlanner(
             load_diffuser(tmp / "run" / "models" / "AlignDiff" / "checkpoint.pt"),
             ASMScorer(load_asm(tmp / "run" / "asm" / "asm.pt"), labels),
-            PlannerSettings.for_env("walker", **idm_planner),
+            PlannerSettings.from_dict(idm_planner),
             inverse_dynamics=load_inverse_dynamics(
                 tmp / "run" / "models" / "AlignDiff" / "idm.pt"
             ),

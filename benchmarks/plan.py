@@ -73,12 +73,12 @@ def parse_setting(text: str) -> dict:
                     break
                 except ValueError:
                     continue
-    PlannerSettings(**fields)  # names and values checked before any work
+    PlannerSettings.from_dict(fields)  # names and values checked before any work
     return fields
 
 
 def measure(trained, scorer, data, planning, judge, fields, args) -> dict:
-    settings = PlannerSettings.for_env(planning.env, seed=args.seed, **fields)
+    settings = PlannerSettings.from_dict({**fields, "seed": args.seed})
     planner = AlignDiffPlanner(trained, scorer, settings)
     result = matching_trials(
         planner,

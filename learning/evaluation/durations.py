@@ -42,7 +42,7 @@ def experiment_seconds(
     """Seconds per stage of `learning.evaluation.experiment.run_experiment` for
     ``spec`` (an `ExperimentSpec`) on a dataset of ``dataset_steps`` steps,
     and their "total"; ``trains=False``: the models come from another run."""
-    from learning.evaluation.experiment import planner_settings, training_steps
+    from learning.evaluation.experiment import training_steps
     from learning.evaluation.trials import DEFAULT_TRIAL_STEPS
 
     stages: dict[str, float] = {}
@@ -61,8 +61,10 @@ def experiment_seconds(
     per_policy += len(spec.covering) * spec.covering_trials * trial_steps
     for name in spec.algorithms:
         if name == "AlignDiff":
-            planner = planner_settings(spec, env)
-            denoise = planner.n_candidates * planner.steps / planner.actions_per_plan
+            planner = spec.planner
+            denoise = (
+                planner.n_candidates * planner.steps_for(env) / planner.actions_per_plan
+            )
             step = _unit("AlignDiff_trial_step_fixed") + denoise * _unit(
                 "AlignDiff_trial_step_per_denoise"
             )

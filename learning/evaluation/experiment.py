@@ -45,6 +45,7 @@ from learning.data.datasets import BehaviourData, load_dataset
 from learning.evaluation.algorithms import ALGORITHM_NAMES
 from learning.models.policy import ASMScorer, PlanningData, Policy
 from learning.models.relabel import StrengthLabels
+from learning.planning.planner import PlannerSettings
 
 JUDGES = ("asm", "script")
 HELD_OUT_SHARE = 0.2
@@ -71,7 +72,7 @@ class ExperimentSpec(StoredConfig):
     seeds: tuple[int, ...] = (0, 1, 2)  # evaluation seeds (trial sets)
     n_trials: int = 64  # matching trials per seed
     trial_steps: int | None = None  # T; None: DEFAULT_TRIAL_STEPS
-    planner: dict[str, Any] = field(default_factory=dict)  # PlannerSettings fields
+    planner: PlannerSettings = field(default_factory=PlannerSettings)  # AlignDiff's
     switching: bool = True
     switching_steps: int = 800  # the paper's run; targets change every quarter
     covering: tuple[str, ...] = ("speed", "torso_height")
@@ -99,15 +100,21 @@ class ExperimentSpec(StoredConfig):
                 )
         if self.asm_steps is not None and self.asm_steps < 1:
             raise ValueError(f"asm_steps must be >= 1, got {self.asm_steps}")
-        # Checked now, not when the planner first runs after hours of training.
-        planner_settings(self, "walker")
+        if not isinstance(self.planner, PlannerSettings):
+            raise TypeError(
+                f"planner must be PlannerSettings, got {type(self.planner).__name__}"
+            )
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> Self:
+        """The spec of ``values`` (a job's or a run's stored dict); ``planner``
+        holds PlannerSettings fields, those not given keep their defaults."""
         values = dict(values)
         for name in ("algorithms", "seeds", "covering"):
             if name in values:
                 values[name] = tuple(values[name])
+        if "planner" in values:
+            values["planner"] = PlannerSettings.from_dict(values["planner"])
         return super().from_dict(values)
 
 
@@ -299,7 +306,7 @@ def training_steps(spec: ExperimentSpec, env: str) -> dict[str, int]:
         if name == "AlignDiff":
             config = _with_overrides(preset_for(spec.preset, env), name, spec)
             steps[name] = config.steps
-            uses_idm = planner_settings(spec, env).action_source == "inverse_dynamics"
+            uses_idm = spec.planner.action_source == "inverse_dynamics"
             steps["idm"] = inverse_dynamics_config(spec).steps if uses_idm else 0
             continue
         config = _with_overrides(baseline_preset(name, spec.preset, env), name, spec)
@@ -359,19 +366,6 @@ def _train_algorithm(
         checkpoint_every=max(config.steps // 10, 50),
         **extra,
     )
-
-
-def planner_settings(spec: ExperimentSpec, env: str):
-    """AlignDiff's `PlannerSettings` for this run (the spec's overrides)."""
-    from learning.planning.planner import PlannerSettings
-
-    known = {f.name for f in dataclasses.fields(PlannerSettings)}
-    unknown = sorted(set(spec.planner) - known)
-    if unknown:
-        raise ValueError(
-            f"unknown planner settings {unknown}; valid ones: {sorted(known)}"
-        )
-    return PlannerSettings.for_env(env, **spec.planner)
 
 
 IDM_OPTION = "idm_"
@@ -450,7 +444,7 @@ def _policy(
     if name == "AlignDiff":
         from learning.planning.planner import AlignDiffPlanner
 
-        settings = planner_settings(spec, planning.env)
+        settings = spec.planner
         idm = None
         if settings.action_source == "inverse_dynamics":
             idm = inverse_dynamics_for(
@@ -493,7 +487,7 @@ def load_planner_bundle(folder: str | os.PathLike, options: dict | None = None):
     scorer = ASMScorer(load_asm(folder / "asm.pt"), labels)
     trained = load_diffuser(folder / "diffusion.pt")
     options = {**meta.get("planner", {}), **(options or {})}
-    settings = PlannerSettings.for_env(labels.env, **options)
+    settings = PlannerSettings.from_dict(options)
     idm = None
     if settings.action_source == "inverse_dynamics":
         from learning.models.inverse_dynamics import load_inverse_dynamics
@@ -1160,7 +1154,9 @@ def _results(
             for attribute, per in covering.items()
         },
         "planner_settings": (
-            dataclasses.asdict(planner_settings(spec, planning.env))
+            dataclasses.replace(
+                spec.planner, steps=spec.planner.steps_for(planning.env)
+            ).to_dict()
             if "AlignDiff" in spec.algorithms
             else {}
         ),

@@ -68,10 +68,12 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
 
+from learning.common.checkpoints import StoredConfig
 from learning.data.attributes import FALL_TESTS
 from learning.models.diffusion import TrainedDiffuser
 from learning.models.policy import StrengthScorer
@@ -87,12 +89,14 @@ ACTION_SOURCES = ("plan", "inverse_dynamics")
 
 
 @dataclass(frozen=True)
-class PlannerSettings:
-    """How the planner samples and chooses; defaults follow the paper (Walker)."""
+class PlannerSettings(StoredConfig):
+    """How the planner samples and chooses; defaults follow the paper (None:
+    the paper's value for the env). `PLANNER_PRESETS` names the measured
+    settings; a run stores its settings with `to_dict`."""
 
     n_candidates: int = 256  # N plans sampled per trial and decision
     sampler: str = "ddim"  # "ddim" (the paper) or "dpm" (DPM-Solver++(2M))
-    steps: int = 10  # S network calls per plan (paper: 10 DDIM, 20 on Humanoid)
+    steps: int | None = None  # S network calls per plan; None: per env (`steps_for`)
     spacing: str = "uniform"  # "uniform", "quadratic" or "logsnr" steps
     guidance: float | None = None  # w in eps_u + w (eps_c - eps_u); None: per env
     eta: float = 0.0  # DDIM stochasticity (0: deterministic given the noise)
@@ -117,12 +121,12 @@ class PlannerSettings:
     # Prefer candidates that do not fall (Walker only). See the module docstring.
     fall_guard: bool = False
 
-    @classmethod
-    def for_env(cls, env: str, **overrides) -> PlannerSettings:
-        """The paper's settings for ``env`` (20 DDIM steps on Humanoid, 10
-        elsewhere; guidance per env), with ``overrides`` applied."""
-        defaults: dict = {"steps": 20} if env == "humanoid" else {}
-        return cls(**{**defaults, **overrides})
+    def steps_for(self, env: str) -> int:
+        """S on ``env``: ``steps``, else the paper's (20 DDIM steps on Humanoid,
+        10 elsewhere)."""
+        if self.steps is not None:
+            return self.steps
+        return 20 if env == "humanoid" else 10
 
     def __post_init__(self) -> None:
         if self.action_source not in ACTION_SOURCES:
@@ -135,7 +139,7 @@ class PlannerSettings:
                 f"unknown sampler {self.sampler!r}; valid: {', '.join(sorted(SAMPLERS))}"
             )
         for name in ("n_candidates", "steps", "actions_per_plan", "elites"):
-            if getattr(self, name) < 1:
+            if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(
                     f"PlannerSettings.{name} must be >= 1, got {getattr(self, name)}"
                 )
@@ -166,7 +170,9 @@ class PlannerSettings:
                 f"eta is a DDIM setting; the {self.sampler} sampler has none"
             )
         # Builds the sampler once to check steps, eta and spacing.
-        make_sampler(self.sampler, steps=self.steps, eta=self.eta, spacing=self.spacing)
+        make_sampler(
+            self.sampler, steps=self.steps_for(""), eta=self.eta, spacing=self.spacing
+        )
 
 
 # Named planner settings (PlannerSettings fields over the paper's defaults), as
@@ -188,7 +194,7 @@ _FAST = {
     "spacing": "logsnr",
     "actions_per_plan": 4,
 }
-PLANNER_PRESETS: dict[str, dict] = {
+PLANNER_PRESETS: dict[str, dict[str, Any]] = {
     "fast": _FAST,
     "idm": {
         **_FAST,
@@ -199,6 +205,16 @@ PLANNER_PRESETS: dict[str, dict] = {
     },
     "paper": {},
 }
+
+
+def planner_preset(name: str) -> PlannerSettings:
+    """The `PLANNER_PRESETS` entry ``name`` as settings; ValueError naming the
+    presets when there is none."""
+    if name not in PLANNER_PRESETS:
+        raise ValueError(
+            f"unknown planner preset {name!r}; choose one of {sorted(PLANNER_PRESETS)}"
+        )
+    return PlannerSettings.from_dict(PLANNER_PRESETS[name])
 
 
 @dataclass
@@ -280,14 +296,12 @@ class AlignDiffPlanner:
             else settings.guidance
         )
         self.device = trained.device
+        steps = settings.steps_for(trained.env)
         self.sampler = make_sampler(
-            settings.sampler,
-            steps=settings.steps,
-            eta=settings.eta,
-            spacing=settings.spacing,
+            settings.sampler, steps=steps, eta=settings.eta, spacing=settings.spacing
         )
         warm_steps = settings.warm_start_steps or math.ceil(
-            settings.steps * settings.warm_start_noise
+            steps * settings.warm_start_noise
         )
         self.warm_sampler = make_sampler(
             settings.sampler,

@@ -11,6 +11,7 @@ from annotation import services
 from annotation.models import Role
 from learning.evaluation.durations import UNIT_SECONDS, describe, experiment_seconds
 from learning.evaluation.experiment import ExperimentSpec
+from learning.planning.planner import PlannerSettings
 
 
 def test_every_unit_has_a_measured_figure():
@@ -33,11 +34,13 @@ def test_every_unit_has_a_measured_figure():
 
 def test_the_estimate_follows_the_settings():
     fast = {"n_candidates": 32, "sampler": "dpm", "steps": 3, "actions_per_plan": 4}
-    base = ExperimentSpec(planner=fast)
+    base = ExperimentSpec(planner=PlannerSettings.from_dict(fast))
     total = experiment_seconds(base, "walker", dataset_steps=50_000)["total"]
     longer = dataclasses.replace(base, train_steps={"AlignDiff": 12_000})
     more = dataclasses.replace(base, n_trials=base.n_trials * 4)
-    heavier = dataclasses.replace(base, planner={**fast, "n_candidates": 256})
+    heavier = dataclasses.replace(
+        base, planner=PlannerSettings.from_dict({**fast, "n_candidates": 256})
+    )
     for spec in (longer, more, heavier):
         assert experiment_seconds(spec, "walker", dataset_steps=50_000)["total"] > total
     reused = experiment_seconds(base, "walker", dataset_steps=50_000, trains=False)

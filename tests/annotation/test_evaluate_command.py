@@ -53,7 +53,10 @@ def test_evaluate_prints_the_table_of_every_algorithm(study, capsys):
         (["--steps", "GC"], "NAME=VALUE"),
         (["--asm-steps", "0"], "asm_steps must be >= 1"),
         # A misspelt or impossible planner setting, before any training.
-        (["--planner", "n_candiates=64"], "unknown planner settings.*n_candidates"),
+        (
+            ["--planner", "n_candiates=64"],
+            "unknown PlannerSettings fields.*n_candiates.*valid: n_candidates",
+        ),
         (["--planner", "sampler=euler"], "unknown sampler 'euler'"),
     ],
 )

@@ -179,7 +179,7 @@ def test_the_playground_runs_the_planner_as_it_was_evaluated(evaluated, owner):
     folder = settings.MEDIA_ROOT / planner.path
     evaluated_with = json.loads((folder / "bundle.json").read_text())["planner"]
     live = load_planner_bundle(folder, session.options)[0].settings
-    want = PlannerSettings.for_env("walker", **{**evaluated_with, **PLAYGROUND_PLANNER})
+    want = PlannerSettings.from_dict({**evaluated_with, **PLAYGROUND_PLANNER})
     assert live == want
     assert live.warm_start == evaluated_with["warm_start"] is False
     assert (live.n_candidates, live.steps) == (32, 3)  # the playground's, not 4, 2
@@ -245,15 +245,16 @@ def _evaluate_form(owner, **fields):
 @pytest.mark.django_db
 @pytest.mark.parametrize("choice", ["fast", "idm", "paper", ""])
 def test_the_evaluate_forms_planner_choice_gives_real_planner_settings(owner, choice):
-    from learning.evaluation.experiment import ExperimentSpec, planner_settings
+    from learning.evaluation.experiment import ExperimentSpec
     from learning.planning.planner import PlannerSettings
 
     form = _evaluate_form(owner, algorithms=["AlignDiff"], planner=choice)
     assert form.is_valid(), form.errors
     spec = ExperimentSpec.from_dict(json.loads(json.dumps(form.spec())))
-    chosen = planner_settings(spec, "walker")
+    chosen = spec.planner
+    assert isinstance(chosen, PlannerSettings)
     if choice == "paper":
-        assert chosen == PlannerSettings.for_env("walker")
+        assert chosen == PlannerSettings() and chosen.steps_for("walker") == 10
     else:  # blank means fast: what a CPU runs in minutes, not hours
         assert (chosen.n_candidates, chosen.sampler, chosen.steps) == (32, "dpm", 3)
         assert chosen.actions_per_plan == 4 and chosen.spacing == "logsnr"

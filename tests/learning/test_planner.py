@@ -11,7 +11,7 @@ import torch
 
 from learning.models.diffusion import DIFFUSION_PRESETS, train_diffuser
 from learning.models.policy import Policy
-from learning.planning.planner import AlignDiffPlanner, PlannerSettings
+from learning.planning.planner import AlignDiffPlanner, PlannerSettings, planner_preset
 
 TINY = dataclasses.replace(
     DIFFUSION_PRESETS["cpu-demo"],
@@ -379,15 +379,24 @@ def test_settings_are_validated():
     PlannerSettings(sampler="dpm", steps=3, spacing="logsnr")
 
 
-def test_settings_for_env():
-    assert PlannerSettings.for_env("humanoid").steps == 20
-    assert PlannerSettings.for_env("walker").steps == 10
-    assert PlannerSettings.for_env("hopper") == PlannerSettings()
-    tuned = PlannerSettings.for_env("humanoid", steps=5, n_candidates=8, sampler="dpm")
-    assert (tuned.steps, tuned.n_candidates, tuned.sampler) == (5, 8, "dpm")
-    assert PlannerSettings.for_env("walker", guidance=1.5).guidance == 1.5
+def test_settings_steps_per_env():
+    assert PlannerSettings().steps_for("humanoid") == 20
+    assert PlannerSettings().steps_for("walker") == 10
+    assert PlannerSettings().steps_for("hopper") == 10
+    tuned = PlannerSettings.from_dict({"steps": 5, "n_candidates": 8, "sampler": "dpm"})
+    assert (tuned.steps_for("humanoid"), tuned.n_candidates) == (5, 8)
+    assert PlannerSettings.from_dict({"guidance": 1.5}).guidance == 1.5
     with pytest.raises(ValueError, match="eta is a DDIM setting"):
-        PlannerSettings.for_env("humanoid", sampler="dpm", eta=0.1)
+        PlannerSettings.from_dict({"sampler": "dpm", "eta": 0.1})
+    with pytest.raises(ValueError, match=r"\['n_candiates'\]; valid: n_candidates,"):
+        PlannerSettings.from_dict({"n_candiates": 64})
+
+
+def test_planner_presets_are_settings():
+    assert planner_preset("paper") == PlannerSettings()
+    assert planner_preset("idm").action_source == "inverse_dynamics"
+    with pytest.raises(ValueError, match="unknown planner preset 'turbo'.*'fast'"):
+        planner_preset("turbo")
 
 
 def test_guidance_setting_overrides_the_env_default(trained, scorer):
