@@ -81,13 +81,6 @@
     return rows.filter((row) => !row.querySelector("input:checked"));
   }
 
-  // --- help overlay --------------------------------------------------------
-  function toggleHelp(show) {
-    help.hidden = show === undefined ? !help.hidden : !show;
-  }
-  document.getElementById("help-toggle").addEventListener("click", () => toggleHelp());
-  help.addEventListener("click", () => toggleHelp(false));
-
   // --- submit --------------------------------------------------------------
   function showError(message) {
     errorBox.textContent = message;
@@ -161,18 +154,8 @@
     return true;
   }
 
-  form.addEventListener("submit", function (event) {
-    event.preventDefault();
-    submit();
-  });
-
   // --- keyboard ------------------------------------------------------------
-  document.addEventListener("keydown", function (event) {
-    if (event.altKey || event.ctrlKey || event.metaKey) return;
-    if (!help.hidden) {
-      if (event.key === "Escape" || event.key === "?") { toggleHelp(false); event.preventDefault(); }
-      return;
-    }
+  pageControls({ form, help, submit, replay, keys(event) {
     if (event.key in CHOICE_KEYS) {
       event.preventDefault();
       choose(rows[focused], CHOICE_KEYS[event.key]);
@@ -186,17 +169,10 @@
     } else if (event.key === "Tab") {
       event.preventDefault();
       focusRow(focused + (event.shiftKey ? -1 : 1));
-    } else if (event.key === "Enter") {
-      event.preventDefault();
-      submit();
-    } else if (event.key === "r" || event.key === "R") {
-      event.preventDefault();
-      replay();
-    } else if (event.key === "?") {
-      event.preventDefault();
-      toggleHelp(true);
-    } else if (event.key === "Escape") {
-      toggleHelp(false);
+    } else {
+      return false;
     }
-  }, true);
+    return true;
+  } });
 })();
+

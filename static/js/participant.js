@@ -10,6 +10,11 @@
 // cannot be reached or answers 5xx it tries again, 4 tries in all, 0.5, 1
 // and 1.5 s apart (the server stores one copy of a repeated answer); after
 // the last failed try it resolves to null.
+//
+// `pageControls({form, help, submit, replay, keys})`: the help overlay (its
+// #help-toggle button, ? opens it, Escape or ? closes it), the form's submit,
+// and the keys both pages share: Enter submits, R replays. `keys(event)`
+// sees a key first and returns true when the page handled it.
 (function () {
   "use strict";
   let key = null;
@@ -63,5 +68,38 @@
       }
     }
     return null;
+  };
+
+  window.pageControls = function (page) {
+    const help = page.help;
+    function toggleHelp(show) {
+      help.hidden = show === undefined ? !help.hidden : !show;
+    }
+    document.getElementById("help-toggle").addEventListener("click", () => toggleHelp());
+    help.addEventListener("click", () => toggleHelp(false));
+    page.form.addEventListener("submit", function (event) {
+      event.preventDefault();
+      page.submit();
+    });
+    document.addEventListener("keydown", function (event) {
+      if (event.altKey || event.ctrlKey || event.metaKey) return;
+      if (!help.hidden) {
+        if (event.key === "Escape" || event.key === "?") { toggleHelp(false); event.preventDefault(); }
+        return;
+      }
+      if (page.keys(event)) return;
+      if (event.key === "Enter") {
+        event.preventDefault();
+        page.submit();
+      } else if (event.key === "r" || event.key === "R") {
+        event.preventDefault();
+        page.replay();
+      } else if (event.key === "?") {
+        event.preventDefault();
+        toggleHelp(true);
+      } else if (event.key === "Escape") {
+        toggleHelp(false);
+      }
+    }, true);
   };
 })();

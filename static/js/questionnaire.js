@@ -86,13 +86,6 @@
   });
   focusClip(0);
 
-  // --- help overlay ----------------------------------------------------------
-  function toggleHelp(show) {
-    help.hidden = show === undefined ? !help.hidden : !show;
-  }
-  document.getElementById("help-toggle").addEventListener("click", () => toggleHelp());
-  help.addEventListener("click", () => toggleHelp(false));
-
   // --- submit ----------------------------------------------------------------
   function finish(url) {
     timeOnTask.forget();
@@ -143,18 +136,8 @@
     submitButton.textContent = "Submit (Enter)";
   }
 
-  form.addEventListener("submit", function (event) {
-    event.preventDefault();
-    submit();
-  });
-
   // --- keyboard --------------------------------------------------------------
-  document.addEventListener("keydown", function (event) {
-    if (event.altKey || event.ctrlKey || event.metaKey) return;
-    if (!help.hidden) {
-      if (event.key === "Escape" || event.key === "?") { toggleHelp(false); event.preventDefault(); }
-      return;
-    }
+  pageControls({ form, help, submit, replay, keys(event) {
     if (event.key in RANK_KEYS) {
       event.preventDefault();
       choose(clips[focused], RANK_KEYS[event.key]);
@@ -166,17 +149,10 @@
     } else if (event.key === "ArrowLeft" || (event.key === "Tab" && event.shiftKey)) {
       event.preventDefault();
       focusClip(focused - 1);
-    } else if (event.key === "Enter") {
-      event.preventDefault();
-      submit();
-    } else if (event.key === "r" || event.key === "R") {
-      event.preventDefault();
-      replay();
-    } else if (event.key === "?") {
-      event.preventDefault();
-      toggleHelp(true);
-    } else if (event.key === "Escape") {
-      toggleHelp(false);
+    } else {
+      return false;
     }
-  }, true);
+    return true;
+  } });
 })();
+
