@@ -235,25 +235,31 @@ def _participation(request, code: str) -> Participation:
     raise Http404("you have not joined this study; use its link or code")
 
 
+def _consent_page(request, project, agree, next_url):
+    """The consent page of ``project`` (a study or a questionnaire: its name
+    and consent text). A ticked box calls ``agree()`` and goes on to
+    ``next_url()``; an unticked one shows the page again with the reason."""
+    context = {"project": project}
+    if request.method == "POST":
+        if request.POST.get("agree") != "yes":
+            context["error"] = "Tick the box to agree, or close this page to leave."
+            return render(request, "consent.html", context, status=400)
+        agree()
+        return redirect(next_url())
+    return render(request, "consent.html", context)
+
+
 @login_required
 @never_cache
 @require_http_methods(["GET", "POST"])
 def consent(request, code: str):
     participation = _participation(request, code)
-    if request.method == "POST":
-        if request.POST.get("agree") != "yes":
-            return render(
-                request,
-                "annotate/consent.html",
-                {
-                    "study": participation.study,
-                    "error": "Tick the box to agree, or close this page to leave.",
-                },
-                status=400,
-            )
-        services.participation_consent(participation=participation)
-        return redirect("instructions", code=code)
-    return render(request, "annotate/consent.html", {"study": participation.study})
+    return _consent_page(
+        request,
+        participation.study,
+        lambda: services.participation_consent(participation=participation),
+        lambda: reverse("instructions", kwargs={"code": code}),
+    )
 
 
 @login_required

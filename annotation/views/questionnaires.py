@@ -28,6 +28,7 @@ from ..forms import VIDEO_SIZES, AboutYouForm, BuildForm, SplitForm
 from ..models import Questionnaire, Respondent
 from ..services.questionnaires import ATTRIBUTE_EXPLANATIONS
 from .annotate import (
+    _consent_page,
     _error_page,
     _id_in_body,
     _json_error,
@@ -385,14 +386,12 @@ def _respondent(request, code: str) -> Respondent:
 @require_http_methods(["GET", "POST"])
 def questionnaire_consent(request, code: str):
     respondent = _respondent(request, code)
-    context = {"questionnaire": respondent.questionnaire}
-    if request.method == "POST":
-        if request.POST.get("agree") != "yes":
-            context["error"] = "Tick the box to agree, or close this page to leave."
-            return render(request, "questionnaires/consent.html", context, status=400)
-        services.respondent_consent(respondent=respondent)
-        return redirect(_step_url(respondent))
-    return render(request, "questionnaires/consent.html", context)
+    return _consent_page(
+        request,
+        respondent.questionnaire,
+        lambda: services.respondent_consent(respondent=respondent),
+        lambda: _step_url(respondent),
+    )
 
 
 @login_required

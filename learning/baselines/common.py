@@ -77,19 +77,22 @@ __all__ = [
 ConfigT = TypeVar("ConfigT", bound="BaselineConfig")
 
 
+@dataclass(frozen=True)
 class BaselineConfig(StoredConfig):
-    """Methods shared by the baselines' frozen dataclass configs.
+    """The fields and methods the baselines' frozen dataclass configs share.
 
     Every config carries ``obs_dim``, ``act_dim`` and ``n_attributes`` (None
     until `with_data` fills them in from the training data), so that a model
     can be rebuilt from a stored config alone.
     """
 
-    obs_dim: int | None
-    act_dim: int | None
-    n_attributes: int | None
-    steps: int  # training steps (TDL: of TD3+BC, after its reward steps)
-    log_every: int  # steps averaged into one point of the loss curves
+    steps: int = 0  # training steps (TDL: of TD3+BC, after its reward steps)
+    mask_keep: float = 0.8  # Bernoulli p of asking for each labelled attribute
+    log_every: int = 100  # steps averaged into one point of the loss curves
+    # Sizes of the data, filled in when training starts (None: not known yet).
+    obs_dim: int | None = None
+    act_dim: int | None = None
+    n_attributes: int | None = None
 
     def with_data(self: ConfigT, spec: DataSpec) -> ConfigT:
         """This config with the data's sizes; ValueError if they contradict it."""

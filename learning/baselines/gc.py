@@ -69,12 +69,6 @@ class GCConfig(BaselineConfig):
     batch_size: int = 32  # (state, action, condition) samples per step
     lr: float = 1e-3  # Adam learning rate
     steps: int = 500_000  # gradient steps (1e6 for Humanoid)
-    mask_keep: float = 0.8  # Bernoulli p of asking for each labelled attribute
-    log_every: int = 100  # steps averaged into one point of the loss curve
-    # Sizes of the data, filled in by `train_gc` (None: not known yet).
-    obs_dim: int | None = None
-    act_dim: int | None = None
-    n_attributes: int | None = None
 
     def __post_init__(self) -> None:
         self._check(

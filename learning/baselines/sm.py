@@ -72,12 +72,6 @@ class SMConfig(BaselineConfig):
     warmup_steps: int = 10_000  # linear learning-rate warm-up (DT)
     grad_clip: float = 0.25  # max gradient norm (DT)
     steps: int = 500_000  # gradient steps (1e6 for Humanoid)
-    mask_keep: float = 0.8  # Bernoulli p of asking for each labelled attribute
-    log_every: int = 100  # steps averaged into one point of the loss curve
-    # Sizes of the data, filled in by `train_sm` (None: not known yet).
-    obs_dim: int | None = None
-    act_dim: int | None = None
-    n_attributes: int | None = None
 
     def __post_init__(self) -> None:
         self._check(

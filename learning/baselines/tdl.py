@@ -96,14 +96,8 @@ class TDLConfig(BaselineConfig):
     batch_size: int = 32  # transitions per step
     lr: float = 3e-4  # Adam learning rate, actor and critics
     steps: int = 500_000  # TD3+BC gradient steps (1e6 for Humanoid)
-    # Conditions.
-    mask_keep: float = 0.8  # Bernoulli p of asking for each labelled attribute
+    # Conditions (beside BaselineConfig.mask_keep).
     hindsight_fraction: float = 0.5  # TD3+BC targets from the window, not U[0,1]
-    log_every: int = 100  # steps averaged into one point of the loss curves
-    # Sizes of the data, filled in by `train_tdl` (None: not known yet).
-    obs_dim: int | None = None
-    act_dim: int | None = None
-    n_attributes: int | None = None
 
     def __post_init__(self) -> None:
         self._check(
