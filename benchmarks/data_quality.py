@@ -2,14 +2,16 @@
 
     .venv/bin/python benchmarks/data_quality.py --env walker --steps 50000
     .venv/bin/python benchmarks/data_quality.py --dataset var/datasets/walker.h5
+    .venv/bin/python benchmarks/data_quality.py --env hopper --planner horizon=40
 
 Generates a dataset (into a temporary directory unless --out is given; an
 --out that holds finished shards resumes them) or measures an existing one,
 and ends with one JSON line:
 
 * ``fall_share``: share of steps fallen by the robot's rule
-  (``learning.data.attributes.FALL_TESTS``; Walker: torso below 0.6 m or tilted past
-  60 degrees); null for a robot without one.
+  (``learning.data.attributes.FALL_TESTS``; Walker and Hopper: torso below
+  0.6 m or tilted past 60 degrees; Humanoid: head below 0.8 m or torso tilted
+  past 60 degrees); null for a robot without one.
 * ``coverage``: per attribute of ``learning.data.coverage.COVERAGE_TARGETS``, the
   share of 100-step segments in each of 6 equal bins over its range (Walker:
   speed 0-3 m/s, torso height 0.8-1.2 m), and whether every bin holds 2%.
@@ -25,6 +27,7 @@ and ends with one JSON line:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import shutil
@@ -39,6 +42,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from learning.data.attributes import FALL_TESTS, segment_attributes  # noqa: E402
+from learning.data.behaviours import PLANNER_PRESETS  # noqa: E402
 from learning.data.coverage import COVERAGE_TARGETS, coverage_report  # noqa: E402
 from learning.data.datasets import BehaviourData, episode_bounds, load_dataset  # noqa: E402
 from learning.data.generate import generate_dataset  # noqa: E402
@@ -146,9 +150,23 @@ def main() -> None:
     parser.add_argument("--dataset", help="measure this dataset; generate nothing")
     parser.add_argument("--reference", help="a dataset whose jerk to report beside")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument(
+        "--planner",
+        nargs="*",
+        default=[],
+        metavar="NAME=VALUE",
+        help="controller settings over the env's preset, e.g. horizon=40",
+    )
     args = parser.parse_args()
 
     figures: dict = {"cpus": os.cpu_count()}
+    options = dict(item.partition("=")[::2] for item in args.planner)
+    try:
+        planner = PLANNER_PRESETS[args.env].with_options(options) if options else None
+    except ValueError as error:
+        parser.error(f"--planner: {error}")
+    if planner is not None:
+        figures["planner"] = dataclasses.asdict(planner)
     if args.dataset:
         data = load_dataset(args.dataset)
         figures |= {"dataset": args.dataset, "seconds": None, "steps_per_s": None}
@@ -169,6 +187,7 @@ def main() -> None:
                 seed=args.seed,
                 episode_steps=args.episode_steps,
                 progress=not args.no_progress,
+                planner=planner,
             )
             seconds = time.perf_counter() - started
         finally:

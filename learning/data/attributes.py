@@ -33,6 +33,7 @@ while standing is not detected by the script.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -52,6 +53,22 @@ WALKER_UPRIGHT_MIN = 0.5  # cos(60 degrees) of the torso's tilt from vertical
 WALKER_OBS_DIM = 24
 WALKER_OBS_UPRIGHT = 0
 WALKER_OBS_HEIGHT = 14
+# Hopper's torso stands at 1.0 m on a straight leg (its observation's first
+# entry, the rootz slide, is the height above that) and hops to about 1.5 m;
+# below 0.6 m it is down on its foot or lying. The second entry, rooty, is
+# the torso's pitch.
+HOPPER_FALL_HEIGHT = 0.6  # m, torso
+HOPPER_TORSO_REST = 1.0  # m, torso height at rootz = 0
+HOPPER_MAX_TILT = math.radians(60)
+HOPPER_OBS_DIM = 15  # position 6 (qpos[1:]), velocity 7, touch 2
+# Humanoid's head is at 1.4-1.6 m standing and walks at 1.0-1.6 m; below 0.8 m
+# it is on its knees or lying. Its observation holds joint_angles (21), then
+# head_height, extremities (12), torso_vertical (3; the last the cosine of the
+# torso's tilt), com_velocity (3) and velocity (27).
+HUMANOID_FALL_HEAD_HEIGHT = 0.8  # m
+HUMANOID_OBS_DIM = 67
+HUMANOID_OBS_HEAD = 21
+HUMANOID_OBS_UPRIGHT = 36
 
 
 @dataclass(frozen=True)
@@ -219,20 +236,43 @@ def walker_upright(quantities: dict[str, np.ndarray]) -> np.ndarray:
     )
 
 
+def _observations(observations: np.ndarray, env: str, width: int) -> np.ndarray:
+    observations = np.asarray(observations)
+    if observations.shape[-1] != width:
+        raise ValueError(
+            f"{env} observations have {width} entries, got {observations.shape[-1]}"
+        )
+    return observations
+
+
 def walker_fallen_observations(observations: np.ndarray) -> np.ndarray:
     """(...,) bool: Walker observations (..., 24) that are fallen, by the same
     test as `walker_upright` read off dm_control's observation instead of the
     physics: ``orientations`` comes first and its first entry is the torso's
     xx rotation entry, which for a planar walker equals zz, the cosine of the
     tilt; ``height`` (the torso's z) follows the 14 orientation entries."""
-    observations = np.asarray(observations)
-    if observations.shape[-1] != WALKER_OBS_DIM:
-        raise ValueError(
-            f"Walker observations have {WALKER_OBS_DIM} entries, got "
-            f"{observations.shape[-1]}"
-        )
+    observations = _observations(observations, "Walker", WALKER_OBS_DIM)
     return (observations[..., WALKER_OBS_HEIGHT] < WALKER_FALL_HEIGHT) | (
         observations[..., WALKER_OBS_UPRIGHT] < WALKER_UPRIGHT_MIN
+    )
+
+
+def hopper_fallen_observations(observations: np.ndarray) -> np.ndarray:
+    """(...,) bool: Hopper observations (..., 15) whose torso is below 0.6 m or
+    pitched past 60 degrees either way."""
+    observations = _observations(observations, "Hopper", HOPPER_OBS_DIM)
+    height = HOPPER_TORSO_REST + observations[..., 0]
+    return (height < HOPPER_FALL_HEIGHT) | (
+        np.abs(observations[..., 1]) > HOPPER_MAX_TILT
+    )
+
+
+def humanoid_fallen_observations(observations: np.ndarray) -> np.ndarray:
+    """(...,) bool: Humanoid observations (..., 67) whose head is below 0.8 m
+    or whose torso is tilted past 60 degrees."""
+    observations = _observations(observations, "Humanoid", HUMANOID_OBS_DIM)
+    return (observations[..., HUMANOID_OBS_HEAD] < HUMANOID_FALL_HEAD_HEIGHT) | (
+        observations[..., HUMANOID_OBS_UPRIGHT] < WALKER_UPRIGHT_MIN
     )
 
 
@@ -240,7 +280,9 @@ def walker_fallen_observations(observations: np.ndarray) -> np.ndarray:
 # generator undoes falls by this rule, the planner's fall guard avoids them and
 # the evaluation counts the trials that end fallen.
 FALL_TESTS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
-    "walker": walker_fallen_observations
+    "walker": walker_fallen_observations,
+    "hopper": hopper_fallen_observations,
+    "humanoid": humanoid_fallen_observations,
 }
 
 

@@ -70,6 +70,13 @@ _PROGRESS_EVERY = 25  # steps between progress reports
 # REWIND_BUDGET times an episode; later falls are recorded as they happen.
 REWIND_STEPS = 40  # 1 s of Walker control
 REWIND_BUDGET = 20
+# Robots whose falls are rewound. Hopper's and Humanoid's controllers fall
+# again from where they were taken back: on 2,000 steps
+# (benchmarks/data_quality.py --env E --steps 2000) rewinding spent nearly all
+# 20 rewinds of each episode and simulated 3.4 (Hopper) and 3.6 (Humanoid)
+# times the recorded steps, for 63% of Hopper's steps fallen against 76%
+# without, and 50% of Humanoid's against 42%.
+REWIND_ENVS = frozenset({"walker"})
 
 ProgressCallback = Callable[[int], None]  # called with the number of new steps
 
@@ -283,8 +290,9 @@ def run_episode(
     expert's answers to them. Such rows do not replay exactly (the executed
     noise is not stored, only its seed: the episode's seed).
 
-    Without action noise, a fall (the env's `FALL_TESTS` rule: Walker's torso
-    below 0.6 m or tilted past 60 degrees) is undone: the episode goes back
+    Without action noise, a fall of a robot in `REWIND_ENVS` (the env's
+    `FALL_TESTS` rule: Walker's torso below 0.6 m or tilted past 60 degrees)
+    is undone: the episode goes back
     `REWIND_STEPS` control steps per retry to an upright recorded state and
     the controller plans again from there (its samples differ), as the
     paper's policies stay up. Up to `REWIND_BUDGET` rewinds an episode; falls
@@ -308,7 +316,8 @@ def run_episode(
     recorded = spec.steps
     diverged_at = None
     reported = 0
-    fallen = FALL_TESTS.get(env_name) if spec.action_noise == 0 else None
+    rewound = spec.action_noise == 0 and env_name in REWIND_ENVS
+    fallen = FALL_TESTS.get(env_name) if rewound else None
     rewinds = simulated = 0
     retries = 0  # rewinds since the episode last got past its furthest step
     furthest = 0

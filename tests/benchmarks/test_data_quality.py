@@ -54,3 +54,26 @@ def test_the_command_measures_a_dataset_file_and_ends_with_json(
     assert figures["steps"] == tiny.n_steps
     assert figures["reference_jerk"] == figures["jerk"]
     assert figures["seconds"] is None  # nothing was generated
+
+
+def test_the_command_generates_with_other_controller_settings(monkeypatch, capsys):
+    """``--planner`` changes the controller the data is generated with; Hopper
+    has a fall rule, so its fall share is measured."""
+    monkeypatch.setattr(
+        "sys.argv",
+        ["data_quality.py", "--env", "hopper", "--steps", "40", "--episode-steps",
+         "20", "--workers", "1", "--no-progress", "--planner", "horizon=8"],
+    )  # fmt: skip
+    data_quality.main()
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert figures["planner"]["horizon"] == 8 and figures["steps"] == 40
+    assert 0.0 <= figures["fall_share"] <= 1.0
+
+
+def test_an_unknown_controller_setting_is_named(monkeypatch, capsys):
+    monkeypatch.setattr(
+        "sys.argv", ["data_quality.py", "--env", "hopper", "--planner", "horizn=8"]
+    )
+    with pytest.raises(SystemExit):
+        data_quality.main()
+    assert "--planner: unknown planner option 'horizn'" in capsys.readouterr().err

@@ -264,3 +264,80 @@ def test_walker_fallen_observations_agree_with_the_physics_test():
     assert walker_fallen_observations(observations[None]).shape == (1, 5)
     with pytest.raises(ValueError, match="24 entries"):
         walker_fallen_observations(observations[:, :15])
+
+
+def _set_poses(env_name, poses):
+    """(observations, physics values) of ``env_name`` set to each qpos of
+    ``poses(qpos)``; the physics values are the torso's height and tilt
+    cosine and, for the humanoid, the head's height."""
+    from learning.data.envs import make_env
+
+    env = make_env(env_name, seed=0)
+    env.reset(seed=0)
+    qpos, qvel = env.state()
+    observations, physics = [], []
+    for q in poses(qpos.copy()):
+        observations.append(env.set_state(q, np.zeros_like(qvel)))
+        data = env.physics.named.data
+        physics.append(
+            (
+                data.xpos["torso", "z"],
+                data.xmat["torso", "zz"],
+                data.xpos["head", "z"] if env_name == "humanoid" else np.nan,
+            )
+        )
+    return np.stack(observations), np.array(physics)
+
+
+def test_hopper_fallen_observations_follow_its_torso():
+    """Hopper is fallen below 0.6 m of torso height or past 60 degrees of
+    pitch: standing, hopping up, leaning 50 degrees, leaning 70 degrees either
+    way, crouched to 0.5 m."""
+    from learning.data.attributes import hopper_fallen_observations
+
+    def poses(qpos):
+        # qpos: rootx, rootz, rooty, waist, hip, knee, ankle
+        for dz, pitch in (
+            (0, 0),
+            (0.4, 0),
+            (0, 0.87),
+            (0, 1.22),
+            (0, -1.22),
+            (-0.5, 0),
+        ):
+            q = qpos.copy()
+            q[3:] = 0.0
+            q[1], q[2] = dz, pitch
+            yield q
+
+    observations, physics = _set_poses("hopper", poses)
+    height, upright = physics[:, 0], physics[:, 1]
+    expected = (height < 0.6) | (upright < 0.5)
+    np.testing.assert_array_equal(hopper_fallen_observations(observations), expected)
+    assert expected.tolist() == [False, False, False, True, True, True]
+    with pytest.raises(ValueError, match="15 entries"):
+        hopper_fallen_observations(observations[:, :6])
+
+
+def test_humanoid_fallen_observations_follow_its_head_and_torso():
+    """Humanoid is fallen with its head below 0.8 m or its torso tilted past
+    60 degrees: standing, leaning 40 degrees, leaning 75 degrees, sunk to the
+    floor."""
+    from learning.data.attributes import humanoid_fallen_observations
+
+    def poses(qpos):
+        # qpos: root position (3), root quaternion (4), 21 joint angles
+        for z, pitch in ((1.4, 0.0), (1.3, 0.70), (1.0, 1.31), (0.45, 0.0)):
+            q = qpos.copy()
+            q[7:] = 0.0
+            q[2] = z
+            q[3:7] = (np.cos(pitch / 2), 0.0, np.sin(pitch / 2), 0.0)
+            yield q
+
+    observations, physics = _set_poses("humanoid", poses)
+    upright, head = physics[:, 1], physics[:, 2]
+    expected = (head < 0.8) | (upright < 0.5)
+    np.testing.assert_array_equal(humanoid_fallen_observations(observations), expected)
+    assert expected.tolist() == [False, False, True, True]
+    with pytest.raises(ValueError, match="67 entries"):
+        humanoid_fallen_observations(observations[:, :21])

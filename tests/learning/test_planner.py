@@ -617,7 +617,10 @@ def test_fall_guard_chooses_the_candidates_that_fall_least(
     assert plain.timings.fallen_plans == int((again_fallen[range(4), picked] > 0).sum())
 
 
-def test_fall_guard_needs_a_fall_test(trained, scorer):
+def test_fall_guard_needs_a_fall_test(trained, scorer, monkeypatch):
+    from learning.data.attributes import FALL_TESTS
+
+    monkeypatch.delitem(FALL_TESTS, "hopper")  # a robot without a fall rule
     hopper = dataclasses.replace(trained, env="hopper")
     with pytest.raises(ValueError, match="fall_guard needs a fall test.*'hopper'"):
         AlignDiffPlanner(hopper, scorer, dataclasses.replace(FAST, fall_guard=True))
