@@ -22,9 +22,12 @@ fallen, for 27% more simulated steps (237 rewinds), and the actions change by
 0.158 a step on average (0.190 before the finer planning model and the
 smoothness term); `benchmarks/data_quality.py` measures all of it. The
 deepest crouches (torso near 0.8 m) move in a squatting scoot rather than a
-clean gait. Hopper balances when asked to stand but falls often when asked to
-hop forward; Humanoid takes a few steps and falls. Both follow their targets
-only roughly, and neither has a fall rule yet, so their falls stay in the data.
+clean gait. Hopper keeps its torso up (0-7% of its steps fallen, its falls
+rewound as Walker's) but barely hops: it stands or shuffles at under 0.7 m/s,
+often backwards, and its torso never rises above its standing height,
+whatever speed and height it is asked for. Humanoid takes a few steps and
+falls (42% fallen); rewinding does not help it (see
+`learning.data.generate.REWIND_ENVS`), so its falls stay in the data.
 
 A `BehaviourMode` says what the cost asks for (target speed, torso height,
 stride, leg asymmetry, ...); `behaviour_modes` spreads many modes over those
@@ -147,8 +150,15 @@ PLANNER_PRESETS: dict[str, PlannerConfig] = {
     # Planning at 0.005 s instead of 0.0125 s and the smoothness term cut the
     # falls and the jerk (benchmarks/data_quality.py) for 2.4x the time.
     "walker": PlannerConfig(horizon=24, plan_substeps=5, smoothness=20.0),
-    # hopper: 0.005 s physics, 4 substeps per 0.02 s control step
-    "hopper": PlannerConfig(horizon=25, plan_substeps=2),
+    # hopper: 0.005 s physics, 4 substeps per 0.02 s control step. A 0.8 s
+    # horizon (against 0.5 s) and HopperCost's floor at the standing height
+    # took the fallen share from 0.77 to 0.10 (benchmarks/data_quality.py
+    # --env hopper --steps 2000, seed 0) and from 0.78 to 0.09 on seed 1
+    # (4,000 steps), at 63-76 steps/s against 92-103; the mean speed error grew
+    # from 0.84 to 1.01 m/s on seed 1. A larger speed weight brought the falls
+    # back (0.37), 64 samples, MPPI averaging, finer planning steps, more
+    # knots or other noise did not help.
+    "hopper": PlannerConfig(horizon=40, plan_substeps=2),
     # humanoid: 0.005 s physics, 5 substeps per 0.025 s; keeps its fine step
     "humanoid": PlannerConfig(n_knots=3, noise_std=0.2),
 }
@@ -264,11 +274,13 @@ class HopperCost(_Cost):
     )
     w_speed = 2.0
     w_apex = 20.0
-    w_floor = 20.0
+    w_floor = 500.0
     w_upright = 10.0
     w_balance = 2.0
     w_effort = 0.02
-    min_height = 0.7  # torso below this is a crouch on the way to a fall
+    # The torso stands at 1.0 m; a sampled plan that lets it sink folds the
+    # leg and falls (0.7 m here left 77% of the steps fallen).
+    min_height = 1.0
 
     def __call__(self, sensordata, qvel, controls, mode):
         torso = self.get(sensordata, "torso")

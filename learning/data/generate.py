@@ -70,13 +70,13 @@ _PROGRESS_EVERY = 25  # steps between progress reports
 # REWIND_BUDGET times an episode; later falls are recorded as they happen.
 REWIND_STEPS = 40  # 1 s of Walker control
 REWIND_BUDGET = 20
-# Robots whose falls are rewound. Hopper's and Humanoid's controllers fall
-# again from where they were taken back: on 2,000 steps
-# (benchmarks/data_quality.py --env E --steps 2000) rewinding spent nearly all
-# 20 rewinds of each episode and simulated 3.4 (Hopper) and 3.6 (Humanoid)
-# times the recorded steps, for 63% of Hopper's steps fallen against 76%
-# without, and 50% of Humanoid's against 42%.
-REWIND_ENVS = frozenset({"walker"})
+# Robots whose falls are rewound (benchmarks/data_quality.py --env E). Hopper:
+# 0% of 2,000 steps fallen against 10% without (seed 0; 24 rewinds, 77% more
+# simulation), 6.6% of 4,000 against 9.3% (seed 1; 38 rewinds, 72% more).
+# Humanoid's controller falls again from where it was taken back: rewinding
+# spent nearly all 20 rewinds of each episode, simulated 3.6 times the
+# recorded steps and left 50% of 2,000 steps fallen against 42% without.
+REWIND_ENVS = frozenset({"walker", "hopper"})
 
 ProgressCallback = Callable[[int], None]  # called with the number of new steps
 
