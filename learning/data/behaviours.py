@@ -25,9 +25,10 @@ deepest crouches (torso near 0.8 m) move in a squatting scoot rather than a
 clean gait. Hopper keeps its torso up (0-7% of its steps fallen, its falls
 rewound as Walker's) but barely hops: it stands or shuffles at under 0.7 m/s,
 often backwards, and its torso never rises above its standing height,
-whatever speed and height it is asked for. Humanoid takes a few steps and
-falls (42% fallen); rewinding does not help it (see
-`learning.data.generate.REWIND_ENVS`), so its falls stay in the data.
+whatever speed and height it is asked for. Humanoid walks slowly and falls
+in 5-14% of its steps (the 0.8 s horizon and the floor under its head; see
+`PLANNER_PRESETS`); its falls stay in the data (rewinding did not help the
+earlier controller, see `learning.data.generate.REWIND_ENVS`).
 
 A `BehaviourMode` says what the cost asks for (target speed, torso height,
 stride, leg asymmetry, ...); `behaviour_modes` spreads many modes over those
@@ -159,8 +160,15 @@ PLANNER_PRESETS: dict[str, PlannerConfig] = {
     # back (0.37), 64 samples, MPPI averaging, finer planning steps, more
     # knots or other noise did not help.
     "hopper": PlannerConfig(horizon=40, plan_substeps=2),
-    # humanoid: 0.005 s physics, 5 substeps per 0.025 s; keeps its fine step
-    "humanoid": PlannerConfig(n_knots=3, noise_std=0.2),
+    # humanoid: 0.005 s physics, 5 substeps per 0.025 s; keeps its fine step.
+    # A 0.8 s horizon (against 0.4 s) and HumanoidCost's floor under the head
+    # took the fallen share of 2,000 steps from 0.42 to 0.14 on seed 0 and
+    # from 0.48 to 0.05 on seed 1 (benchmarks/data_quality.py --env humanoid
+    # --steps 2000 --seed S --workers 2), at 11-13 steps/s against 21; the
+    # head heights spread over 4 of 6 bins instead of 2, the mean speed error
+    # grew from 0.38 to 0.58 m/s on seed 1. The horizon alone gave 0.24, the
+    # floor alone 0.44.
+    "humanoid": PlannerConfig(horizon=32, n_knots=3, noise_std=0.2),
 }
 
 
@@ -318,6 +326,10 @@ class HumanoidCost(_Cost):
     w_balance = 4.0
     w_lead = 4.0
     w_effort = 0.02
+    w_floor = 500.0
+    # A plan whose head sinks below this is on its way down; head-height
+    # targets below it (from 1.0 m) are still asked for by w_height.
+    min_head = 1.2
 
     def __call__(self, sensordata, qvel, controls, mode):
         head = self.get(sensordata, "head")
@@ -332,6 +344,7 @@ class HumanoidCost(_Cost):
         cost += self.w_lateral * vel[..., 1] ** 2
         cost += self.w_height * (head[..., 2] - mode.target_height) ** 2
         cost += self.w_upright * (1.0 - upright)
+        cost += self.w_floor * np.maximum(self.min_head - head[..., 2], 0.0) ** 2
         # Keep the torso over the feet so that the plan does not buy speed by
         # falling forward.
         cost += self.w_balance * np.sum((torso[..., :2] - feet_centre) ** 2, axis=-1)

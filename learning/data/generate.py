@@ -73,9 +73,10 @@ REWIND_BUDGET = 20
 # Robots whose falls are rewound (benchmarks/data_quality.py --env E). Hopper:
 # 0% of 2,000 steps fallen against 10% without (seed 0; 24 rewinds, 77% more
 # simulation), 6.6% of 4,000 against 9.3% (seed 1; 38 rewinds, 72% more).
-# Humanoid's controller falls again from where it was taken back: rewinding
-# spent nearly all 20 rewinds of each episode, simulated 3.6 times the
-# recorded steps and left 50% of 2,000 steps fallen against 42% without.
+# Humanoid's earlier controller (0.4 s horizon, no floor under the head) fell
+# again from where it was taken back: rewinding spent nearly all 20 rewinds of
+# each episode, simulated 3.6 times the recorded steps and left 50% of 2,000
+# steps fallen against 42% without; the current one is not measured with them.
 REWIND_ENVS = frozenset({"walker", "hopper"})
 
 ProgressCallback = Callable[[int], None]  # called with the number of new steps
