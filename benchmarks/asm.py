@@ -45,7 +45,8 @@ from learning.data.datasets import BehaviourData, load_dataset  # noqa: E402
 from learning.labels.active import select_active_pairs  # noqa: E402
 from learning.labels.pairs import FeedbackPairs  # noqa: E402
 from learning.labels.synthetic_labels import label_segment_pairs, sample_segment_pairs  # noqa: E402
-from learning.models.asm import ASM_PRESETS, observation_stats, train_asm  # noqa: E402
+from learning.models.asm import ASM_PRESETS, observation_stats  # noqa: E402
+from learning.models.train_asm import train_asm
 
 SIZES = (800, 1600, 3200)
 SCRIPTED = ("speed", "torso_height", "stride", "leg_preference")

@@ -406,7 +406,8 @@ def score(files: dict[str, str], dataset_path: Path, args) -> dict:
     from learning.data.datasets import load_dataset
     from learning.labels.pairs import FeedbackPairs
     from learning.labels.synthetic_labels import synthetic_feedback
-    from learning.models.asm import ASM_PRESETS, observation_stats, train_asm
+    from learning.models.asm import ASM_PRESETS, observation_stats
+    from learning.models.train_asm import train_asm
 
     torch.set_num_threads(args.threads)
     data = load_dataset(dataset_path, env="walker")

@@ -77,9 +77,6 @@ FAST_RECOVERY = {
     "ALIGNDIFF_JOB_HEARTBEAT_S": "1",
     "ALIGNDIFF_JOB_STALE_AFTER_S": "8",
     "ALIGNDIFF_SWEEP_EVERY_S": "4",
-    # A render claimed longer ago than this lost its worker: the sweep sends
-    # the killed render's video back to the queue after it.
-    "ALIGNDIFF_TIME_LIMIT_RENDER_S": "120",
     "ALIGNDIFF_TORCH_THREADS": "1",
 }
 
@@ -409,8 +406,17 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--timeout", type=float, default=900.0, help="seconds for the jobs to finish"
     )
+    parser.add_argument(
+        "--render-time-limit-s",
+        type=float,
+        default=120.0,
+        help="the render queue's time limit: a render claimed longer ago than "
+        "this lost its worker, and the sweep queues its video again then",
+    )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if args.render_time_limit_s <= 0:
+        parser.error("--render-time-limit-s must be positive")
     faults = {f for f in args.faults.split(",") if f}
     if faults - set(FAULTS):
         parser.error(f"--faults: unknown {sorted(faults - set(FAULTS))}")
@@ -435,6 +441,7 @@ def main(argv: list[str] | None = None) -> dict:
             # Plain HTTP on loopback; behind a proxy it is HTTPS.
             DJANGO_SECURE_SSL_REDIRECT="0",
             **FAST_RECOVERY,
+            ALIGNDIFF_TIME_LIMIT_RENDER_S=str(args.render_time_limit_s),
         )
         env["DJANGO_SETTINGS_MODULE"] = "config.settings.production"
         _log("migrating, collecting static files, making the studies")

@@ -38,13 +38,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from learning.data.datasets import load_dataset  # noqa: E402
 from learning.data.envs import make_env  # noqa: E402
-from learning.models.inverse_dynamics import (  # noqa: E402
-    InverseDynamicsConfig,
+from learning.models.inverse_dynamics import InverseDynamicsConfig
+from learning.models.policy import PlanningData  # noqa: E402
+from learning.models.relabel import StrengthLabels  # noqa: E402
+from learning.models.train_inverse_dynamics import (
     split_transitions,
     train_inverse_dynamics,
 )
-from learning.models.policy import PlanningData  # noqa: E402
-from learning.models.relabel import StrengthLabels  # noqa: E402
 
 SEED = 0  # of both models' training and held-out split
 

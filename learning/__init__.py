@@ -6,7 +6,8 @@ imports only from the folders above it in this list:
 - `learning.data`: the robots, their attributes, behaviour generation, datasets;
 - `learning.labels`: feedback pairs, label files, aggregation, active pair choice;
 - `learning.models`: the attribute strength model, relabelling, the diffusion
-  model and its samplers, the inverse dynamics model;
+  model and its samplers, the inverse dynamics model; each model's network
+  and config in one module, its training in ``train_<model>``;
 - `learning.baselines`: GC, SM and TDL on the same relabelled data;
 - `learning.planning`: the AlignDiff planner and a live, steerable run;
 - `learning.language`: plain-language instructions to attribute targets;

@@ -33,9 +33,8 @@ def tiny_shards(tmp_path_factory):
     return shard_dir
 
 
-@pytest.fixture
-def tiny_dataset(db, tiny_shards):
-    """A dataset row whose shards are already generated (copied in)."""
+def make_tiny_dataset(shards, name: str = "tiny-walker"):
+    """A dataset row whose shards are already generated (copied in), merged."""
     import shutil
 
     from django.conf import settings
@@ -44,14 +43,27 @@ def tiny_dataset(db, tiny_shards):
     from annotation.models import BehaviourDataset
 
     dataset = services.dataset_create_generated(
-        name="tiny-walker", env="walker", steps=TINY_STEPS, episode_steps=TINY_EPISODE
+        name=name, env="walker", steps=TINY_STEPS, episode_steps=TINY_EPISODE
     )
     dataset.shard_dir.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copytree(tiny_shards, dataset.shard_dir, dirs_exist_ok=True)
+    shutil.copytree(shards, dataset.shard_dir, dirs_exist_ok=True)
     assert str(dataset.file_path).startswith(str(settings.DATASETS_ROOT))
     services.dataset_merge(dataset=dataset, force=True)
     dataset.refresh_from_db()
     assert dataset.status == BehaviourDataset.Status.READY
-    yield dataset
+    return dataset
+
+
+def remove_tiny_dataset_files(dataset) -> None:
+    import shutil
+
     shutil.rmtree(dataset.shard_dir, ignore_errors=True)
     dataset.file_path.unlink(missing_ok=True)
+
+
+@pytest.fixture
+def tiny_dataset(db, tiny_shards):
+    """A dataset row whose shards are already generated (copied in)."""
+    dataset = make_tiny_dataset(tiny_shards)
+    yield dataset
+    remove_tiny_dataset_files(dataset)

@@ -168,7 +168,8 @@ def run_train_asm(job: Job, report: ProgressReporter) -> dict:
 
     from learning.data.datasets import load_dataset
     from learning.labels.synthetic_labels import split_feedback, synthetic_feedback
-    from learning.models.asm import ASM_PRESETS, observation_stats, train_asm
+    from learning.models.asm import ASM_PRESETS, observation_stats
+    from learning.models.train_asm import train_asm
 
     # Workers run several tasks on few cores: one thread each is much faster
     # than threads fighting over the cores (measured: 9 steps/s against 0.7).

@@ -47,7 +47,7 @@ from learning.common.checkpoints import (
 )
 from learning.common.checkpoints import read_checkpoint as _read
 from learning.common.plots import Panel, Series, plot_panels
-from learning.common.training import OnStep, check_resumable, restore, run_steps
+from learning.common.training import OnStep, resume_run, run_steps
 from learning.models.policy import PlanningData
 
 CHECKPOINT_FORMAT = "aligndiff-baseline"
@@ -619,16 +619,15 @@ def fit(
         rng: dict[str, Any] = torch_rng_state(device)
         if path is not None and resume and path.exists():
             checkpoint = read_checkpoint(path, baseline)
-            check_resumable(
+            step, metrics, stored_rng = resume_run(
                 path,
                 checkpoint,
                 config=config,
                 seed=seed,
                 fingerprint=spec.fingerprint,
                 stored_fingerprint=checkpoint["data"]["fingerprint"],
-            )
-            step, metrics, stored_rng = restore(
-                checkpoint, {"model": model}, optimizers
+                modules={"model": model},
+                optimizer=optimizers,
             )
             rng = stored_rng or rng
     if step >= total_steps:

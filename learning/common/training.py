@@ -6,8 +6,7 @@ A model brings what differs: the gradient step (``train_step(i)`` returns
 that step's figures, ``"loss"`` first), what it logs or evaluates after a step
 (``after_step``), and how it writes its checkpoint (``save``). The attribute
 model, the diffuser, the inverse dynamics model and the baselines all train
-through `run_steps`; resuming checks go through `check_resumable` and
-`restore`.
+through `run_steps` and resume a checkpoint through `resume_run`.
 """
 
 from __future__ import annotations
@@ -45,7 +44,7 @@ def ema_update(ema: nn.Module, model: nn.Module, decay: float) -> None:
         ema_p.lerp_(p.detach(), 1.0 - decay)
 
 
-def check_resumable(
+def resume_run(
     path: Path,
     checkpoint: Mapping[str, Any],
     *,
@@ -53,10 +52,17 @@ def check_resumable(
     seed: int,
     fingerprint: str | None,
     stored_fingerprint: str | None,
+    modules: Mapping[str, nn.Module],
+    optimizer: torch.optim.Optimizer | Mapping[str, torch.optim.Optimizer],
     data: str = "data",
-) -> None:
-    """ValueError unless ``checkpoint`` continues this run: the same config
-    (``steps`` aside: a run may be extended), seed and training ``data``."""
+) -> tuple[int, dict[str, Any], dict[str, Any] | None]:
+    """Continue the run stored in ``checkpoint``: load its weights
+    (``modules``: checkpoint key -> module) and optimizer state into the fresh
+    run, and return its (step, metrics, rng state).
+
+    ValueError unless the checkpoint continues this run: the same config
+    (``steps`` aside: a run may be extended), seed and training ``data``.
+    """
     stored = type(config).from_dict(checkpoint["config"])
     if dataclasses.replace(stored, steps=config.steps) != config:
         raise ValueError(
@@ -72,15 +78,6 @@ def check_resumable(
         raise ValueError(
             f"{path}: trained on different {data}; pass resume=False to start again"
         )
-
-
-def restore(
-    checkpoint: Mapping[str, Any],
-    modules: Mapping[str, nn.Module],
-    optimizer: torch.optim.Optimizer | Mapping[str, torch.optim.Optimizer],
-) -> tuple[int, dict[str, Any], dict[str, Any] | None]:
-    """Load a checkpoint's weights (``modules``: checkpoint key -> module) and
-    optimizer state into the fresh run; its (step, metrics, rng state)."""
     for key, module in modules.items():
         module.load_state_dict(checkpoint[key])
     state = checkpoint["optimizer"]

@@ -173,8 +173,9 @@ def prepare_strengths(
     by a later call.
     """
     from learning.labels.synthetic_labels import split_feedback, synthetic_feedback
-    from learning.models.asm import ASM_PRESETS, load_asm, observation_stats, train_asm
+    from learning.models.asm import ASM_PRESETS, load_asm, observation_stats
     from learning.models.relabel import load_strengths, relabel_dataset, save_strengths
+    from learning.models.train_asm import train_asm
 
     out_dir = Path(out_dir)
     strengths_file = out_dir / "strengths.h5"
@@ -334,7 +335,8 @@ def _train_algorithm(
             report(step / max(total, 1), f"training {name}: step {step} of {total}")
 
     if name == "AlignDiff":
-        from learning.models.diffusion import preset_for, train_diffuser
+        from learning.models.diffusion import preset_for
+        from learning.models.train_diffuser import train_diffuser
 
         config = _with_overrides(preset_for(spec.preset, planning.env), name, spec)
         total_steps = config.steps
@@ -409,8 +411,8 @@ def inverse_dynamics_for(
     from learning.models.inverse_dynamics import (
         InverseDynamicsConfig,
         load_inverse_dynamics,
-        train_inverse_dynamics,
     )
+    from learning.models.train_inverse_dynamics import train_inverse_dynamics
 
     path = model_checkpoint(out_dir, "AlignDiff").parent / IDM_NAME
     if path.exists():

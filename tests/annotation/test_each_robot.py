@@ -10,7 +10,7 @@ from annotation import services
 from annotation.models import Video
 
 pytestmark = pytest.mark.slow
-STEPS = 60  # two episodes of 60 steps: enough for one 30-step pair
+STEPS = 32  # two episodes of 32 steps: enough for one pair of 30-step segments
 
 
 @pytest.mark.parametrize("env", ["walker", "hopper", "humanoid"])

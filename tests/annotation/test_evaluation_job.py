@@ -6,10 +6,18 @@ import threading
 import time
 
 import pytest
+from django.contrib.auth.models import User
 from django.urls import reverse
 
 from annotation import services
-from annotation.models import Job, ModelArtifact, PlaygroundSession, Role
+from annotation.models import (
+    BehaviourDataset,
+    Job,
+    ModelArtifact,
+    PlaygroundSession,
+    Role,
+    Study,
+)
 
 # Tiny: a few training steps each, two trials, short runs. The figures mean
 # nothing; every stage runs and writes what the page shows.
@@ -37,20 +45,52 @@ def owner(db):
     )
 
 
+@pytest.fixture(scope="module")
+def _evaluation(django_db_setup, django_db_blocker, tiny_shards):
+    """One evaluation job for the tests that read its results: it trains and
+    evaluates four algorithms (about 25 s), so it runs once per module, its
+    rows committed; each test reads them in its own rolled-back transaction.
+    A ``transaction=True`` test flushes the database after it, which
+    pytest-django runs after the others: the job runs again for it."""
+    from tests.conftest import make_tiny_dataset, remove_tiny_dataset_files
+
+    with django_db_blocker.unblock():
+        admin = services.user_create_with_role(
+            username="evaluating-admin", password="pw-admin-123", role=Role.ADMIN
+        )
+        dataset = make_tiny_dataset(tiny_shards)
+        study = services.study_create(
+            name="evaluated", dataset=dataset, n_pairs=4, gold_rate=0, owner=admin
+        )
+        job = Job.objects.create(
+            kind=Job.Kind.EVALUATE,
+            study=study,
+            config={"spec": TINY_SPEC, "model": None},
+            created_by=admin,
+        )
+        job = services.job_run(job=job)
+        assert job.status == Job.Status.DONE, job.error + job.log
+    yield study.pk, job.pk
+    with django_db_blocker.unblock():
+        Job.objects.filter(pk=job.pk).delete()
+        ModelArtifact.objects.filter(study_id=study.pk).delete()
+        Study.objects.filter(pk=study.pk).delete()
+        BehaviourDataset.objects.filter(pk=dataset.pk).delete()
+        User.objects.filter(pk=admin.pk).delete()
+        remove_tiny_dataset_files(dataset)
+
+
 @pytest.fixture
-def evaluated(tiny_dataset, owner):
-    study = services.study_create(
-        name="evaluated", dataset=tiny_dataset, n_pairs=4, gold_rate=0, owner=owner
-    )
-    job = Job.objects.create(
-        kind=Job.Kind.EVALUATE,
-        study=study,
-        config={"spec": TINY_SPEC, "model": None},
-        created_by=owner,
-    )
-    job = services.job_run(job=job)
-    assert job.status == Job.Status.DONE, job.error + job.log
-    return study, job
+def evaluated(db, _evaluation):
+    """(study, job) of the module's evaluation job."""
+    study_pk, job_pk = _evaluation
+    return Study.objects.get(pk=study_pk), Job.objects.get(pk=job_pk)
+
+
+@pytest.fixture
+def study_owner(evaluated):
+    """The admin who owns the evaluated study."""
+    return evaluated[0].owner
 
 
 def test_one_evaluation_job_trains_and_evaluates_every_algorithm(evaluated):
@@ -70,9 +110,9 @@ def test_one_evaluation_job_trains_and_evaluates_every_algorithm(evaluated):
     assert job.metrics["table"] == results["table"]
 
 
-def test_results_page_shows_the_table_and_plots(client, evaluated, owner):
+def test_results_page_shows_the_table_and_plots(client, evaluated, study_owner):
     study, job = evaluated
-    client.force_login(owner)
+    client.force_login(study_owner)
     page = client.get(reverse("study_results", args=[study.pk]))
     assert page.status_code == 200
     html = page.content.decode()
@@ -116,7 +156,7 @@ def _run_in_thread(session_id: int) -> None:
 
 
 @pytest.mark.django_db(transaction=True)
-def test_the_playground_loop_follows_target_changes_and_stops(evaluated, owner):
+def test_the_playground_loop_follows_target_changes_and_stops(evaluated, study_owner):
     """The loop runs in another thread (its own database connection), as in a
     worker: the rows it reads must be committed, hence transaction=True."""
     study, _ = evaluated
@@ -127,7 +167,7 @@ def test_the_playground_loop_follows_target_changes_and_stops(evaluated, owner):
         "stride",
         "leg_preference",
     ]
-    session = services.playground_start(study=study, artifact=planner, user=owner)
+    session = services.playground_start(study=study, artifact=planner, user=study_owner)
     services.playground_set_target(
         session=session, target={"speed": 0.9}, mask=["speed"]
     )
@@ -162,7 +202,7 @@ def test_the_playground_loop_follows_target_changes_and_stops(evaluated, owner):
     assert not worker.is_alive()
 
 
-def test_the_playground_runs_the_planner_as_it_was_evaluated(evaluated, owner):
+def test_the_playground_runs_the_planner_as_it_was_evaluated(evaluated, study_owner):
     """Only the speed settings are the playground's own; warm start and where
     the actions come from stay as the evaluation ran them."""
     import dataclasses
@@ -175,7 +215,7 @@ def test_the_playground_runs_the_planner_as_it_was_evaluated(evaluated, owner):
 
     study, _ = evaluated
     planner = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
-    session = services.playground_start(study=study, artifact=planner, user=owner)
+    session = services.playground_start(study=study, artifact=planner, user=study_owner)
     folder = settings.MEDIA_ROOT / planner.path
     evaluated_with = json.loads((folder / "bundle.json").read_text())["planner"]
     live = load_planner_bundle(folder, session.options)[0].settings
@@ -186,10 +226,10 @@ def test_the_playground_runs_the_planner_as_it_was_evaluated(evaluated, owner):
     assert {f.name for f in dataclasses.fields(live)} >= set(evaluated_with)
 
 
-def test_playground_rejects_bad_targets(evaluated, owner):
+def test_playground_rejects_bad_targets(evaluated, study_owner):
     study, _ = evaluated
     planner = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
-    session = services.playground_start(study=study, artifact=planner, user=owner)
+    session = services.playground_start(study=study, artifact=planner, user=study_owner)
     with pytest.raises(services.ServiceError, match="unknown attributes"):
         services.playground_set_target(session=session, target={"flight": 0.5}, mask=[])
     with pytest.raises(services.ServiceError, match=r"lie in \[0, 1\]"):
@@ -204,10 +244,12 @@ def test_playground_rejects_bad_targets(evaluated, owner):
     assert session.target == {}
 
 
-def test_playground_instructions_change_the_target_or_are_refused(evaluated, owner):
+def test_playground_instructions_change_the_target_or_are_refused(
+    evaluated, study_owner
+):
     study, _ = evaluated
     planner = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
-    session = services.playground_start(study=study, artifact=planner, user=owner)
+    session = services.playground_start(study=study, artifact=planner, user=study_owner)
     answer = services.playground_instruct(session=session, text="Please go faster")
     assert answer["understood"], answer
     assert (answer["attribute"], answer["direction"]) == ("speed", "increase")

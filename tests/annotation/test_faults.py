@@ -21,6 +21,9 @@ def test_no_label_is_lost_or_doubled_and_every_job_finishes(tiny_shards, capsys)
             *("--render-pairs", "1", "--train-steps", "40"),
             *("--synthetic-labels", "60", "--shards", str(tiny_shards)),
             *("--timeout", "300"),
+            # The killed render's video is queued again after this (a render
+            # of the tiny dataset's pair takes a few seconds).
+            *("--render-time-limit-s", "45"),
         ]
     )
 

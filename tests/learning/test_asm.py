@@ -23,8 +23,8 @@ from learning.models.asm import (
     bradley_terry_loss,
     load_asm,
     pair_accuracy,
-    train_asm,
 )
+from learning.models.train_asm import train_asm
 
 TINY = ASMConfig(
     embed_dim=16,

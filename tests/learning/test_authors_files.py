@@ -11,8 +11,9 @@ import pytest
 from learning.data.datasets import DatasetError, import_dataset, load_dataset
 from learning.data.envs import make_env
 from learning.labels.feedback import FeedbackFileError, load_feedback_h5
-from learning.models.asm import ASM_PRESETS, observation_stats, train_asm
+from learning.models.asm import ASM_PRESETS, observation_stats
 from learning.models.relabel import authors_window_starts, load_authors_strengths
+from learning.models.train_asm import train_asm
 
 
 def write_authors_feedback(path, *, n=40, length=8, obs_dim=24, n_attr=2, acts=False):

@@ -14,13 +14,8 @@ from learning.models.diffusion import (
     AttributeEncoder,
     NoiseSchedule,
     TrajectoryDiT,
-    _action_scale,
-    _Trajectories,
     attribute_tokens,
-    diffusion_loss,
-    learning_rate,
     load_diffuser,
-    train_diffuser,
 )
 from learning.models.samplers import (
     ClassifierFreeGuidance,
@@ -28,6 +23,13 @@ from learning.models.samplers import (
     DPMSolverSampler,
     Inpaint,
     make_sampler,
+)
+from learning.models.train_diffuser import (
+    _action_scale,
+    _Trajectories,
+    diffusion_loss,
+    learning_rate,
+    train_diffuser,
 )
 
 # A DiT small enough to train a few dozen steps in seconds on one core.

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from learning.models.diffusion import DIFFUSION_PRESETS, train_diffuser
+from learning.models.diffusion import DIFFUSION_PRESETS
 from learning.models.policy import Policy
+from learning.models.train_diffuser import train_diffuser
 from learning.planning.planner import AlignDiffPlanner, PlannerSettings, planner_preset
 
 TINY = dataclasses.replace(
@@ -410,8 +411,8 @@ def test_inverse_dynamics_reads_the_action_off_the_next_planned_state(
     from learning.models.inverse_dynamics import (
         InverseDynamicsConfig,
         load_inverse_dynamics,
-        train_inverse_dynamics,
     )
+    from learning.models.train_inverse_dynamics import train_inverse_dynamics
 
     config = InverseDynamicsConfig(width=32, batch_size=64, steps=300)
     idm = train_inverse_dynamics(
@@ -470,10 +471,8 @@ def test_inverse_dynamics_learns_the_executed_actions_where_they_are_known(
     """A dataset made with action noise records the controller's actions; the
     model learns the ones that ran (`executed_actions`) unless told otherwise,
     and the recorded ones where the executed are unknown."""
-    from learning.models.inverse_dynamics import (
-        InverseDynamicsConfig,
-        train_inverse_dynamics,
-    )
+    from learning.models.inverse_dynamics import InverseDynamicsConfig
+    from learning.models.train_inverse_dynamics import train_inverse_dynamics
 
     recorded = tiny_planning.actions
     ran = np.clip(0.5 - recorded, tiny_planning.action_low, tiny_planning.action_high)

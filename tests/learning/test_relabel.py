@@ -7,7 +7,7 @@ import pytest
 from learning.data.datasets import BehaviourData, dataset_hash, save_dataset
 from learning.data.quantities import env_spec
 from learning.labels.synthetic_labels import synthetic_feedback
-from learning.models.asm import ASMConfig, observation_stats, train_asm
+from learning.models.asm import ASMConfig, observation_stats
 from learning.models.relabel import (
     DEFAULT_HORIZONS,
     load_strengths,
@@ -16,6 +16,7 @@ from learning.models.relabel import (
     relabel_file,
     strengths_path,
 )
+from learning.models.train_asm import train_asm
 
 TINY = ASMConfig(
     embed_dim=16,

@@ -9,7 +9,7 @@ import torch
 from torch import nn
 
 from learning.common.checkpoints import StoredConfig, torch_rng_state
-from learning.common.training import check_resumable, ema_update, run_steps
+from learning.common.training import ema_update, resume_run, run_steps
 
 CPU = torch.device("cpu")
 
@@ -136,15 +136,35 @@ class _Config(StoredConfig):
     steps: int = 10
 
 
-def test_check_resumable_names_what_differs(tmp_path):
-    stored = {"config": _Config().to_dict(), "seed": 0}
-    resume = dict(path=tmp_path / "x.pt", checkpoint=stored, stored_fingerprint="a")
+def test_resume_run_loads_the_run_and_names_what_differs(tmp_path):
+    stored_model = nn.Linear(2, 1)
+    stored = {
+        "config": _Config().to_dict(),
+        "seed": 0,
+        "step": 3,
+        "metrics": {"loss": [[3, 0.5]], "stopped": True},
+        "model": stored_model.state_dict(),
+        "optimizer": None,
+        "rng": None,
+    }
+    model = nn.Linear(2, 1)
+    resume = dict(
+        path=tmp_path / "x.pt",
+        checkpoint=stored,
+        stored_fingerprint="a",
+        modules={"model": model},
+        optimizer=torch.optim.SGD(model.parameters(), lr=0.1),
+    )
     # A longer run continues the same checkpoint.
-    check_resumable(**resume, config=_Config(steps=20), seed=0, fingerprint="a")
+    step, metrics, rng = resume_run(
+        **resume, config=_Config(steps=20), seed=0, fingerprint="a"
+    )
+    assert (step, metrics, rng) == (3, {"loss": [[3, 0.5]]}, None)
+    assert torch.equal(model.weight, stored_model.weight)
     with pytest.raises(ValueError, match="differs"):
-        check_resumable(**resume, config=_Config(width=8), seed=0, fingerprint="a")
+        resume_run(**resume, config=_Config(width=8), seed=0, fingerprint="a")
     with pytest.raises(ValueError, match="seed 0, not 1"):
-        check_resumable(**resume, config=_Config(), seed=1, fingerprint="a")
+        resume_run(**resume, config=_Config(), seed=1, fingerprint="a")
     with pytest.raises(ValueError, match="different data"):
-        check_resumable(**resume, config=_Config(), seed=0, fingerprint="b")
+        resume_run(**resume, config=_Config(), seed=0, fingerprint="b")
     assert torch_rng_state(CPU)["torch"].dtype == torch.uint8
