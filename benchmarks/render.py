@@ -27,14 +27,14 @@ import time
 from pathlib import Path
 
 import numpy as np
-from dm_control import suite
 from tqdm import tqdm
 
 from rendering.pipeline import render_pair_video
+from rendering.robots import load_environment, render_physics
 from rendering.scenes import SCENES, decorate_scene, style_model
 
 SEGMENT_STEPS = 100
-RAW_CAMERA = {"walker": "side", "hopper": "cam0", "humanoid": "side"}  # side views
+RAW_CAMERA = {"walker": "side", "hopper": "track", "humanoid": "side"}  # side views
 
 
 def make_segments(
@@ -42,8 +42,7 @@ def make_segments(
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """`count` segments of (qpos (100, nq), qvel (100, nv)) from rollouts with
     smooth random sinusoidal actions, one episode per segment."""
-    domain, task = SCENES[env_name]
-    env = suite.load(domain, task, task_kwargs={"random": seed})
+    env = load_environment(env_name, seed=seed)
     rng = np.random.default_rng(seed)
     action_dim = env.action_spec().shape[0]
     segments = []
@@ -75,8 +74,7 @@ def main() -> None:
     pairs = [(segments[2 * i], segments[2 * i + 1]) for i in range(args.pairs + 1)]
     warmup, pairs = pairs[0], pairs[1:]
 
-    domain, task = SCENES[args.env]
-    raw_physics = suite.load(domain, task).physics
+    raw_physics = render_physics(args.env)
     style_model(raw_physics.model.ptr)
     camera = RAW_CAMERA[args.env]
 

@@ -1,4 +1,4 @@
-"""MuJoCo scenes for annotation videos: dm_control suite robots seen from the side.
+"""MuJoCo scenes for annotation videos: the robots (`rendering.robots`) seen from the side.
 
 Annotators judge speed and torso height from short clips, so every scene gets
 
@@ -24,15 +24,12 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from dm_control import suite
 from dm_control.mujoco import Physics
 
-# env name -> (dm_control domain, task)
-SCENES: dict[str, tuple[str, str]] = {
-    "walker": ("walker", "walk"),
-    "hopper": ("hopper", "hop"),
-    "humanoid": ("humanoid", "walk"),
-}
+from rendering.robots import ROBOTS, render_physics
+
+# env name -> (source, task) of the robots this renders
+SCENES: dict[str, tuple[str, str]] = ROBOTS
 
 TRACKING_CAMERA = "track"  # our x-following free camera; other names are model cameras
 
@@ -77,7 +74,7 @@ class TrackingView:
 
 VIEWS: dict[str, TrackingView] = {
     "walker": TrackingView(distance=3.0, lookat_height=0.85),
-    "hopper": TrackingView(distance=3.0, lookat_height=0.8),
+    "hopper": TrackingView(distance=3.2, lookat_height=0.9),
     "humanoid": TrackingView(distance=3.8, lookat_height=0.95),
 }
 
@@ -91,8 +88,7 @@ def check_env_name(env_name: str) -> None:
 def load_physics(env_name: str) -> Physics:
     """The restyled dm_control physics for `env_name`, loaded once per process."""
     check_env_name(env_name)
-    domain, task = SCENES[env_name]
-    physics = suite.load(domain, task).physics
+    physics = render_physics(env_name)
     style_model(physics.model.ptr)
     return physics
 

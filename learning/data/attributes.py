@@ -53,14 +53,13 @@ WALKER_UPRIGHT_MIN = 0.5  # cos(60 degrees) of the torso's tilt from vertical
 WALKER_OBS_DIM = 24
 WALKER_OBS_UPRIGHT = 0
 WALKER_OBS_HEIGHT = 14
-# Hopper's torso stands at 1.0 m on a straight leg (its observation's first
-# entry, the rootz slide, is the height above that) and hops to about 1.5 m;
-# below 0.6 m it is down on its foot or lying. The second entry, rooty, is
-# the torso's pitch.
-HOPPER_FALL_HEIGHT = 0.6  # m, torso
-HOPPER_TORSO_REST = 1.0  # m, torso height at rootz = 0
+# Hopper (Gymnasium's) stands at 1.25 m on a straight leg (its observation's
+# first entry, the rootz slide, is the torso's height) and hops to about
+# 1.6 m; below 0.7 m (where Gymnasium's Hopper stops being healthy) it is down
+# on its foot or lying. The second entry, rooty, is the torso's pitch.
+HOPPER_FALL_HEIGHT = 0.7  # m, torso
 HOPPER_MAX_TILT = math.radians(60)
-HOPPER_OBS_DIM = 15  # position 6 (qpos[1:]), velocity 7, touch 2
+HOPPER_OBS_DIM = 11  # position 5 (qpos[1:]: torso height, pitch, joints), velocity 6
 # Humanoid's head is at 1.4-1.6 m standing and walks at 1.0-1.6 m; below 0.8 m
 # it is on its knees or lying. Its observation holds joint_angles (21), then
 # head_height, extremities (12), torso_vertical (3; the last the cosine of the
@@ -258,10 +257,10 @@ def walker_fallen_observations(observations: np.ndarray) -> np.ndarray:
 
 
 def hopper_fallen_observations(observations: np.ndarray) -> np.ndarray:
-    """(...,) bool: Hopper observations (..., 15) whose torso is below 0.6 m or
+    """(...,) bool: Hopper observations (..., 11) whose torso is below 0.7 m or
     pitched past 60 degrees either way."""
     observations = _observations(observations, "Hopper", HOPPER_OBS_DIM)
-    height = HOPPER_TORSO_REST + observations[..., 0]
+    height = observations[..., 0]
     return (height < HOPPER_FALL_HEIGHT) | (
         np.abs(observations[..., 1]) > HOPPER_MAX_TILT
     )

@@ -11,8 +11,9 @@ step), scores them with an attribute-targeted cost, keeps the best and
 executes its first action.
 
 The planner simulates a copy of the model with a coarser timestep (Walker:
-0.005 s instead of 0.0025 s) and the cost's sensors added; the recorded
-episode is always stepped by the unmodified dm_control environment.
+0.005 s instead of 0.0025 s; Hopper: 0.01 s with the implicitfast integrator
+instead of RK4 at 0.002 s) and the cost's sensors added; the recorded episode
+is always stepped by the robot's unmodified environment.
 
 Quality, honestly: Walker walks, runs, crouches, stands and limps. A fall
 (torso below 0.6 m or tilted past 60 degrees) is undone by the generator,
@@ -22,13 +23,12 @@ fallen, for 27% more simulated steps (237 rewinds), and the actions change by
 0.158 a step on average (0.190 before the finer planning model and the
 smoothness term); `benchmarks/data_quality.py` measures all of it. The
 deepest crouches (torso near 0.8 m) move in a squatting scoot rather than a
-clean gait. Hopper keeps its torso up (0-7% of its steps fallen, its falls
-rewound as Walker's) but barely hops: it stands or shuffles at under 0.7 m/s,
-often backwards, and its torso never rises above its standing height,
-whatever speed and height it is asked for. Humanoid walks slowly and falls
-in 5-14% of its steps (the 0.8 s horizon and the floor under its head; see
-`PLANNER_PRESETS`); its falls stay in the data (rewinding did not help the
-earlier controller, see `learning.data.generate.REWIND_ENVS`).
+clean gait. Hopper (Gymnasium's model) hops in place and forward at up to
+about 2 m/s with apexes of 1.3-1.7 m; 2.3% of 50,000 steps stay fallen after
+rewinds, nearly all in its fastest low hops. Humanoid walks slowly (under
+0.45 m/s whatever it is asked for) with its head at 1.05-1.4 m; with its falls
+rewound none of 10,000 steps stays fallen (see `PLANNER_PRESETS` and
+`learning.data.generate.REWIND_ENVS`).
 
 A `BehaviourMode` says what the cost asks for (target speed, torso height,
 stride, leg asymmetry, ...); `behaviour_modes` spreads many modes over those
@@ -71,6 +71,13 @@ class BehaviourMode:
         return cls(**values)
 
 
+PLAN_INTEGRATORS = {
+    "euler": mujoco.mjtIntegrator.mjINT_EULER,
+    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+    "rk4": mujoco.mjtIntegrator.mjINT_RK4,
+}
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """Predictive sampling over piecewise-linear control knots."""
@@ -91,6 +98,9 @@ class PlannerConfig:
     # actions (the jerk the data-quality benchmark reports) for a little less
     # freedom to follow the targets
     smoothness: float = 0.0
+    # MuJoCo integrator of the planning model ("euler", "implicitfast",
+    # "rk4"); None keeps the robot's own
+    plan_integrator: str | None = None
 
     def __post_init__(self) -> None:
         problems = []
@@ -112,11 +122,21 @@ class PlannerConfig:
             problems.append(
                 f"plan_substeps must be at least 1, got {self.plan_substeps}"
             )
+        if self.plan_integrator not in (None, *PLAN_INTEGRATORS):
+            problems.append(
+                f"plan_integrator must be one of {', '.join(PLAN_INTEGRATORS)}, "
+                f"got {self.plan_integrator!r}"
+            )
         if problems:
             raise ValueError("; ".join(problems))
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        values = dataclasses.asdict(self)
+        # Unset, it is left out: the settings stored with data generated
+        # before it existed stay equal to today's.
+        if values["plan_integrator"] is None:
+            del values["plan_integrator"]
+        return values
 
     @classmethod
     def from_dict(cls, values: dict) -> PlannerConfig:
@@ -134,10 +154,18 @@ class PlannerConfig:
                 raise ValueError(
                     f"unknown planner option {name!r}; known: {', '.join(fields)}"
                 )
-            kind = float if name in ("noise_std", "temperature", "smoothness") else int
+            kind: type = (
+                float
+                if name in ("noise_std", "temperature", "smoothness")
+                else str
+                if name == "plan_integrator"
+                else int
+            )
             try:
                 changes[name] = (
-                    None if name == "plan_substeps" and text == "none" else kind(text)
+                    None
+                    if name in ("plan_substeps", "plan_integrator") and text == "none"
+                    else kind(text)
                 )
             except ValueError:
                 raise ValueError(
@@ -151,15 +179,16 @@ PLANNER_PRESETS: dict[str, PlannerConfig] = {
     # Planning at 0.005 s instead of 0.0125 s and the smoothness term cut the
     # falls and the jerk (benchmarks/data_quality.py) for 2.4x the time.
     "walker": PlannerConfig(horizon=24, plan_substeps=5, smoothness=20.0),
-    # hopper: 0.005 s physics, 4 substeps per 0.02 s control step. A 0.8 s
-    # horizon (against 0.5 s) and HopperCost's floor at the standing height
-    # took the fallen share from 0.77 to 0.10 (benchmarks/data_quality.py
-    # --env hopper --steps 2000, seed 0) and from 0.78 to 0.09 on seed 1
-    # (4,000 steps), at 63-76 steps/s against 92-103; the mean speed error grew
-    # from 0.84 to 1.01 m/s on seed 1. A larger speed weight brought the falls
-    # back (0.37), 64 samples, MPPI averaging, finer planning steps, more
-    # knots or other noise did not help.
-    "hopper": PlannerConfig(horizon=40, plan_substeps=2),
+    # hopper (Gymnasium's): 0.002 s RK4 physics, 10 substeps per 0.02 s
+    # control step; planned 0.5 s ahead at 0.01 s with the implicitfast
+    # integrator: 74-79 steps/s with 2 workers against 12 for RK4 at 0.005 s,
+    # no step fallen on 2,000 (seed 0) or 4,000 (seed 1) and a mean speed
+    # error of 0.07-0.23 m/s (benchmarks/data_quality.py --env hopper
+    # --planner ...); a 0.8 s horizon rewound fewer falls (4 and 12 against
+    # 19 and 27) but followed the speed less well (0.22-0.34 m/s).
+    "hopper": PlannerConfig(
+        horizon=25, plan_substeps=2, plan_integrator="implicitfast"
+    ),
     # humanoid: 0.005 s physics, 5 substeps per 0.025 s; keeps its fine step.
     # A 0.8 s horizon (against 0.4 s) and HumanoidCost's floor under the head
     # took the fallen share of 2,000 steps from 0.42 to 0.14 on seed 0 and
@@ -168,7 +197,17 @@ PLANNER_PRESETS: dict[str, PlannerConfig] = {
     # head heights spread over 4 of 6 bins instead of 2, the mean speed error
     # grew from 0.38 to 0.58 m/s on seed 1. The horizon alone gave 0.24, the
     # floor alone 0.44.
-    "humanoid": PlannerConfig(horizon=32, n_knots=3, noise_std=0.2),
+    # Planning at 0.0125 s with implicitfast (against Euler at 0.005 s) took
+    # 2,000 steps from 11-13 to 20-24 steps/s with 2 workers, and with its
+    # falls rewound no step of 2,000 (seed 0, 11 rewinds) or 4,000 (seed 1,
+    # 26 rewinds) stays fallen, against 12% unrewound on seed 0.
+    "humanoid": PlannerConfig(
+        horizon=32,
+        n_knots=3,
+        noise_std=0.2,
+        plan_substeps=2,
+        plan_integrator="implicitfast",
+    ),
 }
 
 
@@ -282,13 +321,13 @@ class HopperCost(_Cost):
     )
     w_speed = 2.0
     w_apex = 20.0
-    w_floor = 500.0
+    w_floor = 100.0
     w_upright = 10.0
     w_balance = 2.0
     w_effort = 0.02
-    # The torso stands at 1.0 m; a sampled plan that lets it sink folds the
-    # leg and falls (0.7 m here left 77% of the steps fallen).
-    min_height = 1.0
+    # The torso stands at 1.25 m; it crouches a little to take off and land,
+    # a plan that lets it sink further folds the leg and falls.
+    min_height = 1.15
 
     def __call__(self, sensordata, qvel, controls, mode):
         torso = self.get(sensordata, "torso")
@@ -365,7 +404,9 @@ COSTS: dict[str, type[_Cost]] = {
 # -- the planner --------------------------------------------------------------
 
 
-def _planning_model(env: Env, cost: _Cost, plan_substeps: int) -> mujoco.MjModel:
+def _planning_model(
+    env: Env, cost: _Cost, plan_substeps: int, integrator: str | None = None
+) -> mujoco.MjModel:
     """The environment's model plus the cost's sensors, stepped more coarsely."""
     xml, assets = env.model_xml_and_assets()
     includes = {name.removeprefix("./"): content for name, content in assets.items()}
@@ -381,6 +422,8 @@ def _planning_model(env: Env, cost: _Cost, plan_substeps: int) -> mujoco.MjModel
             objname=body,
         )
     spec.option.timestep = env.control_timestep / plan_substeps
+    if integrator is not None:
+        spec.option.integrator = PLAN_INTEGRATORS[integrator]
     model = spec.compile()
     if model.nq != env.nq or model.nv != env.nv or model.nu != env.act_dim:
         raise RuntimeError(f"{env.name}: planning model does not match the env")
@@ -429,7 +472,9 @@ class MPCController:
         self.cost = COSTS[env.name]()
         cfg = self.config
         self.plan_substeps = cfg.plan_substeps or env.n_substeps
-        self.model = _planning_model(env, self.cost, self.plan_substeps)
+        self.model = _planning_model(
+            env, self.cost, self.plan_substeps, cfg.plan_integrator
+        )
         self.cost.bind(self.model)
         self.plan_data = mujoco.MjData(self.model)
         self.state_spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -531,7 +576,7 @@ MODE_RANGES: dict[str, dict[str, tuple[float, float]]] = {
     },
     "hopper": {
         "target_speed": (0.0, 2.5),
-        "target_height": (1.0, 1.6),  # torso apex; it stands at about 1.0
+        "target_height": (1.25, 1.7),  # torso apex; it stands at 1.25
     },
     "humanoid": {
         "target_speed": (0.0, 2.0),

@@ -20,7 +20,7 @@ from learning.data.quantities import env_spec
 # env -> attribute -> (low, high) that the segments must spread over.
 COVERAGE_TARGETS: dict[str, dict[str, tuple[float, float]]] = {
     "walker": {"speed": (0.0, 3.0), "torso_height": (0.8, 1.2)},
-    "hopper": {"speed": (0.0, 2.0), "jump_height": (1.0, 1.5)},
+    "hopper": {"speed": (0.0, 2.0), "jump_height": (1.25, 1.75)},
     "humanoid": {"speed": (0.0, 1.5), "head_height": (1.0, 1.6)},
 }
 BAR_WIDTH = 40  # characters of '#' for a bin holding every segment

@@ -120,12 +120,12 @@ FOREIGN_ROBOTS: dict[str, ForeignRobot] = {
 }
 NOT_RENDERABLE_FOREIGN = (
     "a gym robot of the authors; this project renders and simulates only its "
-    "dm_control robots"
+    "own robots"
 )
 
 
 def dataset_envs() -> tuple[str, ...]:
-    """Every environment a dataset may be for: dm_control robots, then foreign."""
+    """Every environment a dataset may be for: this project's robots, then foreign."""
     return (*ENV_TASKS, *FOREIGN_ROBOTS)
 
 
@@ -635,6 +635,15 @@ def _read_authors(
     """The authors' behaviour layout; returns the arrays and, when the steps
     cannot be rendered, why not."""
     observations = _read_array(h5, "observations", path)
+    if env not in AUTHORS_EPISODE_STEPS:
+        # Their hopper is MO-Hopper-v2 at 0.008 s a step, this project's
+        # steps 0.02 s: the same widths, not the same data.
+        raise DatasetError(
+            path,
+            "observations",
+            f"is in the authors' layout, which holds {', '.join(AUTHORS_EPISODE_STEPS)}"
+            f" data, not {env!r}{_foreign_hint(env, {'observations': observations})}",
+        )
     rows = len(observations)
     actions = _read_array(h5, "actions", path)
     _expect_rows(actions, rows, path, "actions")
@@ -737,9 +746,10 @@ def import_dataset(
     Without joint states the import still succeeds: ``qpos``/``qvel`` are NaN
     and ``metadata["renderable"]`` is ``False``, with the reason in
     ``metadata["not_renderable"]``. The arrays must fit ``env``'s model
-    (observation, action, qpos and qvel widths): a gym MuJoCo dataset does
-    not fit the dm_control hopper and is refused, naming the foreign robot
-    (`FOREIGN_ROBOTS`) it fits.
+    (observation, action, qpos and qvel widths); a file in the authors' layout
+    must be of one of their robots (walker, or a foreign robot of
+    `FOREIGN_ROBOTS`: their Hopper steps 0.008 s, this project's 0.02 s), else
+    it is refused, naming the foreign robot it fits.
     """
     src, dst = Path(src), Path(dst)
     widths = robot_widths(env)

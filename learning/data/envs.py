@@ -1,23 +1,21 @@
-"""One small adapter over dm_control's suite for the locomotion tasks.
+"""One small adapter over the robots' dm_control environments (`rendering.robots`:
+dm_control's walker and humanoid, Gymnasium's hopper as a dm_control task).
 
 `Env` is the only simulator interface the rest of `learning/` uses: a reset, a
 step, the flat observation, and an exact way back to a stored physics state (so
-a stored segment can be re-rendered or re-simulated). A Gymnasium MuJoCo task
-can be added later by giving it the same attributes.
+a stored segment can be re-rendered or re-simulated).
 """
 
 from __future__ import annotations
 
 import mujoco
 import numpy as np
-from dm_control import suite
 from dm_control.rl.control import PhysicsError
 
-from learning.data.quantities import ENV_TASKS
+from rendering.robots import ROBOTS, load_environment, model_xml_and_assets
 
-# name -> (dm_control domain, task); the one table lives in `learning.data.quantities`
-# (walker: walk, hopper: hop, humanoid: walk).
-ENV_SPECS: dict[str, tuple[str, str]] = ENV_TASKS
+# name -> (source, task); the one table lives in `rendering.robots`.
+ENV_SPECS: dict[str, tuple[str, str]] = ROBOTS
 
 
 def check_env_name(name: str) -> None:
@@ -28,7 +26,7 @@ def check_env_name(name: str) -> None:
 
 
 class Env:
-    """A dm_control suite task stepped by hand, one control step at a time.
+    """A robot's dm_control task stepped by hand, one control step at a time.
 
     The dm_control `Environment` wrapper is used only to build the physics and
     the task; stepping bypasses its time limit so an episode may be any length
@@ -37,11 +35,8 @@ class Env:
 
     def __init__(self, name: str, *, seed: int | None = None) -> None:
         check_env_name(name)
-        domain, task_name = ENV_SPECS[name]
         self.name = name
-        self.domain = domain
-        self.task_name = task_name
-        self._dm_env = suite.load(domain, task_name, task_kwargs={"random": seed})
+        self._dm_env = load_environment(name, seed=seed)
         self.physics = self._dm_env.physics
         self.task = self._dm_env.task
         self.control_timestep = float(self._dm_env.control_timestep())
@@ -118,8 +113,7 @@ class Env:
 
     def model_xml_and_assets(self) -> tuple[str, dict[str, bytes]]:
         """The task's MJCF text and its include files (for building planners)."""
-        domain_module = getattr(suite, self.domain)
-        return domain_module.get_model_and_assets()
+        return model_xml_and_assets(self.name)
 
 
 def make_env(name: str, *, seed: int | None = None) -> Env:

@@ -67,17 +67,21 @@ _START_POSTURE_SCALE = {"walker": 0.25, "hopper": 0.05, "humanoid": 0.1}
 _PROGRESS_EVERY = 25  # steps between progress reports
 # A fall (by the robot's FALL_TESTS rule) rewinds the episode by REWIND_STEPS
 # control steps times the number of retries since it last got further, at most
-# REWIND_BUDGET times an episode; later falls are recorded as they happen.
-REWIND_STEPS = 40  # 1 s of Walker control
-REWIND_BUDGET = 20
+# REWIND_BUDGETS times an episode; later falls are recorded as they happen.
+REWIND_STEPS = 40  # 1 s of Walker control, 0.8 s of Hopper's
+# Rewinds an episode may use, per robot. Hopper runs fast with low hops by
+# falling forward again and again: on 50,000 steps (seed 100) 11 of its 100
+# episodes, all asking for 1.3-2.3 m/s with apexes of 1.28-1.41 m, used up 20
+# rewinds and kept 3.4% of the steps fallen.
+REWIND_BUDGETS = {"walker": 20, "hopper": 40, "humanoid": 20}
 # Robots whose falls are rewound (benchmarks/data_quality.py --env E). Hopper:
-# 0% of 2,000 steps fallen against 10% without (seed 0; 24 rewinds, 77% more
-# simulation), 6.6% of 4,000 against 9.3% (seed 1; 38 rewinds, 72% more).
-# Humanoid's earlier controller (0.4 s horizon, no floor under the head) fell
-# again from where it was taken back: rewinding spent nearly all 20 rewinds of
-# each episode, simulated 3.6 times the recorded steps and left 50% of 2,000
-# steps fallen against 42% without; the current one is not measured with them.
-REWIND_ENVS = frozenset({"walker", "hopper"})
+# no step of 2,000 (seed 0) or 10,000 (seed 1) fallen, for 39-49% more
+# simulation.
+# Humanoid: no step of 2,000 (seed 0) or 4,000 (seed 1) fallen against 12%
+# without (seed 0), for 23-34% more simulation; its earlier controller (0.4 s
+# horizon, no floor under the head) fell again from where it was taken back
+# (50% of 2,000 steps fallen against 42% without).
+REWIND_ENVS = frozenset({"walker", "hopper", "humanoid"})
 
 ProgressCallback = Callable[[int], None]  # called with the number of new steps
 
@@ -296,7 +300,7 @@ def run_episode(
     is undone: the episode goes back
     `REWIND_STEPS` control steps per retry to an upright recorded state and
     the controller plans again from there (its samples differ), as the
-    paper's policies stay up. Up to `REWIND_BUDGET` rewinds an episode; falls
+    paper's policies stay up. Up to `REWIND_BUDGETS` rewinds an episode; falls
     past that are recorded. The metadata counts the rewinds and the steps
     simulated in all.
     """
@@ -347,7 +351,7 @@ def run_episode(
                 break
             if (
                 fallen is not None
-                and rewinds < REWIND_BUDGET
+                and rewinds < REWIND_BUDGETS[env_name]
                 and fallen(observation[None])[0]
             ):
                 # Back to an upright state further before the fall with every

@@ -4,8 +4,9 @@ Everything here needs only joint positions: each row of ``qpos`` is put into a
 fresh ``MjData`` and ``mujoco.mj_kinematics`` places the bodies. No dynamics are
 stepped, so a segment of a few hundred steps takes milliseconds.
 
-The environments are dm_control suite tasks; ``ENV_TASKS`` is the one place in
-this module family that maps the project's environment names to them.
+The robots are dm_control environments (`rendering.robots`: the suite's walker
+and humanoid, Gymnasium's hopper); ``ENV_TASKS`` names each one's source and
+task.
 """
 
 from __future__ import annotations
@@ -16,12 +17,10 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-# Project environment name -> (dm_control domain, task).
-ENV_TASKS: dict[str, tuple[str, str]] = {
-    "walker": ("walker", "walk"),
-    "hopper": ("hopper", "hop"),
-    "humanoid": ("humanoid", "walk"),
-}
+from rendering.robots import ROBOTS
+
+# Project environment name -> (source, task).
+ENV_TASKS: dict[str, tuple[str, str]] = ROBOTS
 
 # Body names in the dm_control models (checked against the loaded models).
 _TORSO_BODY = "torso"
@@ -61,10 +60,9 @@ def _check_env(env: str) -> None:
 def _suite_env(env: str):
     _check_env(env)
     # Imported here so that importing `learning` does not pull in dm_control.
-    from dm_control import suite
+    from rendering.robots import load_environment
 
-    domain, task = ENV_TASKS[env]
-    return suite.load(domain, task)
+    return load_environment(env)
 
 
 @functools.cache

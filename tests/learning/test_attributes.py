@@ -18,7 +18,7 @@ T = 100
 W_ROOTZ, W_ROOTX, W_ROOTY, W_RIGHT_HIP, W_LEFT_HIP = 0, 1, 2, 3, 6
 # Hip to foot-body origin in the walker model: 0.3 + 0.7 + 0.25 m down the leg.
 WALKER_LEG = 0.95
-# Hopper qpos layout: rootx, rootz, rooty, waist, hip, knee, ankle.
+# Hopper qpos layout: rootx, rootz (the torso height), rooty, thigh, leg, foot.
 H_ROOTX, H_ROOTZ = 0, 1
 
 
@@ -151,11 +151,11 @@ def test_hopper_hop_reaches_the_set_height():
     time = np.arange(T) * dt("hopper")
     # Parabolic hops of 20 steps, repeated, peaking 0.4 m up at their 10th step.
     phase = (np.arange(T) % 20) / 20
-    qpos[:, H_ROOTZ] = 0.4 * 4 * phase * (1 - phase)
+    qpos[:, H_ROOTZ] += 0.4 * 4 * phase * (1 - phase)
     qpos[:, H_ROOTX] = 1.2 * time
     values = segment_attributes("hopper", qpos, qvel, dt("hopper"))
     standing_torso_z = segment_quantities("hopper", still("hopper", 1)[0])["torso_z"][0]
-    assert standing_torso_z == pytest.approx(1.0)
+    assert standing_torso_z == pytest.approx(1.25)
     assert values["jump_height"] == pytest.approx(standing_torso_z + 0.4, abs=1e-9)
     assert values["speed"] == pytest.approx(1.2, abs=1e-6)
 
@@ -193,8 +193,8 @@ def test_not_renderable_segments_are_refused():
 
 def test_wrong_widths_are_refused():
     qpos, qvel = still("walker", 3)
-    with pytest.raises(ValueError, match=r"qpos must have shape \(T, 7\)"):
-        segment_attributes("hopper", qpos, np.zeros((3, 7)), 0.02)
+    with pytest.raises(ValueError, match=r"qpos must have shape \(T, 6\)"):
+        segment_attributes("hopper", qpos, np.zeros((3, 6)), 0.02)
     with pytest.raises(ValueError, match="qvel"):
         segment_attributes("walker", qpos, qvel[:, :4], 0.025)
 
@@ -290,32 +290,32 @@ def _set_poses(env_name, poses):
 
 
 def test_hopper_fallen_observations_follow_its_torso():
-    """Hopper is fallen below 0.6 m of torso height or past 60 degrees of
+    """Hopper is fallen below 0.7 m of torso height or past 60 degrees of
     pitch: standing, hopping up, leaning 50 degrees, leaning 70 degrees either
-    way, crouched to 0.5 m."""
+    way, crouched to 0.65 m."""
     from learning.data.attributes import hopper_fallen_observations
 
     def poses(qpos):
-        # qpos: rootx, rootz, rooty, waist, hip, knee, ankle
-        for dz, pitch in (
-            (0, 0),
-            (0.4, 0),
-            (0, 0.87),
-            (0, 1.22),
-            (0, -1.22),
-            (-0.5, 0),
+        # qpos: rootx, rootz (torso height), rooty, thigh, leg, foot
+        for z, pitch in (
+            (1.25, 0),
+            (1.65, 0),
+            (1.25, 0.87),
+            (1.25, 1.22),
+            (1.25, -1.22),
+            (0.65, 0),
         ):
             q = qpos.copy()
             q[3:] = 0.0
-            q[1], q[2] = dz, pitch
+            q[1], q[2] = z, pitch
             yield q
 
     observations, physics = _set_poses("hopper", poses)
     height, upright = physics[:, 0], physics[:, 1]
-    expected = (height < 0.6) | (upright < 0.5)
+    expected = (height < 0.7) | (upright < 0.5)
     np.testing.assert_array_equal(hopper_fallen_observations(observations), expected)
     assert expected.tolist() == [False, False, False, True, True, True]
-    with pytest.raises(ValueError, match="15 entries"):
+    with pytest.raises(ValueError, match="11 entries"):
         hopper_fallen_observations(observations[:, :6])
 
 

@@ -226,7 +226,8 @@ def write_authors_gym(path, *, obs_dim, act_dim, rows, nq=None, nv=None):
 def test_the_authors_hopper_is_a_gym_robot_that_cannot_be_rendered(tmp_path):
     src = tmp_path / "hopper.hdf5"
     write_authors_gym(src, obs_dim=11, act_dim=3, rows=1000)
-    # Not this project's dm_control hopper: the error says which robot it is.
+    # Not this project's hopper (0.02 s steps, not 0.008 s): the error says
+    # which robot it is.
     with pytest.raises(DatasetError, match="gym-hopper") as error:
         import_dataset(src, tmp_path / "h.h5", env="hopper")
     assert error.value.key == "observations"

@@ -1,3 +1,4 @@
+import mujoco
 import numpy as np
 import pytest
 
@@ -61,3 +62,22 @@ def test_unknown_env_name_lists_the_valid_ones():
     assert "'cheetah'" in message
     for name in ENV_SPECS:
         assert name in message
+
+
+def test_the_hopper_is_gymnasiums_hopper_v5():
+    """Its observation is Hopper-v5's (positions but the forward one, then the
+    velocities clipped to +-10), it starts within 0.005 of the rest pose and
+    stands at 1.25 m, and it steps 10 x 0.002 s of RK4 physics a control step."""
+    env = make_env("hopper", seed=0)
+    observation = env.reset(3)
+    qpos, qvel = env.state()
+    assert env.control_timestep == pytest.approx(0.02) and env.n_substeps == 10
+    assert env.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    assert (env.obs_dim, env.act_dim, env.nq, env.nv) == (11, 3, 6, 6)
+    np.testing.assert_allclose(observation[:5], qpos[1:], rtol=1e-6)
+    np.testing.assert_allclose(observation[5:], qvel, rtol=1e-6)
+    assert np.abs(qpos - env.model.qpos0).max() <= 5e-3
+    assert qpos[1] == pytest.approx(1.25, abs=5e-3)
+    assert list(env.model.actuator_gear[:, 0]) == [200.0, 200.0, 200.0]
+    env.set_state(qpos, np.full(6, 30.0))
+    assert np.abs(env.observation()[5:]).max() == pytest.approx(10.0)

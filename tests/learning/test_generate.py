@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from learning.data import generate
-from learning.data.behaviours import PLANNER_PRESETS, BehaviourMode, behaviour_modes
+from learning.data.attributes import hopper_fallen_observations
+from learning.data.behaviours import (
+    PLANNER_PRESETS,
+    BehaviourMode,
+    PlannerConfig,
+    behaviour_modes,
+)
 from learning.data.coverage import coverage_report
 from learning.data.datasets import BehaviourData, load_dataset
 from learning.data.envs import ENV_SPECS, make_env
@@ -296,6 +302,27 @@ def test_planner_options_name_what_is_wrong():
     with pytest.raises(ValueError, match=r"n_knots must lie in \[2, horizon=24\]"):
         preset.with_options({"n_knots": "30"})
     assert preset.with_options({"plan_substeps": "none"}).plan_substeps is None
+    euler = preset.with_options({"plan_integrator": "euler"})
+    assert euler.plan_integrator == "euler"
+    assert euler.with_options({"plan_integrator": "none"}).plan_integrator is None
+    with pytest.raises(ValueError, match="plan_integrator must be one of euler"):
+        preset.with_options({"plan_integrator": "leapfrog"})
+    # Unset, it is not stored: older data's settings compare equal.
+    assert "plan_integrator" not in preset.to_dict()
+    assert PlannerConfig.from_dict(euler.to_dict()) == euler
+
+
+def test_the_hopper_hops_to_the_asked_height_and_stays_up():
+    """Gymnasium's hopper under the generator's controller jumps: asked for
+    1.5 m apexes in place, its torso rises well above its 1.25 m standing
+    height within 2 s, and it is never fallen (dm_control's hopper, whose
+    motors are 5-7 times weaker, never rose 2 cm above standing)."""
+    mode = BehaviourMode(name="hop", target_speed=0.0, target_height=1.5)
+    data = run_episode("hopper", EpisodeSpec(index=0, mode=mode, seed=5, steps=100))
+    height = data.qpos[:, 1]  # rootz: the torso height
+    assert height.max() > 1.4, height.max()
+    assert not hopper_fallen_observations(data.observations).any()
+    assert data.metadata["rewinds"] == 0
 
 
 def test_a_shard_of_other_collection_settings_is_refused(tmp_path):
@@ -442,7 +469,7 @@ def test_a_fall_is_rewound_and_the_recorded_steps_still_follow_each_other(
 def test_rewinds_stop_at_the_budget_and_later_falls_are_recorded(monkeypatch):
     monkeypatch.setitem(generate.FALL_TESTS, "walker", lambda obs: np.array([True]))
     monkeypatch.setattr(generate, "REWIND_STEPS", 4)
-    monkeypatch.setattr(generate, "REWIND_BUDGET", 3)
+    monkeypatch.setitem(generate.REWIND_BUDGETS, "walker", 3)
     data = run_episode("walker", _spec(steps=12, seed=5))
     assert data.n_steps == 12
     assert data.metadata["rewinds"] == 3
