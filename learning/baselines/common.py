@@ -27,7 +27,6 @@ optimizer's state; ``data`` is the `DataSpec`). Beside ``x.pt`` lie
 from __future__ import annotations
 
 import abc
-import dataclasses
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -96,18 +95,9 @@ class BaselineConfig(StoredConfig):
 
     def with_data(self: ConfigT, spec: DataSpec) -> ConfigT:
         """This config with the data's sizes; ValueError if they contradict it."""
-        sizes = {
-            "obs_dim": spec.obs_dim,
-            "act_dim": spec.act_dim,
-            "n_attributes": spec.n_attributes,
-        }
-        for name, value in sizes.items():
-            stored = getattr(self, name)
-            if stored is not None and stored != value:
-                raise ValueError(
-                    f"{type(self).__name__}.{name} is {stored} but the data has {value}"
-                )
-        return dataclasses.replace(self, **sizes)  # type: ignore[type-var]
+        return self.with_sizes(
+            obs_dim=spec.obs_dim, act_dim=spec.act_dim, n_attributes=spec.n_attributes
+        )
 
     def require_sizes(self) -> tuple[int, int, int]:
         """(obs_dim, act_dim, n_attributes); ValueError while any is unset."""

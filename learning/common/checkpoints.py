@@ -52,6 +52,17 @@ class StoredConfig:
             )
         return cls(**values)
 
+    def with_sizes(self, **sizes: int) -> Self:
+        """This config with the data's sizes filled in (fields that are None
+        until training starts); ValueError where a stored size differs."""
+        for name, value in sizes.items():
+            stored = getattr(self, name)
+            if stored is not None and stored != value:
+                raise ValueError(
+                    f"{type(self).__name__}.{name} is {stored} but the data has {value}"
+                )
+        return dataclasses.replace(self, **sizes)  # type: ignore[type-var]
+
 
 def write_checkpoint(
     path: str | os.PathLike,

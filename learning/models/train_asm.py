@@ -9,7 +9,6 @@ order, the Bradley-Terry steps, held-out evaluation and resumable checkpoints
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -70,14 +69,6 @@ class _MemberOrder:
                 positions[selected] % self.n_items
             ]
         return out
-
-
-def _complete_config(config: ASMConfig, obs_dim: int, n_attributes: int) -> ASMConfig:
-    for name, value in (("obs_dim", obs_dim), ("n_attributes", n_attributes)):
-        stored = getattr(config, name)
-        if stored is not None and stored != value:
-            raise ValueError(f"ASMConfig.{name} is {stored} but the data has {value}")
-    return dataclasses.replace(config, obs_dim=obs_dim, n_attributes=n_attributes)
 
 
 class _DevicePairs(NamedTuple):
@@ -194,7 +185,9 @@ def train_asm(
         )
     if checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
-    config = _complete_config(config, pairs.obs_dim, len(pairs.attributes))
+    config = config.with_sizes(
+        obs_dim=pairs.obs_dim, n_attributes=len(pairs.attributes)
+    )
     device = pick_device(device)
     data_sha256 = pairs.fingerprint()
     attributes = pairs.attributes

@@ -10,7 +10,6 @@ resumable checkpoints.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 import os
 from collections.abc import Callable
@@ -49,22 +48,6 @@ FINGERPRINT_FIELDS = (
     "action_low",
     "action_high",
 )
-
-
-def _complete_config(config: DiffusionConfig, data: PlanningData) -> DiffusionConfig:
-    sizes: dict[str, Any] = {
-        "obs_dim": data.obs_dim,
-        "act_dim": data.act_dim,
-        "n_attributes": data.n_attributes,
-        "horizon": data.horizon,
-    }
-    for name, value in sizes.items():
-        stored = getattr(config, name)
-        if stored is not None and stored != value:
-            raise ValueError(
-                f"DiffusionConfig.{name} is {stored} but the data has {value}"
-            )
-    return dataclasses.replace(config, **sizes)
 
 
 def _action_scale(data: PlanningData) -> np.ndarray:
@@ -252,7 +235,12 @@ def train_diffuser(
     _check_data(data)
     if checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
-    config = _complete_config(config, data)
+    config = config.with_sizes(
+        obs_dim=data.obs_dim,
+        act_dim=data.act_dim,
+        n_attributes=data.n_attributes,
+        horizon=data.horizon,
+    )
     device = pick_device(device)
     data_sha256 = data.fingerprint(FINGERPRINT_FIELDS)
     action_scale = _action_scale(data)

@@ -168,3 +168,19 @@ def test_resume_run_loads_the_run_and_names_what_differs(tmp_path):
     with pytest.raises(ValueError, match="different data"):
         resume_run(**resume, config=_Config(), seed=0, fingerprint="b")
     assert torch_rng_state(CPU)["torch"].dtype == torch.uint8
+
+
+@dataclasses.dataclass(frozen=True)
+class _SizedConfig(StoredConfig):
+    width: int = 4
+    obs_dim: int | None = None
+
+
+def test_with_sizes_fills_what_is_unknown_and_refuses_a_contradiction():
+    filled = _SizedConfig().with_sizes(obs_dim=7)
+    assert filled == _SizedConfig(obs_dim=7)
+    assert filled.with_sizes(obs_dim=7) == filled
+    with pytest.raises(
+        ValueError, match="_SizedConfig.obs_dim is 7 but the data has 9"
+    ):
+        filled.with_sizes(obs_dim=9)
