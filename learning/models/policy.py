@@ -29,6 +29,7 @@ from learning.data.datasets import BehaviourData
 from learning.models.relabel import StrengthLabels
 
 _STD_FLOOR = 1e-3  # a constant observation dimension is divided by this, not 0
+ACTION_SCALE_FLOOR = 1e-3  # see `PlanningData.action_scale`
 
 
 @runtime_checkable
@@ -150,6 +151,13 @@ class PlanningData:
     @property
     def n_attributes(self) -> int:
         return len(self.attributes)
+
+    def action_scale(self) -> np.ndarray:
+        """(act_dim,) float32 max(|low|, |high|) per action dimension, the unit
+        the models learn actions in ([-1, 1] stays as it is); at least
+        ``ACTION_SCALE_FLOOR``, which an action that never moves is divided by."""
+        scale = np.maximum(np.abs(self.action_low), np.abs(self.action_high))
+        return np.maximum(scale, ACTION_SCALE_FLOOR).astype(np.float32)
 
     def normalise(self, observations: np.ndarray) -> np.ndarray:
         """Observations standardised with the dataset's mean and std."""

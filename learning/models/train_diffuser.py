@@ -32,7 +32,6 @@ from learning.models.diffusion import (
 )
 from learning.models.policy import PlanningData
 
-_ACTION_SCALE_FLOOR = 1e-3  # an action dimension that never moves is divided by this
 _X0_MARGIN = 0.1  # sampler bounds: the data's range widened by this fraction per side
 _EVAL_WINDOWS = 256  # windows of the fixed evaluation batch
 
@@ -48,12 +47,6 @@ FINGERPRINT_FIELDS = (
     "action_low",
     "action_high",
 )
-
-
-def _action_scale(data: PlanningData) -> np.ndarray:
-    """max(|low|, |high|) per action dimension: [-1, 1] stays as it is."""
-    scale = np.maximum(np.abs(data.action_low), np.abs(data.action_high))
-    return np.maximum(scale, _ACTION_SCALE_FLOOR).astype(np.float32)
 
 
 def _check_data(data: PlanningData) -> None:
@@ -243,7 +236,7 @@ def train_diffuser(
     )
     device = pick_device(device)
     data_sha256 = data.fingerprint(FINGERPRINT_FIELDS)
-    action_scale = _action_scale(data)
+    action_scale = data.action_scale()
     schedule = NoiseSchedule.from_config(config)
     trajectories = _Trajectories(data, action_scale, config, seed, device)
 

@@ -68,7 +68,7 @@ def train_inverse_dynamics(
     obs_std = np.asarray(data.obs_std, np.float32)
     low = np.asarray(data.action_low, np.float32)
     high = np.asarray(data.action_high, np.float32)
-    scale = np.maximum(np.maximum(np.abs(low), np.abs(high)), 1e-3).astype(np.float32)
+    scale = data.action_scale()
     observations = torch.as_tensor((data.observations - obs_mean) / obs_std)
     executed = data.executed_actions if config.labels == "executed" else None
     labels = "recorded" if executed is None else "executed"

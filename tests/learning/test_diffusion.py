@@ -25,7 +25,6 @@ from learning.models.samplers import (
     make_sampler,
 )
 from learning.models.train_diffuser import (
-    _action_scale,
     _Trajectories,
     diffusion_loss,
     learning_rate,
@@ -207,7 +206,7 @@ def test_timesteps_reject_bad_arguments():
 def test_training_batch_keeps_the_current_state_clean(tiny_planning, trained):
     data, config = tiny_planning, trained.config
     obs_dim = data.obs_dim
-    trajectories = _Trajectories(data, _action_scale(data), config, 0, CPU)
+    trajectories = _Trajectories(data, data.action_scale(), config, 0, CPU)
     weights = trajectories.weights  # (H, D)
     assert weights.shape == (data.horizon, data.obs_dim + data.act_dim)
     assert (weights[0, :obs_dim] == 0).all() and weights.sum() == weights.numel() - (
@@ -264,12 +263,12 @@ def test_action_weight_weights_the_executed_actions(tiny_planning, trained):
     config = dataclasses.replace(
         trained.config, action_weight=10.0, action_weight_steps=2
     )
-    weights = _Trajectories(data, _action_scale(data), config, 0, CPU).weights
+    weights = _Trajectories(data, data.action_scale(), config, 0, CPU).weights
     assert (weights[:2, obs_dim:] == 10.0).all()
     assert (weights[0, :obs_dim] == 0).all() and (weights[1, :obs_dim] == 1).all()
     assert (weights[2:] == 1).all()
     # An action error on the first step costs ten times one on a later step.
-    batch = _Trajectories(data, _action_scale(data), config, 0, CPU).batch([0, 0, 3], 8)
+    batch = _Trajectories(data, data.action_scale(), config, 0, CPU).batch([0, 0, 3], 8)
     with torch.no_grad():
         base = diffusion_loss(
             trained.network, trained.schedule, batch, weights, obs_dim
@@ -288,7 +287,7 @@ def test_action_weight_weights_the_executed_actions(tiny_planning, trained):
 
     too_long = dataclasses.replace(config, action_weight_steps=data.horizon + 1)
     with pytest.raises(ValueError, match="action_weight_steps .* horizon"):
-        _Trajectories(data, _action_scale(data), too_long, 0, CPU)
+        _Trajectories(data, data.action_scale(), too_long, 0, CPU)
     with pytest.raises(ValueError, match="action_weight must be > 0"):
         dataclasses.replace(config, action_weight=0.0)
 
