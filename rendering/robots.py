@@ -37,7 +37,8 @@ ROBOTS: dict[str, tuple[str, str]] = {
 GYM_HOPPER_SUBSTEPS = 10
 
 
-def check_robot(name: str) -> None:
+def check_env_name(name: str) -> None:
+    """Raise a ValueError naming `name` and the valid ones when it is unknown."""
     if name not in ROBOTS:
         valid = ", ".join(sorted(ROBOTS))
         raise ValueError(f"unknown environment {name!r}; valid names: {valid}")
@@ -45,7 +46,7 @@ def check_robot(name: str) -> None:
 
 def model_xml_and_assets(name: str) -> tuple[str, dict[str, bytes]]:
     """The robot's MJCF text and its include files (for building planners)."""
-    check_robot(name)
+    check_env_name(name)
     source, task = ROBOTS[name]
     if source == "gymnasium":
         return GYM_HOPPER_XML.read_text(), {}
@@ -57,7 +58,7 @@ def model_xml_and_assets(name: str) -> tuple[str, dict[str, bytes]]:
 
 def load_environment(name: str, *, seed: int | None = None) -> control.Environment:
     """The robot's dm_control environment, its task's random draws seeded."""
-    check_robot(name)
+    check_env_name(name)
     from dm_control import mujoco, suite
     from dm_control.rl import control
 
@@ -108,7 +109,7 @@ def _restyled(xml: str) -> str:
 def render_physics(name: str) -> Physics:
     """The robot's physics for rendering: its floor as `rendering.scenes`
     expects it (dm_control's "grid" material and texture)."""
-    check_robot(name)
+    check_env_name(name)
     if ROBOTS[name][0] == "gymnasium":
         from dm_control.mujoco import Physics
 

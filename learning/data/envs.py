@@ -12,17 +12,15 @@ import mujoco
 import numpy as np
 from dm_control.rl.control import PhysicsError
 
-from rendering.robots import ROBOTS, load_environment, model_xml_and_assets
+from rendering.robots import (
+    ROBOTS,
+    check_env_name,
+    load_environment,
+    model_xml_and_assets,
+)
 
 # name -> (source, task); the one table lives in `rendering.robots`.
 ENV_SPECS: dict[str, tuple[str, str]] = ROBOTS
-
-
-def check_env_name(name: str) -> None:
-    """Raise a ValueError naming `name` and the valid ones when it is unknown."""
-    if name not in ENV_SPECS:
-        valid = ", ".join(sorted(ENV_SPECS))
-        raise ValueError(f"unknown environment {name!r}; valid names: {valid}")
 
 
 class Env:

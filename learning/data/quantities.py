@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from rendering.robots import ROBOTS
+from rendering.robots import ROBOTS, check_env_name
 
 # Project environment name -> (source, task).
 ENV_TASKS: dict[str, tuple[str, str]] = ROBOTS
@@ -50,15 +50,9 @@ class EnvSpec:
     control_dt: float  # seconds between two recorded steps
 
 
-def _check_env(env: str) -> None:
-    if env not in ENV_TASKS:
-        known = ", ".join(sorted(ENV_TASKS))
-        raise ValueError(f"unknown environment {env!r}; known: {known}")
-
-
 @functools.cache
 def _suite_env(env: str):
-    _check_env(env)
+    check_env_name(env)
     # Imported here so that importing `learning` does not pull in dm_control.
     from rendering.robots import load_environment
 
@@ -116,7 +110,7 @@ def segment_quantities(env_name: str, qpos: np.ndarray) -> dict[str, np.ndarray]
     values (an imported dataset without qpos is stored as NaN and cannot be
     scripted).
     """
-    _check_env(env_name)
+    check_env_name(env_name)
     model = env_model(env_name)
     qpos = np.asarray(qpos, dtype=np.float64)
     if qpos.ndim != 2 or qpos.shape[1] != model.nq:
