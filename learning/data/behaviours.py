@@ -78,6 +78,17 @@ PLAN_INTEGRATORS = {
 }
 
 
+# How `PlannerConfig.with_options` reads a value (int unless named here), and
+# the options that "none" unsets.
+_OPTION_KINDS: dict[str, type] = {
+    "noise_std": float,
+    "temperature": float,
+    "smoothness": float,
+    "plan_integrator": str,
+}
+_OPTIONAL_OPTIONS = ("plan_substeps", "plan_integrator")
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """Predictive sampling over piecewise-linear control knots."""
@@ -154,18 +165,10 @@ class PlannerConfig:
                 raise ValueError(
                     f"unknown planner option {name!r}; known: {', '.join(fields)}"
                 )
-            kind: type = (
-                float
-                if name in ("noise_std", "temperature", "smoothness")
-                else str
-                if name == "plan_integrator"
-                else int
-            )
+            kind = _OPTION_KINDS.get(name, int)
             try:
                 changes[name] = (
-                    None
-                    if name in ("plan_substeps", "plan_integrator") and text == "none"
-                    else kind(text)
+                    None if name in _OPTIONAL_OPTIONS and text == "none" else kind(text)
                 )
             except ValueError:
                 raise ValueError(
@@ -189,9 +192,9 @@ PLANNER_PRESETS: dict[str, PlannerConfig] = {
     "hopper": PlannerConfig(
         horizon=25, plan_substeps=2, plan_integrator="implicitfast"
     ),
-    # humanoid: 0.005 s physics, 5 substeps per 0.025 s; keeps its fine step.
-    # A 0.8 s horizon (against 0.4 s) and HumanoidCost's floor under the head
-    # took the fallen share of 2,000 steps from 0.42 to 0.14 on seed 0 and
+    # humanoid: 0.005 s Euler physics, 5 substeps per 0.025 s. A 0.8 s
+    # horizon (against 0.4 s) and HumanoidCost's floor under the head took
+    # the fallen share of 2,000 steps from 0.42 to 0.14 on seed 0 and
     # from 0.48 to 0.05 on seed 1 (benchmarks/data_quality.py --env humanoid
     # --steps 2000 --seed S --workers 2), at 11-13 steps/s against 21; the
     # head heights spread over 4 of 6 bins instead of 2, the mean speed error
