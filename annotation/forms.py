@@ -480,6 +480,19 @@ class EvaluateForm(forms.Form):
     seeds = forms.IntegerField(
         min_value=1, max_value=10, initial=3, label="Evaluation seeds"
     )
+    seed_set = forms.ChoiceField(
+        choices=[
+            ("reporting", "reporting (100 and up: for the figures you report)"),
+            ("tuning", "tuning (0 and up: for choosing settings)"),
+        ],
+        initial="reporting",
+        required=False,  # blank: reporting
+        label="Seed set",
+    )
+    final = forms.BooleanField(
+        required=False,
+        label="Final run (trained models evaluated again on reporting seeds)",
+    )
     trials = forms.IntegerField(
         min_value=4, max_value=1000, initial=32, label="Trials per seed"
     )
@@ -516,12 +529,14 @@ class EvaluateForm(forms.Form):
                     job_id=source.pk,
                     model=model.pk if model else None,
                     spec=self.spec(),
+                    final=bool(data.get("final")),
                 )
             except services.ServiceError as error:
                 self.add_error("models_from", str(error))
         return data
 
     def spec(self) -> dict:
+        from learning.evaluation.seeds import evaluation_seeds
         from learning.planning.planner import planner_preset  # torch: only when used
 
         data = self.cleaned_data
@@ -530,7 +545,9 @@ class EvaluateForm(forms.Form):
             "preset": data["preset"],
             "planner": planner_preset(data["planner"] or "fast").to_dict(),
             "labels": data["labels"],
-            "seeds": list(range(data["seeds"])),
+            "seeds": evaluation_seeds(
+                data["seeds"], data.get("seed_set") or "reporting"
+            ),
             "n_trials": data["trials"],
             **copy.deepcopy(
                 services.evaluation.DIFFUSER_CHOICES[data.get("diffuser") or ""]

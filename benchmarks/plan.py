@@ -41,6 +41,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from learning.evaluation.experiment import load_run_inputs, model_checkpoint  # noqa: E402
+from learning.evaluation.seeds import check_screening_seeds  # noqa: E402
 from learning.evaluation.trials import ASMJudge, MatchingSettings, matching_trials  # noqa: E402
 from learning.models.diffusion import load_diffuser  # noqa: E402
 from learning.planning.planner import AlignDiffPlanner, PlannerSettings  # noqa: E402
@@ -104,12 +105,24 @@ def main() -> None:
     parser.add_argument("--dataset", required=True, type=Path)
     parser.add_argument("--trials", type=int, default=16)
     parser.add_argument("--steps", type=int, default=96, help="trial length T")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--seed", type=int, default=0, help="matching seed (a tuning seed, 0-99)"
+    )
+    parser.add_argument(
+        "--final",
+        action="store_true",
+        help="allow a reporting seed (100 and up): it chooses a setting, so "
+        "screening belongs on tuning seeds",
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--reference", default=REFERENCE)
     parser.add_argument("--fast", nargs="*", default=list(FAST))
     parser.add_argument("--max-drop", type=float, default=0.05)
     args = parser.parse_args()
+    try:
+        check_screening_seeds([args.seed], final=args.final)
+    except ValueError as error:
+        parser.error(str(error))
     torch.set_num_threads(args.threads)
     checkpoint = model_checkpoint(args.run, "AlignDiff")
     for path in (checkpoint, args.run / "asm" / "asm.pt", args.run / "strengths.h5"):

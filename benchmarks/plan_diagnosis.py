@@ -27,7 +27,8 @@ Two measurements on a finished evaluation run (``--run``, the job folder of
    denoise in so few steps plans jumps the robot cannot make;
 6. matching (not run unless named): the MAE area of ``manage.py evaluate``'s
    matching trials (``--trials`` trials of seed ``--seed``, the same starts
-   and preferences for every policy) under both judges, for GC, the base
+   and preferences for every policy; a reporting seed, 100 and up, only
+   with ``--final``: `learning.evaluation.seeds`) under both judges, for GC, the base
    setting and each variant: planner settings screened on the run's models
    without training again (about 7 minutes per AlignDiff setting for 32
    trials), with each AlignDiff setting's shares of plans chosen with a
@@ -68,6 +69,7 @@ from learning.evaluation.experiment import (  # noqa: E402
     load_run_inputs,
     model_checkpoint,
 )
+from learning.evaluation.seeds import check_screening_seeds  # noqa: E402
 from learning.evaluation.trials import (  # noqa: E402
     ASMJudge,
     MatchingSettings,
@@ -318,8 +320,19 @@ def main() -> None:
         default=SECTIONS,
     )
     parser.add_argument("--trials", type=int, default=32, help="matching trials")
-    parser.add_argument("--seed", type=int, default=0, help="matching seed")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="matching seed (a tuning seed, 0-99)"
+    )
+    parser.add_argument(
+        "--final",
+        action="store_true",
+        help="allow a reporting seed (100 and up): the one final check, not screening",
+    )
     args = parser.parse_args()
+    try:
+        check_screening_seeds([args.seed], final=args.final)
+    except ValueError as error:
+        parser.error(str(error))
     torch.set_num_threads(args.threads)
     data, planning, run_scorer = load_run_inputs(args.dataset, args.run)
     if planning.env != "walker":

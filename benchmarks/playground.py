@@ -20,12 +20,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+# The playground renders its frames off-screen, as manage.py sets it up.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def _setting(item: str) -> tuple[str, object]:

@@ -55,13 +55,20 @@ def _asm_for(job: Job):
 
 
 def models_source(
-    *, study: Study, job_id: int, model: int | None, spec: dict | None = None
+    *,
+    study: Study,
+    job_id: int,
+    model: int | None,
+    spec: dict | None = None,
+    final: bool = False,
 ) -> Job:
     """The finished evaluation job whose trained models a new job on ``study``
     evaluates (config ``models_from``), or a ServiceError saying why not.
 
     With ``spec`` (the new job's ExperimentSpec fields), the source must also
-    have trained what that spec would (`learning.evaluation.experiment.check_reusable`).
+    have trained what that spec would (`learning.evaluation.experiment.check_reusable`),
+    and evaluating trained models again is screening: reporting seeds are
+    refused unless ``final`` (`learning.evaluation.seeds`).
     """
     source = (
         Job.objects.filter(pk=job_id, kind=Job.Kind.EVALUATE)
@@ -92,6 +99,7 @@ def models_source(
         )
     if spec is not None:
         from learning.evaluation.experiment import ExperimentSpec, check_reusable
+        from learning.evaluation.seeds import check_screening_seeds
 
         try:
             check_reusable(
@@ -99,6 +107,7 @@ def models_source(
                 ExperimentSpec.from_dict(spec),
                 study.dataset.file_path,
             )
+            check_screening_seeds(spec.get("seeds", ()), final=final)
         except ValueError as error:
             raise ServiceError(str(error)) from error
     return source

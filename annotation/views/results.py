@@ -54,6 +54,23 @@ def study_results(request, study_id: int):
     return _results_page(request, _study(request, study_id))
 
 
+def _with_paper_areas(results: dict, *, labels: str) -> None:
+    """Each table row gets the paper's area for its algorithm and robot
+    (``paper``: {mean, std}, or None), the results their seed set and the
+    paper's label source."""
+    from learning.evaluation.paper import paper_area
+    from learning.evaluation.seeds import seed_set
+
+    for row in results["table"]:
+        area = paper_area(results["env"], row["algorithm"], labels=labels)
+        row["paper"] = None if area is None else {"mean": area[0], "std": area[1]}
+    results.setdefault("seed_set", seed_set(results["spec"]["seeds"]))
+    results["paper_labels"] = labels
+    results["authors_missing"] = any(
+        row.get("asm_authors_mean") is None for row in results["table"]
+    )
+
+
 def _results_page(request, study, *, form=None, status: int = 200):
     """The results page; ``job_evaluate`` shows it again with a refused form."""
     from .estimates import form_estimate
@@ -79,6 +96,9 @@ def _results_page(request, study, *, form=None, status: int = 200):
     )
     attributes = []
     if results:
+        _with_paper_areas(
+            results, labels="synthetic" if not chosen.config.get("model") else "human"
+        )
         labelled = dict(zip(results["attributes"], results["labelled"], strict=True))
         attributes = [
             {"name": name, "labelled": labelled[name]} for name in results["attributes"]

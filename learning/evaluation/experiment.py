@@ -654,7 +654,9 @@ def _matching_cached(
         "masks": result.masks,
         "exhibited": result.exhibited,
         "maes": result.maes,
+        "segment_maes": result.segment_maes,
         "areas": result.areas,
+        "areas_authors": result.areas_authors,
         "decisions_per_second": result.decisions_per_second,
         "diverged_share": result.diverged_share,
         "fallen_share": result.fallen_share,
@@ -674,22 +676,34 @@ def _mean_or_none(values: list[float | None]) -> float | None:
     return float(np.mean(present))
 
 
+def _area_cell(mean: float | None, std: float | None) -> str:
+    return "-" if mean is None else f"{mean:.3f} ± {std:.3f}"
+
+
 def _table_markdown(rows: list[dict], spec: ExperimentSpec, env: str) -> str:
+    from learning.evaluation.seeds import seed_set
+
     lines = [
         f"MAE area on {env} ({spec.preset}; mean ± std over {len(spec.seeds)} "
-        f"seed(s) x {spec.n_trials} trials)",
+        f"{seed_set(spec.seeds)} seed(s) x {spec.n_trials} trials; ours: 50 "
+        "log-spaced thresholds, authors': their plot.py's 100)",
         "",
-        "| Algorithm | Area (attribute model) | Area (scripts) | Ended fallen "
-        "| Decisions/s |",
-        "|---|---|---|---|---|",
+        "| Algorithm | Attribute model, ours | Attribute model, authors' "
+        "| Scripts, ours | Scripts, authors' | Ended fallen | Decisions/s "
+        "| Train s | Train steps |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         fallen = row.get("fallen_share")
+        steps = row.get("train_steps")
         lines.append(
-            f"| {row['algorithm']} | {row['asm_mean']:.3f} ± {row['asm_std']:.3f} "
-            f"| {row['script_mean']:.3f} ± {row['script_std']:.3f} "
+            f"| {row['algorithm']} | {_area_cell(row['asm_mean'], row['asm_std'])} "
+            f"| {_area_cell(row.get('asm_authors_mean'), row.get('asm_authors_std'))} "
+            f"| {_area_cell(row['script_mean'], row['script_std'])} "
+            f"| {_area_cell(row.get('script_authors_mean'), row.get('script_authors_std'))} "
             f"| {'-' if fallen is None else f'{fallen:.0%}'} "
-            f"| {row['decisions_per_second']:.1f} |"
+            f"| {row['decisions_per_second']:.1f} "
+            f"| {row['train_seconds']:.0f} | {'-' if steps is None else f'{steps:,}'} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -751,7 +765,12 @@ def run_experiment(
     matching = _matching_stage(
         policies, data, planning, judges, spec, out_dir, stages, progress
     )
-    summary = _summary_stage(matching, judges, train_seconds)
+    summary = _summary_stage(
+        matching,
+        judges,
+        train_seconds,
+        {n: _train_steps(m) for n, m in trained.items()},
+    )
     switching, covering = _switching_covering_stage(
         policies, data, planning, script_judge, spec, out_dir, stages, progress
     )
@@ -839,6 +858,14 @@ def _train_stage(
             train_seconds[name] = round(time.perf_counter() - tick, 1)
             _write_json(timing_file, {"seconds": train_seconds[name]})
     return trained, train_seconds
+
+
+def _train_steps(model: Any) -> int | None:
+    """Gradient steps a trained model took (TDL: its reward model's too)."""
+    steps = getattr(getattr(model, "config", None), "steps", None)
+    if not isinstance(steps, int):
+        return None
+    return steps + int(getattr(model.config, "reward_steps", 0) or 0)
 
 
 def _policies_stage(
@@ -933,25 +960,37 @@ class _Summary:
     thresholds: np.ndarray
     curves: dict[str, dict[str, list[float]]]  # judge -> algorithm -> curve
     areas: dict[str, dict[str, list[float]]]  # judge -> algorithm -> per seed
+    # the same in the authors' units; None for a seed cached without them
+    areas_authors: dict[str, dict[str, list[float | None]]]
     summary: dict[str, dict[str, tuple[float, float]]]  # judge -> algorithm
     rows: list[dict]  # the table, one row an algorithm
 
 
 def _summary_stage(
-    matching: dict[str, list[dict]], judges: list, train_seconds: dict[str, float]
+    matching: dict[str, list[dict]],
+    judges: list,
+    train_seconds: dict[str, float],
+    train_steps: dict[str, int | None],
 ) -> _Summary:
     from learning.evaluation.trials import mae_curve, mae_thresholds
 
     thresholds = mae_thresholds()
     curves: dict[str, dict[str, list[float]]] = {judge.name: {} for judge in judges}
     areas: dict[str, dict[str, list[float]]] = {judge.name: {} for judge in judges}
+    authors: dict[str, dict[str, list[float | None]]] = {j.name: {} for j in judges}
     summary: dict[str, dict[str, tuple[float, float]]] = {j.name: {} for j in judges}
+    authors_summary: dict[str, tuple[float | None, float | None]] = {}
     rows = []
     for name, seeds in matching.items():
         for judge in judges:
             per_seed = [run["areas"][judge.name] for run in seeds]
             areas[judge.name][name] = per_seed
             summary[judge.name][name] = summarise(per_seed)
+            theirs = [run.get("areas_authors", {}).get(judge.name) for run in seeds]
+            authors[judge.name][name] = theirs
+            authors_summary[judge.name] = (
+                (None, None) if None in theirs else summarise(theirs)
+            )
             all_maes = np.concatenate(
                 [np.asarray(run["maes"][judge.name], dtype=np.float64) for run in seeds]
             )
@@ -963,6 +1002,10 @@ def _summary_stage(
                 "asm_std": summary["asm"][name][1],
                 "script_mean": summary["script"][name][0],
                 "script_std": summary["script"][name][1],
+                "asm_authors_mean": authors_summary["asm"][0],
+                "asm_authors_std": authors_summary["asm"][1],
+                "script_authors_mean": authors_summary["script"][0],
+                "script_authors_std": authors_summary["script"][1],
                 "decisions_per_second": float(
                     np.mean([run["decisions_per_second"] for run in seeds])
                 ),
@@ -973,9 +1016,10 @@ def _summary_stage(
                     [run.get("fallen_share") for run in seeds]
                 ),
                 "train_seconds": train_seconds[name],
+                "train_steps": train_steps.get(name),
             }
         )
-    return _Summary(thresholds, curves, areas, summary, rows)
+    return _Summary(thresholds, curves, areas, authors, summary, rows)
 
 
 def _switching_covering_stage(
@@ -1132,6 +1176,7 @@ def _results(
 ) -> dict[str, Any]:
     """What results.json holds (less the run's seconds)."""
     from learning.data.datasets import dataset_hash
+    from learning.evaluation.seeds import seed_set
     from learning.evaluation.trials import DEFAULT_TRIAL_STEPS
 
     trial_steps = spec.trial_steps or DEFAULT_TRIAL_STEPS.get(
@@ -1146,6 +1191,8 @@ def _results(
         "thresholds": summary.thresholds.tolist(),
         "curves": summary.curves,
         "areas": summary.areas,
+        "areas_authors": summary.areas_authors,
+        "seed_set": seed_set(spec.seeds),
         "table": summary.rows,
         "switching": switching,
         "covering": {

@@ -11,6 +11,18 @@ The curve gives, for log-spaced thresholds from 1 down to 0.01, the share of
 trials whose MAE lies below the threshold; its area is the mean of the curve
 over the thresholds (1 when every trial is within 0.01 of its target).
 
+The authors' area (their ``plot.py``), reported beside ours: 100 thresholds,
+x_j = exp(-4.6 j / 89) for j = 0..89 (1 down to 0.01) and then 10 evenly
+spaced from 0.01 down to 0 (0.01 itself twice, as theirs), and
+
+    area_authors = (1 / 100) sum_j  #{trials i : min_s MAE_i,s < x_j} / n
+
+where MAE_i,s is trial i's MAE over its segment s. For Walker a trial's best
+segment counts (their three 50-step segments; here the judged ``H``-step
+windows, `MatchingResult.segment_maes`); elsewhere the trial's one MAE (their
+one segment). On the same MAEs their thresholds, denser near 0, give a lower
+area than ours (`mae_area_authors`).
+
 Exhibited strengths come from a *judge*, applied to the non-overlapping
 ``H``-step windows after the first ``settle`` steps (the time a policy gets to
 leave the behaviour of its initial state) and averaged over them:
@@ -49,6 +61,8 @@ from learning.models.policy import PlanningData, Policy, StrengthScorer
 # for Hopper and Humanoid (100-step horizons).
 DEFAULT_TRIAL_STEPS = {"walker": 192, "hopper": 500, "humanoid": 500}
 N_THRESHOLDS = 50
+# Robots on which the authors' area counts a trial's best segment (module docstring).
+AUTHORS_BEST_SEGMENT = ("walker",)
 
 
 def mae_thresholds(n: int = N_THRESHOLDS) -> np.ndarray:
@@ -71,6 +85,29 @@ def mae_area(maes: np.ndarray, thresholds: np.ndarray | None = None) -> float:
     return float(np.mean(mae_curve(maes, thresholds)))
 
 
+def authors_thresholds() -> np.ndarray:
+    """The authors' 100 MAE thresholds (module docstring), 1 down to 0."""
+    logs = np.exp(np.linspace(0.0, -4.6, 90))
+    return np.concatenate([logs, np.linspace(logs[-1], 0.0, 10)])
+
+
+def mae_area_authors(maes: np.ndarray) -> float:
+    """The authors' area (module docstring) of ``maes``: (trials,), or
+    (trials, segments) where a trial's best (lowest) segment MAE counts.
+    Unjudged (NaN) segments are skipped; a trial with none is dropped."""
+    maes = np.asarray(maes, dtype=np.float64)
+    if maes.ndim == 2:
+        judged = np.isfinite(maes).any(axis=1)
+        best = np.full(len(maes), np.nan)
+        best[judged] = np.nanmin(maes[judged], axis=1)
+        maes = best
+    elif maes.ndim != 1:
+        raise ValueError(
+            f"maes must be (trials,) or (trials, segments), got shape {maes.shape}"
+        )
+    return float(np.mean(mae_curve(maes, authors_thresholds())))
+
+
 def masked_mae(
     exhibited: np.ndarray, target: np.ndarray, mask: np.ndarray
 ) -> np.ndarray:
@@ -84,6 +121,20 @@ def masked_mae(
     count = mask.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(count > 0, error.sum(axis=1) / count, np.nan)
+
+
+def window_maes(
+    strengths: np.ndarray, target: np.ndarray, mask: np.ndarray
+) -> np.ndarray:
+    """Per-window MAE (B, W) of judged strengths (B, W, k), as `masked_mae`."""
+    strengths = np.asarray(strengths, dtype=np.float64)
+    b, w, k = strengths.shape
+    flat = masked_mae(
+        strengths.reshape(b * w, k),
+        np.repeat(target, w, axis=0),
+        np.repeat(mask, w, axis=0),
+    )
+    return flat.reshape(b, w)
 
 
 # ---------------------------------------------------------------- judges
@@ -322,12 +373,21 @@ def judged_windows(n_steps: int, horizon: int, settle: int) -> np.ndarray:
     return starts
 
 
+def window_strengths(
+    rollouts: Rollouts, judge: Judge, *, horizon: int, settle: int
+) -> np.ndarray:
+    """Judged strengths (B, W, k) of the windows after ``settle`` steps."""
+    starts = judged_windows(rollouts.n_steps, horizon, settle)
+    return judge.window_strengths(rollouts, starts, horizon)
+
+
 def exhibited_strengths(
     rollouts: Rollouts, judge: Judge, *, horizon: int, settle: int
 ) -> np.ndarray:
     """Mean judged strength (B, k) over the windows after ``settle`` steps."""
-    starts = judged_windows(rollouts.n_steps, horizon, settle)
-    return _nanmean(judge.window_strengths(rollouts, starts, horizon), axis=1)
+    return _nanmean(
+        window_strengths(rollouts, judge, horizon=horizon, settle=settle), axis=1
+    )
 
 
 def _nanmean(values: np.ndarray, axis: int) -> np.ndarray:
@@ -362,10 +422,20 @@ class MatchingResult:
     seconds: float
     # trials whose last state is fallen (FALL_TESTS); None: no rule for the env
     fallen_share: float | None = None
+    # judge name -> (n, W): the MAE of each judged window of each trial
+    segment_maes: dict[str, np.ndarray] = field(default_factory=dict)
+    # the authors' count: each trial's best window (AUTHORS_BEST_SEGMENT envs)
+    best_segment: bool = False
     areas: dict[str, float] = field(default_factory=dict)
+    areas_authors: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.areas = {name: mae_area(m) for name, m in self.maes.items()}
+        self.areas_authors = {
+            name: mae_area_authors(self.segment_maes[name] if self.best_segment else m)
+            for name, m in self.maes.items()
+            if not self.best_segment or name in self.segment_maes
+        }
 
 
 def matching_trials(
@@ -389,7 +459,7 @@ def matching_trials(
     rng = np.random.default_rng(seed)
     qpos0, qvel0 = initial_states(data, rng, settings.n_trials)
     targets, masks = planning.random_preferences(rng, settings.n_trials)
-    exhibited: dict[str, list[np.ndarray]] = {judge.name: [] for judge in judges}
+    windows: dict[str, list[np.ndarray]] = {judge.name: [] for judge in judges}
     policy_seconds, decisions, diverged, fallen = 0.0, 0, 0, 0
     fall_test = FALL_TESTS.get(planning.env)
     total = settings.n_trials * steps
@@ -420,12 +490,13 @@ def matching_trials(
         if fall_test is not None:
             fallen += int(fall_test(runs.observations[:, -1]).sum())
         for judge in judges:
-            exhibited[judge.name].append(
-                exhibited_strengths(
-                    runs, judge, horizon=planning.horizon, settle=settle
-                )
+            windows[judge.name].append(
+                window_strengths(runs, judge, horizon=planning.horizon, settle=settle)
             )
-    exhibited_all = {name: np.concatenate(parts) for name, parts in exhibited.items()}
+    by_window = {name: np.concatenate(parts) for name, parts in windows.items()}
+    exhibited_all = {
+        name: _nanmean(values, axis=1) for name, values in by_window.items()
+    }
     return MatchingResult(
         seed=seed,
         targets=targets,
@@ -435,6 +506,11 @@ def matching_trials(
             name: masked_mae(values, targets, masks)
             for name, values in exhibited_all.items()
         },
+        segment_maes={
+            name: window_maes(values, targets, masks)
+            for name, values in by_window.items()
+        },
+        best_segment=planning.env in AUTHORS_BEST_SEGMENT,
         decisions_per_second=decisions / max(policy_seconds, 1e-9),
         diverged_share=diverged / settings.n_trials,
         seconds=time.perf_counter() - started,

@@ -41,6 +41,18 @@ def test_evaluate_prints_the_table_of_every_algorithm(study, capsys):
     spec = json.loads((job.work_dir / "spec.json").read_text())
     assert spec["train_options"] == {"TDL": {"reward_steps": 10}}
     assert spec["asm_steps"] == 30 and spec["trial_steps"] == 64
+    # Reporting seeds by default; the table has the authors' areas and the
+    # training steps (TDL: its reward model's too).
+    results = json.loads((job.work_dir / "results.json").read_text())
+    assert results["spec"]["seeds"] == [100] and results["seed_set"] == "reporting"
+    rows = {row["algorithm"]: row for row in results["table"]}
+    assert {name: rows[name]["train_steps"] for name in rows} == {
+        "AlignDiff": 10, "GC": 10, "SM": 10, "TDL": 20,
+    }  # fmt: skip
+    for row in rows.values():
+        assert 0.0 <= row["asm_authors_mean"] <= 1.0
+        assert 0.0 <= row["script_authors_mean"] <= 1.0
+    assert "Attribute model, authors'" in out and "reporting seed(s)" in out
 
 
 @pytest.mark.parametrize(
@@ -58,6 +70,7 @@ def test_evaluate_prints_the_table_of_every_algorithm(study, capsys):
             "unknown PlannerSettings fields.*n_candiates.*valid: n_candidates",
         ),
         (["--planner", "sampler=euler"], "unknown sampler 'euler'"),
+        (["--seeds", "0"], "--seeds: the number of seeds must be 1-100"),
     ],
 )
 def test_bad_options_are_refused_and_nothing_runs(study, args, message):
@@ -104,14 +117,16 @@ def test_an_inverse_dynamics_planner_trains_its_model_into_the_run(study):
 
 def test_a_job_can_evaluate_a_finished_jobs_models_with_other_settings(study, capsys):
     """``--reuse-models JOB``: another planner setting without training again;
-    a job that trained otherwise is refused and no job is created."""
+    a job that trained otherwise is refused and no job is created, and so is
+    one on reporting seeds (the default set) unless it says ``--final``."""
     args = [a for a in TINY if a not in ("AlignDiff=10", "SM=10", "TDL=10")]
     args = args[: args.index("--option")] + args[args.index("--planner") :]
     call_command("evaluate", "--study", str(study.pk), "--algorithms", "GC", *args)
     first = Job.objects.get(kind=Job.Kind.EVALUATE)
     capsys.readouterr()
     call_command("evaluate", "--study", str(study.pk), "--algorithms", "GC",
-                 *args, "--trials", "3", "--reuse-models", str(first.pk))  # fmt: skip
+                 *args, "--trials", "3", "--reuse-models", str(first.pk),
+                 "--final")  # fmt: skip
     second = Job.objects.exclude(pk=first.pk).get()
     assert second.status == Job.Status.DONE and "| GC |" in capsys.readouterr().out
     assert second.config["models_from"] == first.pk
@@ -119,6 +134,7 @@ def test_a_job_can_evaluate_a_finished_jobs_models_with_other_settings(study, ca
     results = json.loads((second.work_dir / "results.json").read_text())
     assert results["models_from"]["source"] == str(first.work_dir.resolve())
     assert results["spec"]["n_trials"] == 3
+    assert results["spec"]["seeds"] == [100] and results["seed_set"] == "reporting"
     checkpoint = "models/GC/checkpoint.pt"
     assert (second.work_dir / checkpoint).read_bytes() == (
         first.work_dir / checkpoint
@@ -127,6 +143,7 @@ def test_a_job_can_evaluate_a_finished_jobs_models_with_other_settings(study, ca
         (["--reuse-models", "999"], "no evaluation job 999"),
         (["--reuse-models", str(first.pk), "--labels", "70"], "labels: 60 there"),
         (["--reuse-models", str(first.pk), "--algorithms", "SM"], "did not train"),
+        (["--reuse-models", str(first.pk)], r"seed\(s\) 100 are reporting seeds"),
     ]:
         with pytest.raises(CommandError, match=message):
             call_command(

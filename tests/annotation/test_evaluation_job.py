@@ -119,6 +119,13 @@ def test_results_page_shows_the_table_and_plots(client, evaluated, study_owner):
     for name in ("AlignDiff", "GC", "SM", "TDL"):
         assert f'data-algorithm="{name}"' in html
     assert 'data-plot="mae_curves.png"' in html
+    # Seed 0 is a tuning seed, and the page says these are no figures to report.
+    assert 'data-seed-set="tuning"' in html and "not figures to report" in html
+    # Both units under both judges, and the paper's Walker figure beside ours.
+    row = html.split('data-algorithm="AlignDiff"')[1].split("</tr>")[0]
+    assert row.count("±") == 5  # ours and authors' twice, the paper's
+    assert "0.621 ± 0.023" in row
+    assert 'data-authors="asm">–' not in row
     assert 'id="pg-start"' in html  # a planner exists, so the playground shows
     # The plot files are served to the study's admin.
     src = html.split('data-plot="mae_curves.png"')[0].rsplit('src="', 1)[1]

@@ -8,6 +8,7 @@ from learning.evaluation.trials import (
     covering_histogram,
     judged_windows,
     mae_area,
+    mae_area_authors,
     mae_curve,
     mae_thresholds,
     masked_mae,
@@ -53,6 +54,48 @@ def test_mae_curve_and_area_by_hand():
     assert mae_curve(np.array([0.05, np.nan]), thresholds) == pytest.approx(
         [1.0, 1.0, 0.0]
     )
+
+
+def _authors_plot_py_area(mae: np.ndarray) -> float:
+    """The authors' plot.py for one algorithm and seed, as they wrote it:
+    ``mae`` (n_samples, n_seg), the area after the last segment."""
+    n_samples, n_seg = mae.shape
+    x = np.exp(np.linspace(0, -4.6, 90))
+    x = np.concatenate([x, np.linspace(x[-1], 0, 10)])
+    t = n_seg - 1
+    return (
+        np.array(
+            [(np.where(mae[:, : (t + 1)].min(-1) < j)[0]).size / n_samples for j in x]
+        ).sum()
+        * 1
+        / 100
+    )
+
+
+def test_the_authors_area_is_their_plot_py():
+    rng = np.random.default_rng(0)
+    for shape in [(100, 3), (64, 1), (32, 5)]:
+        maes = rng.uniform(0.0, 0.6, shape) ** 2
+        assert mae_area_authors(maes) == pytest.approx(_authors_plot_py_area(maes))
+    one = rng.uniform(0.0, 0.6, 50)
+    assert mae_area_authors(one) == pytest.approx(_authors_plot_py_area(one[:, None]))
+
+
+def test_the_authors_area_by_hand():
+    # exp(-4.6 j / 89) > 0.5 for j = 0..13: 14 of the 100 thresholds.
+    assert mae_area_authors(np.array([0.5])) == pytest.approx(0.14)
+    # The best segment counts; an unjudged one is skipped.
+    assert mae_area_authors(np.array([[2.0, 0.5, np.nan]])) == pytest.approx(0.14)
+    # 0 is below all thresholds but the last (0 itself): 99 of 100.
+    assert mae_area_authors(np.zeros(4)) == pytest.approx(0.99)
+    assert mae_area_authors(np.array([[np.nan, np.nan], [0.5, 0.7]])) == pytest.approx(
+        0.14
+    )
+    # Denser near 0 than ours: the same MAEs give a lower area in their units.
+    maes = np.random.default_rng(1).uniform(0.0, 0.5, 200)
+    assert mae_area_authors(maes) < mae_area(maes)
+    with pytest.raises(ValueError, match="trials,"):
+        mae_area_authors(np.zeros((2, 2, 2)))
 
 
 def test_masked_mae_ignores_unasked_and_unjudged_attributes():
@@ -131,6 +174,11 @@ def test_matching_trials_run_every_judge_and_are_seeded(tiny_behaviour, tiny_pla
     assert first.fallen_share == 1.0
     for name in ("asm", "script"):
         assert 0.0 <= first.areas[name] <= 1.0
+        # The authors' area (walker): each trial's best judged window counts.
+        windows = first.segment_maes[name]
+        assert windows.shape == (3, len(judged_windows(70, tiny_planning.horizon, 4)))
+        assert first.best_segment
+        assert first.areas_authors[name] == mae_area_authors(windows)
     again = matching_trials(
         policy, tiny_behaviour, tiny_planning, judges, settings, seed=3
     )

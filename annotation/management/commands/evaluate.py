@@ -36,6 +36,19 @@ class Command(BaseCommand):
             "--labels", type=int, default=3200, help="synthetic labels for a new ASM"
         )
         parser.add_argument("--seeds", type=int, default=3, help="evaluation seeds")
+        parser.add_argument(
+            "--seed-set",
+            default="reporting",
+            choices=["reporting", "tuning"],
+            help="reporting seeds (100 and up) for reported figures, tuning seeds "
+            "(0 and up) for choosing settings",
+        )
+        parser.add_argument(
+            "--final",
+            action="store_true",
+            help="with --reuse-models: allow reporting seeds (the one final run; "
+            "screening other settings belongs on tuning seeds)",
+        )
         parser.add_argument("--trials", type=int, default=64, help="trials per seed")
         parser.add_argument(
             "--steps",
@@ -86,6 +99,7 @@ class Command(BaseCommand):
         from annotation import services
         from annotation.models import Job, Study
         from learning.evaluation.experiment import ExperimentSpec
+        from learning.evaluation.seeds import evaluation_seeds
 
         if options["resume"]:
             job = Job.objects.filter(
@@ -103,11 +117,15 @@ class Command(BaseCommand):
             study = Study.objects.filter(pk=options["study"]).first()
             if study is None:
                 raise CommandError(f"no study with id {options['study']}")
+            try:
+                seeds = evaluation_seeds(options["seeds"], options["seed_set"])
+            except ValueError as error:
+                raise CommandError(f"--seeds: {error}") from error
             spec = {
                 "algorithms": options["algorithms"],
                 "preset": options["preset"],
                 "labels": options["labels"],
-                "seeds": list(range(options["seeds"])),
+                "seeds": seeds,
                 "n_trials": options["trials"],
                 "train_steps": _pairs(options["steps"], int, "--steps"),
                 "planner": _pairs(options["planner"], _number, "--planner"),
@@ -130,6 +148,7 @@ class Command(BaseCommand):
                         job_id=options["reuse_models"],
                         model=options["model"],
                         spec=spec,
+                        final=options["final"],
                     )
                 except services.ServiceError as error:
                     raise CommandError(str(error)) from error
