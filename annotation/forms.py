@@ -462,6 +462,15 @@ class EvaluateForm(forms.Form):
         required=False,
         label="AlignDiff training",
     )
+    budget = forms.ChoiceField(
+        choices=[
+            ("steps", "their presets' steps (minutes)"),
+            ("equal", "as long as AlignDiff trains (the fair comparison)"),
+        ],
+        initial="steps",
+        required=False,  # blank: steps
+        label="Baseline training",
+    )
     model = forms.ModelChoiceField(
         queryset=ModelArtifact.objects.none(),
         required=False,
@@ -549,6 +558,7 @@ class EvaluateForm(forms.Form):
                 data["seeds"], data.get("seed_set") or "reporting"
             ),
             "n_trials": data["trials"],
+            "budget": data.get("budget") or "steps",
             **copy.deepcopy(
                 services.evaluation.DIFFUSER_CHOICES[data.get("diffuser") or ""]
             ),

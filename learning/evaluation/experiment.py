@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -55,6 +56,9 @@ class ExperimentStopped(Exception):
     """``on_progress`` asked the run to stop; its checkpoints are kept."""
 
 
+BUDGETS = ("steps", "equal")
+
+
 @dataclass(frozen=True)
 class ExperimentSpec(StoredConfig):
     """What one run trains and measures; every default is the cpu-demo scale."""
@@ -77,8 +81,15 @@ class ExperimentSpec(StoredConfig):
     switching_steps: int = 800  # the paper's run; targets change every quarter
     covering: tuple[str, ...] = ("speed", "torso_height")
     covering_trials: int = 48
+    # "steps": each baseline trains its preset's steps (or train_steps');
+    # "equal": at least AlignDiff's training time (`equal_budget_steps`).
+    budget: str = "steps"
 
     def __post_init__(self) -> None:
+        if self.budget not in BUDGETS:
+            raise ValueError(
+                f"unknown budget {self.budget!r}; valid: {', '.join(BUDGETS)}"
+            )
         unknown = [name for name in self.algorithms if name not in ALGORITHM_NAMES]
         if unknown or not self.algorithms:
             raise ValueError(
@@ -293,24 +304,59 @@ def _with_overrides(config, name: str, spec: ExperimentSpec):
     return dataclasses.replace(config, **options)
 
 
+def learner_config(name: str, spec: ExperimentSpec, env: str):
+    """The training config of algorithm ``name`` under ``spec`` on ``env``:
+    its preset with the spec's ``train_steps`` and ``train_options``; under
+    ``budget="equal"`` a baseline without its own ``train_steps`` trains
+    `equal_budget_steps`."""
+    if name == "AlignDiff":
+        from learning.models.diffusion import preset_for
+
+        return _with_overrides(preset_for(spec.preset, env), name, spec)
+    from learning.baselines import preset_for as baseline_preset
+
+    config = _with_overrides(baseline_preset(name, spec.preset, env), name, spec)
+    if spec.budget == "equal" and not spec.train_steps.get(name):
+        config = dataclasses.replace(
+            config, steps=equal_budget_steps(name, config, spec, env)
+        )
+    return config
+
+
+def equal_budget_steps(name: str, config, spec: ExperimentSpec, env: str) -> int:
+    """Steps of baseline ``name`` (``config``: its settings otherwise) that
+    take at least AlignDiff's training time: the diffuser's steps and, when
+    the planner uses one, the inverse dynamics model, at the seconds per step
+    `learning.evaluation.durations.UNIT_SECONDS` measured on this kind of
+    machine, and never fewer than its own preset's. A fixed count, so a run
+    resumes and is reused as any other; its table shows the seconds each
+    learner really took. TDL's reward model counts in its steps."""
+    from learning.evaluation.durations import UNIT_SECONDS
+
+    aligndiff = learner_config("AlignDiff", spec, env)
+    budget = aligndiff.steps * UNIT_SECONDS["AlignDiff_train_step"]
+    if spec.planner.action_source == "inverse_dynamics":
+        budget += UNIT_SECONDS["idm_training"]
+    total = math.ceil(budget / UNIT_SECONDS[f"{name}_train_step"])
+    reward = int(getattr(config, "reward_steps", 0) or 0)
+    return max(config.steps, total - reward)
+
+
 def training_steps(spec: ExperimentSpec, env: str) -> dict[str, int]:
     """Gradient steps each learner of ``spec`` takes: its algorithms (TDL's
     reward model and policy together), the attribute model ("asm") and
     AlignDiff's inverse dynamics model ("idm", 0 when the planner reads
     actions off the plans)."""
-    from learning.baselines import preset_for as baseline_preset
     from learning.models.asm import ASM_PRESETS
-    from learning.models.diffusion import preset_for
 
     steps = {"asm": spec.asm_steps or ASM_PRESETS[spec.asm_preset].steps}
     for name in spec.algorithms:
+        config = learner_config(name, spec, env)
         if name == "AlignDiff":
-            config = _with_overrides(preset_for(spec.preset, env), name, spec)
             steps[name] = config.steps
             uses_idm = spec.planner.action_source == "inverse_dynamics"
             steps["idm"] = inverse_dynamics_config(spec).steps if uses_idm else 0
             continue
-        config = _with_overrides(baseline_preset(name, spec.preset, env), name, spec)
         steps[name] = config.steps + int(getattr(config, "reward_steps", 0))
     return steps
 
@@ -334,11 +380,10 @@ def _train_algorithm(
         if step % 25 == 0:
             report(step / max(total, 1), f"training {name}: step {step} of {total}")
 
+    config = learner_config(name, spec, planning.env)
     if name == "AlignDiff":
-        from learning.models.diffusion import preset_for
         from learning.models.train_diffuser import train_diffuser
 
-        config = _with_overrides(preset_for(spec.preset, planning.env), name, spec)
         total_steps = config.steps
         return train_diffuser(
             planning,
@@ -349,12 +394,8 @@ def _train_algorithm(
             checkpoint_path=checkpoint,
             checkpoint_every=max(config.steps // 10, 50),
         )
-    from learning.baselines import preset_for as baseline_preset
     from learning.baselines import train_baseline
 
-    config = _with_overrides(
-        baseline_preset(name, spec.preset, planning.env), name, spec
-    )
     total_steps = getattr(config, "total_steps", config.steps)
     extra = {"scorer": scorer} if name == "TDL" else {}
     return train_baseline(
@@ -509,6 +550,7 @@ MODELS_FROM_NAME = "models_from.json"
 # and options); two runs that agree on them train the same models.
 TRAINING_FIELDS = (
     "preset",
+    "budget",
     "asm_preset",
     "asm_steps",
     "labels",

@@ -91,6 +91,9 @@ def test_the_forms_show_an_estimate_and_the_endpoint_follows_changes(study, clie
     three = _seconds(client, url, **{**form, "seeds": 3})
     short = _seconds(client, url, **{**form, "diffuser": ""})
     assert one < three and short < one
+    # GC trained as long as AlignDiff: the estimate grows by about that time.
+    fair = _seconds(client, url, **{**form, "budget": "equal"})
+    assert fair > one + 2000
     paper = client.get(url, {**form, "preset": "paper", "diffuser": ""}).json()
     assert paper["seconds"] is None and "no measured duration" in paper["text"]
 

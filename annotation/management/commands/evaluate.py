@@ -65,6 +65,13 @@ class Command(BaseCommand):
             help="other training settings per algorithm, e.g. TDL.reward_steps=500",
         )
         parser.add_argument(
+            "--budget",
+            default="steps",
+            choices=["steps", "equal"],
+            help="baselines train their presets' steps, or at least as long as "
+            "AlignDiff trains (equal: the fair comparison; --steps NAME=N still wins)",
+        )
+        parser.add_argument(
             "--asm-steps", type=int, help="training steps of a new attribute model"
         )
         parser.add_argument(
@@ -132,6 +139,7 @@ class Command(BaseCommand):
                 "switching": not options["no_switching"],
                 "train_options": _options(options["option"]),
                 "asm_steps": options["asm_steps"],
+                "budget": options["budget"],
                 "trial_steps": options["trial_steps"],
             }
             if options["no_covering"]:
