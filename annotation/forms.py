@@ -431,6 +431,17 @@ class AboutYouForm(forms.Form):
 PRESETS = ("cpu-demo", "paper")
 
 
+def _optional_choice(label: str, **choices: str) -> forms.ChoiceField:
+    """A choice a post may leave out: blank stands for the first choice, the
+    one preselected."""
+    return forms.ChoiceField(
+        choices=list(choices.items()),
+        initial=next(iter(choices)),
+        required=False,
+        label=label,
+    )
+
+
 class EvaluateForm(forms.Form):
     algorithms = forms.MultipleChoiceField(
         choices=[(a, a) for a in ALGORITHM_NAMES],
@@ -462,14 +473,10 @@ class EvaluateForm(forms.Form):
         required=False,
         label="AlignDiff training",
     )
-    budget = forms.ChoiceField(
-        choices=[
-            ("steps", "their presets' steps (minutes)"),
-            ("equal", "as long as AlignDiff trains (the fair comparison)"),
-        ],
-        initial="steps",
-        required=False,  # blank: steps
-        label="Baseline training",
+    budget = _optional_choice(
+        "Baseline training",
+        steps="their presets' steps (minutes)",
+        equal="as long as AlignDiff trains (the fair comparison)",
     )
     model = forms.ModelChoiceField(
         queryset=ModelArtifact.objects.none(),
@@ -489,14 +496,10 @@ class EvaluateForm(forms.Form):
     seeds = forms.IntegerField(
         min_value=1, max_value=10, initial=3, label="Evaluation seeds"
     )
-    seed_set = forms.ChoiceField(
-        choices=[
-            ("reporting", "reporting (100 and up: for the figures you report)"),
-            ("tuning", "tuning (0 and up: for choosing settings)"),
-        ],
-        initial="reporting",
-        required=False,  # blank: reporting
-        label="Seed set",
+    seed_set = _optional_choice(
+        "Seed set",
+        reporting="reporting (100 and up: for the figures you report)",
+        tuning="tuning (0 and up: for choosing settings)",
     )
     final = forms.BooleanField(
         required=False,
@@ -558,7 +561,7 @@ class EvaluateForm(forms.Form):
                 data["seeds"], data.get("seed_set") or "reporting"
             ),
             "n_trials": data["trials"],
-            "budget": data.get("budget") or "steps",
+            "budget": data.get("budget") or "steps",  # blank: the first choice
             **copy.deepcopy(
                 services.evaluation.DIFFUSER_CHOICES[data.get("diffuser") or ""]
             ),
