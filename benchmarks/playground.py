@@ -41,16 +41,18 @@ def _setting(item: str) -> tuple[str, object]:
     return name, {"true": True, "false": False}.get(value.lower(), value)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def add_run_arguments(
+    parser: argparse.ArgumentParser, *, seconds: float, first_start: int
+) -> None:
+    """The options of a playground run: which planner, from where, how long."""
     parser.add_argument("--bundle", default=str(ROOT / "annotation/demo_files/planner"))
-    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--seconds", type=float, default=seconds)
     parser.add_argument("--starts", type=int, default=5)
     parser.add_argument(
         "--first-start",
         type=int,
-        default=101,
-        help="start seeds first-start, first-start+1, ... (tune on others)",
+        default=first_start,
+        help="start seeds first-start, first-start+1, ... (101 and up: reporting)",
     )
     parser.add_argument(
         "--value",
@@ -65,19 +67,41 @@ def main() -> None:
         metavar="FIELD=VALUE",
         help="planner settings over the playground's, e.g. fall_guard=true",
     )
+
+
+def start_run(args, options: dict, start: int):
+    """(policy, run) from start seed ``start``: the bundle's planner with
+    ``options``, its first learnt attribute asked for at ``args.value``."""
+    import numpy as np
+
+    from learning.evaluation.experiment import load_planner_bundle
+    from learning.planning.playground import PlaygroundRun, start_step
+
+    policy, data, labels = load_planner_bundle(args.bundle, options)
+    names = list(labels.attributes)
+    asked = [n for n, known in zip(names, labels.labelled, strict=True) if known][0]
+    # The worker seeds the start with the session's id.
+    step = start_step(data, np.random.default_rng(start))
+    run = PlaygroundRun(
+        policy, labels.env, data.qpos[step], data.qvel[step], horizon=labels.horizon
+    )
+    run.set_preference(
+        np.full(len(names), args.value, np.float32),
+        np.array([1.0 if n == asked else 0.0 for n in names], np.float32),
+    )
+    return policy, run
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    add_run_arguments(parser, seconds=60.0, first_start=101)
     args = parser.parse_args()
 
     import numpy as np
     import torch
     from tqdm import tqdm
 
-    from learning.evaluation.experiment import load_planner_bundle
-    from learning.planning.playground import (
-        PLAYGROUND_PLANNER,
-        PlaygroundRun,
-        start_step,
-        steady_run,
-    )
+    from learning.planning.playground import PLAYGROUND_PLANNER, steady_run
 
     torch.set_num_threads(1)  # as the worker runs it
     started = time.perf_counter()
@@ -85,17 +109,8 @@ def main() -> None:
     options = {**PLAYGROUND_PLANNER, **dict(_setting(item) for item in args.planner)}
     first = args.first_start
     for start in tqdm(range(first, first + args.starts), desc="playground runs"):
-        policy, data, labels = load_planner_bundle(args.bundle, options)
-        names = list(labels.attributes)
-        asked = [n for n, known in zip(names, labels.labelled, strict=True) if known][0]
-        target = np.full(len(names), args.value, np.float32)
-        mask = np.array([1.0 if n == asked else 0.0 for n in names], np.float32)
-        # The worker seeds the start with the session's id.
-        step = start_step(data, np.random.default_rng(start))
-        run = PlaygroundRun(
-            policy, labels.env, data.qpos[step], data.qvel[step], horizon=labels.horizon
-        )
-        result = steady_run(run, target, mask, args.seconds)
+        _, run = start_run(args, options, start)
+        result = steady_run(run, run.target, run.mask, args.seconds)
         runs.append(
             {
                 "start": start,

@@ -73,7 +73,9 @@ class ExperimentSpec(StoredConfig):
     labels: int = 3200  # synthetic training labels for the attribute model
     segment_length: int = 100  # states per labelled segment, the 100-step clips
     train_seed: int = 0
-    seeds: tuple[int, ...] = (0, 1, 2)  # evaluation seeds (trial sets)
+    # Evaluation seeds (trial sets); from 100 up they are reporting seeds
+    # (`learning.evaluation.seeds`), which evaluate and the form default to.
+    seeds: tuple[int, ...] = (0, 1, 2)
     n_trials: int = 64  # matching trials per seed
     trial_steps: int | None = None  # T; None: DEFAULT_TRIAL_STEPS
     planner: PlannerSettings = field(default_factory=PlannerSettings)  # AlignDiff's
