@@ -810,10 +810,7 @@ def run_experiment(
         policies, data, planning, judges, spec, out_dir, stages, progress
     )
     summary = _summary_stage(
-        matching,
-        judges,
-        train_seconds,
-        {n: _train_steps(m) for n, m in trained.items()},
+        matching, judges, train_seconds, training_steps(spec, planning.env)
     )
     switching, covering = _switching_covering_stage(
         policies, data, planning, script_judge, spec, out_dir, stages, progress
@@ -902,14 +899,6 @@ def _train_stage(
             train_seconds[name] = round(time.perf_counter() - tick, 1)
             _write_json(timing_file, {"seconds": train_seconds[name]})
     return trained, train_seconds
-
-
-def _train_steps(model: Any) -> int | None:
-    """Gradient steps a trained model took (TDL: its reward model's too)."""
-    steps = getattr(getattr(model, "config", None), "steps", None)
-    if not isinstance(steps, int):
-        return None
-    return steps + int(getattr(model.config, "reward_steps", 0) or 0)
 
 
 def _policies_stage(
@@ -1014,7 +1003,7 @@ def _summary_stage(
     matching: dict[str, list[dict]],
     judges: list,
     train_seconds: dict[str, float],
-    train_steps: dict[str, int | None],
+    train_steps: dict[str, int],
 ) -> _Summary:
     from learning.evaluation.trials import mae_curve, mae_thresholds
 
