@@ -44,6 +44,9 @@ class DemoSize:
     steps: int = 50_000
     episode_steps: int = 500
     first_episodes: int = 4
+    # Std of the DART pushes on the executed actions (0: none; see
+    # `learning.data.generate.run_episode`).
+    action_noise: float = 0.0
     n_pairs: int = 120
     first_pairs: int = 8
     workers: int = 2
@@ -72,6 +75,7 @@ def demo_build(*, size: DemoSize = DemoSize(), render_first: bool = True) -> Stu
                 env="walker",
                 steps=size.steps,
                 episode_steps=size.episode_steps,
+                action_noise=size.action_noise,
             )
     first = range(min(size.first_episodes, dataset.episodes_total))
     done = set(services.dataset_shards_done(dataset=dataset))

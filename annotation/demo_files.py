@@ -85,6 +85,7 @@ def dataset_plan() -> dict[str, Any]:
         "total_steps": size.steps,
         "episode_steps": size.episode_steps,
         "seed": DATASET_SEED,
+        **({"action_noise": size.action_noise} if size.action_noise else {}),
     }
 
 
@@ -229,6 +230,7 @@ def build_demo_files(
             total_steps=plan["total_steps"],
             episode_steps=plan["episode_steps"],
             seed=plan["seed"],
+            action_noise=plan.get("action_noise", 0.0),
             out_path=dataset,
             workers=workers,
             progress=progress,
@@ -239,7 +241,7 @@ def build_demo_files(
     generator = data.metadata.get("generator", {})
     if (
         mismatch
-        or generator.get("action_noise", 0.0)
+        or generator.get("action_noise", 0.0) != plan.get("action_noise", 0.0)
         or data.metadata.get("mode_steps")
     ):
         raise ValueError(

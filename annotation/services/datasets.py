@@ -23,16 +23,32 @@ MERGE_EVERY_EPISODES = 10
 
 
 def dataset_create_generated(
-    *, name: str, env: str, steps: int, seed: int = 0, episode_steps: int = 500
+    *,
+    name: str,
+    env: str,
+    steps: int,
+    seed: int = 0,
+    episode_steps: int = 500,
+    action_noise: float = 0.0,
 ) -> BehaviourDataset:
-    """A dataset row whose file the generator will write, shard by shard."""
+    """A dataset row whose file the generator will write, shard by shard.
+    ``action_noise`` > 0 pushes the executed actions as DART does
+    (`learning.data.generate.run_episode`)."""
     from learning.data.generate import plan_episodes
 
     if steps < episode_steps:
         raise ServiceError(
             f"steps must be at least one episode ({episode_steps}), got {steps}"
         )
-    plan = plan_episodes(env, total_steps=steps, episode_steps=episode_steps, seed=seed)
+    if not 0.0 <= action_noise <= 1.0:
+        raise ServiceError(f"action_noise must lie in [0, 1], got {action_noise}")
+    plan = plan_episodes(
+        env,
+        total_steps=steps,
+        episode_steps=episode_steps,
+        seed=seed,
+        action_noise=action_noise,
+    )
     return BehaviourDataset.objects.create(
         name=name,
         env=env,
@@ -40,7 +56,11 @@ def dataset_create_generated(
         steps_target=sum(spec.steps for spec in plan),
         episodes_total=len(plan),
         seed=seed,
-        metadata={"episode_steps": episode_steps, "generator": "mpc"},
+        metadata={
+            "episode_steps": episode_steps,
+            "generator": "mpc",
+            **({"action_noise": float(action_noise)} if action_noise else {}),
+        },
     )
 
 
@@ -77,6 +97,7 @@ def _plan(dataset: BehaviourDataset):
         total_steps=dataset.steps_target,
         episode_steps=dataset.metadata.get("episode_steps", 500),
         seed=dataset.seed,
+        action_noise=float(dataset.metadata.get("action_noise", 0.0)),
     )
 
 

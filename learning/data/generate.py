@@ -293,9 +293,11 @@ def run_episode(
     (Laskey et al., 2017): the states then show the robot pushed off its
     course and the controller bringing it back, and the actions stay the
     expert's answers to them. Such rows do not replay exactly (the executed
-    noise is not stored, only its seed: the episode's seed).
+    noise is not stored, only its seed: the episode's seed). The noise of
+    step t is drawn once for the episode, so a rewound step is pushed the
+    same way again and `executed_actions` recovers every step's.
 
-    Without action noise, a fall of a robot in `REWIND_ENVS` (the env's
+    A fall of a robot in `REWIND_ENVS` (the env's
     `FALL_TESTS` rule: Walker's torso below 0.6 m or tilted past 60 degrees)
     is undone: the episode goes back
     `REWIND_STEPS` control steps per retry to an upright recorded state and
@@ -306,7 +308,15 @@ def run_episode(
     """
     env = make_env(env_name, seed=spec.seed)
     config = config or spec.planner or PLANNER_PRESETS[env_name]
-    noise_rng = np.random.default_rng([spec.seed, 1])
+    # One action-sized normal per recorded step, drawn in order up front
+    # (the prefix of a longer draw is the same stream: `executed_actions`).
+    noise = (
+        np.random.default_rng([spec.seed, 1]).normal(
+            0.0, spec.action_noise, (spec.steps, env.act_dim)
+        )
+        if spec.action_noise > 0
+        else None
+    )
     observation = initial_state(env, spec.seed)
     controller = MPCController(env, spec.mode, config=config, seed=spec.seed)
     rows: dict[str, np.ndarray] = {
@@ -321,8 +331,7 @@ def run_episode(
     recorded = spec.steps
     diverged_at = None
     reported = 0
-    rewound = spec.action_noise == 0 and env_name in REWIND_ENVS
-    fallen = FALL_TESTS.get(env_name) if rewound else None
+    fallen = FALL_TESTS.get(env_name) if env_name in REWIND_ENVS else None
     rewinds = simulated = 0
     retries = 0  # rewinds since the episode last got past its furthest step
     furthest = 0
@@ -337,12 +346,8 @@ def run_episode(
             rows["actions"][t] = action
             rows["qpos"][t] = qpos
             rows["qvel"][t] = qvel
-            if spec.action_noise > 0:
-                action = np.clip(
-                    action + noise_rng.normal(0.0, spec.action_noise, action.shape),
-                    env.action_low,
-                    env.action_high,
-                )
+            if noise is not None:
+                action = np.clip(action + noise[t], env.action_low, env.action_high)
             observation, reward, done = env.step(action)
             simulated += 1
             rows["rewards"][t] = reward

@@ -43,7 +43,7 @@ import numpy as np
 from learning.common.atomic import atomic_path
 from learning.common.checkpoints import StoredConfig
 from learning.data.datasets import BehaviourData, load_dataset
-from learning.evaluation.algorithms import ALGORITHM_NAMES
+from learning.evaluation.algorithms import ALGORITHM_NAMES, BUDGETS
 from learning.models.policy import ASMScorer, PlanningData, Policy
 from learning.models.relabel import StrengthLabels
 from learning.planning.planner import PlannerSettings
@@ -54,9 +54,6 @@ HELD_OUT_SHARE = 0.2
 
 class ExperimentStopped(Exception):
     """``on_progress`` asked the run to stop; its checkpoints are kept."""
-
-
-BUDGETS = ("steps", "equal")
 
 
 @dataclass(frozen=True)

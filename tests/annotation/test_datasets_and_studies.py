@@ -106,6 +106,17 @@ def test_study_create_refuses_an_empty_dataset(db):
         services.study_create(name="x", dataset=row, n_pairs=3)
 
 
+@pytest.mark.parametrize("noise", [-0.1, 1.5])
+def test_a_generated_dataset_refuses_action_noise_out_of_range(db, noise):
+    with pytest.raises(
+        services.ServiceError, match=r"action_noise must lie in \[0, 1\]"
+    ):
+        services.dataset_create_generated(
+            name="pushed", env="walker", steps=500, action_noise=noise
+        )
+    assert not BehaviourDataset.objects.filter(name="pushed").exists()
+
+
 def test_dataset_coverage_command_fails_on_a_narrow_dataset(tiny_dataset, capsys):
     with pytest.raises(CommandError, match="coverage target missed"):
         call_command("dataset_coverage", str(tiny_dataset.file_path))

@@ -62,6 +62,7 @@ def test_the_start_states_are_the_dataset_the_demo_generates():
         total_steps=plan["total_steps"],
         episode_steps=plan["episode_steps"],
         seed=plan["seed"],
+        action_noise=plan.get("action_noise", 0.0),
     )[0]
     again = run_episode(plan["env"], first)
     shipped = load_dataset(DEMO_FILES / "planner" / "starts.h5")

@@ -42,7 +42,7 @@ def test_planner_options_and_action_noise_reach_the_data(tmp_path):
         (["--planner", "samples=8"], "unknown planner option 'samples'"),
         (["--planner", "n_samples=1"], "n_samples must be at least 2"),
         (["--action-noise=1.5"], r"--action-noise must lie in \[0, 1\]"),
-        (["--celery", "--action-noise=0.2"], "not supported with --celery"),
+        (["--celery", "--mode-steps=2"], "not supported with --celery"),
         (["--celery", "--register"], "--register is for local generation"),
     ],
 )
@@ -85,3 +85,20 @@ def test_register_refuses_a_file_name_that_is_no_slug(tmp_path):
     with pytest.raises(CommandError, match="'walker data' is not a slug"):
         _generate(out, "--register")
     assert not out.exists()
+
+
+@pytest.mark.django_db
+def test_celery_episodes_are_generated_with_the_asked_action_noise(tmp_path):
+    """The dataset row carries the noise, so every worker's episode is pushed
+    as asked; queueing the same dataset with other noise is refused."""
+    from annotation import services
+    from annotation.models import BehaviourDataset
+
+    out = tmp_path / "walker-pushed.h5"
+    _generate(out, "--celery", "--action-noise=0.2")
+    dataset = BehaviourDataset.objects.get(name="walker-pushed")
+    assert dataset.metadata["action_noise"] == 0.2
+    shard = load_dataset(services.dataset_generate_shard(dataset=dataset, index=1))
+    assert shard.metadata["generator"]["action_noise"] == 0.2
+    with pytest.raises(CommandError, match="generated with action noise 0.2, not 0.0"):
+        _generate(out, "--celery")

@@ -475,10 +475,30 @@ def test_rewinds_stop_at_the_budget_and_later_falls_are_recorded(monkeypatch):
     assert data.metadata["rewinds"] == 3
 
 
-def test_no_rewinds_with_action_noise(monkeypatch):
-    monkeypatch.setitem(generate.FALL_TESTS, "walker", lambda obs: np.array([True]))
-    spec = dataclasses.replace(_spec(steps=6, seed=5), action_noise=0.1)
-    assert run_episode("walker", spec).metadata["rewinds"] == 0
+def test_falls_under_action_noise_are_rewound_and_pushed_the_same_way_again(
+    monkeypatch,
+):
+    """DART's pushes and rewinds together: a rewound step runs with the noise
+    drawn for that step, so the executed actions recovered from the seed
+    are the ones that made every recorded next state."""
+    monkeypatch.setitem(generate.FALL_TESTS, "walker", _falls_at({20, 30}))
+    monkeypatch.setattr(generate, "REWIND_STEPS", 8)
+    spec = dataclasses.replace(_spec(steps=40, seed=5), action_noise=0.3)
+    data = run_episode("walker", spec)
+    assert data.metadata["rewinds"] == 2
+    assert data.metadata["simulated_steps"] == 21 + 10 + 27
+    data.metadata["episodes"] = [{"seed": spec.seed, "steps": data.n_steps}]
+    from learning.data.generate import executed_actions
+
+    executed = executed_actions(data)
+    assert np.abs(executed - data.actions).max() > 0.1  # pushed
+    env = make_env("walker")
+    gaps = []
+    for t in range(data.n_steps - 1):
+        env.set_state(data.qpos[t], data.qvel[t])
+        env.step(executed[t])
+        gaps.append(float(np.abs(env.state()[0] - data.qpos[t + 1]).max()))
+    assert max(gaps) < 1e-6
 
 
 def test_smoothness_makes_the_actions_change_less():

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from django.core.management.base import BaseCommand, CommandError
 
-from learning.evaluation.algorithms import ALGORITHM_NAMES
+from learning.evaluation.algorithms import ALGORITHM_NAMES, BUDGETS
+from learning.evaluation.seeds import SEED_SETS
 
 
 class Command(BaseCommand):
@@ -39,7 +40,7 @@ class Command(BaseCommand):
         parser.add_argument(
             "--seed-set",
             default="reporting",
-            choices=["reporting", "tuning"],
+            choices=SEED_SETS,
             help="reporting seeds (100 and up) for reported figures, tuning seeds "
             "(0 and up) for choosing settings",
         )
@@ -67,7 +68,7 @@ class Command(BaseCommand):
         parser.add_argument(
             "--budget",
             default="steps",
-            choices=["steps", "equal"],
+            choices=BUDGETS,
             help="baselines train their presets' steps, or at least as long as "
             "AlignDiff trains (equal: the fair comparison; --steps NAME=N still wins)",
         )

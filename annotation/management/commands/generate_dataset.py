@@ -93,15 +93,19 @@ class Command(BaseCommand):
         if register:
             self._check_name(out)
         if celery:
-            if config is not None or action_noise or mode_steps:
+            if config is not None or mode_steps:
                 raise CommandError(
-                    "--planner, --action-noise and --mode-steps are not supported "
-                    "with --celery "
+                    "--planner and --mode-steps are not supported with --celery "
                     "(its episodes are planned from the dataset's record, which "
                     "holds the preset); generate locally with --workers"
                 )
             self._queue(
-                env=env, steps=steps, out=out, seed=seed, episode_steps=episode_steps
+                env=env,
+                steps=steps,
+                out=out,
+                seed=seed,
+                episode_steps=episode_steps,
+                action_noise=action_noise,
             )
             return
         from learning.data.generate import generate_dataset
@@ -175,7 +179,7 @@ class Command(BaseCommand):
         except ValueError as error:
             raise CommandError(f"--planner: {error}") from None
 
-    def _queue(self, *, env, steps, out, seed, episode_steps):
+    def _queue(self, *, env, steps, out, seed, episode_steps, action_noise):
         from django.db import transaction
 
         from annotation import services
@@ -184,6 +188,14 @@ class Command(BaseCommand):
         name = out.stem
         with transaction.atomic():
             dataset = BehaviourDataset.objects.filter(name=name).first()
+            if dataset is not None and float(
+                dataset.metadata.get("action_noise", 0.0)
+            ) != float(action_noise):
+                raise CommandError(
+                    f"dataset {name} is generated with action noise "
+                    f"{dataset.metadata.get('action_noise', 0.0)}, not {action_noise}; "
+                    "choose another --out"
+                )
             if dataset is None:
                 dataset = services.dataset_create_generated(
                     name=name,
@@ -191,6 +203,7 @@ class Command(BaseCommand):
                     steps=steps,
                     seed=seed,
                     episode_steps=episode_steps,
+                    action_noise=action_noise,
                 )
                 # An absolute path is kept as it is under DATASETS_ROOT's join.
                 dataset.path = str(out)
