@@ -22,6 +22,14 @@ and ends with one JSON line:
   and the mean of what its episodes did after their first second.
 * ``rewound_share``: physics steps simulated for falls that were undone, per
   recorded step; ``steps_per_s`` and ``seconds`` of the generation.
+* ``teacher_falls_per_1000``: the controller's own falls (rewound ones and
+  recorded fall onsets) per 1,000 control steps simulated. Rewinds keep the
+  data upright, not the controller: a policy that acts as the controller does
+  falls as often. ``imitator_trial_fall_share`` is what that rate means for
+  an evaluation trial (`learning.evaluation.trials.DEFAULT_TRIAL_STEPS`
+  steps, no rewinds): 1 - exp(-steps * rate), the share of trials with a
+  fall if falls come at that rate, independently. The planner's "Ended
+  fallen" share cannot be expected much below it.
 """
 
 from __future__ import annotations
@@ -46,6 +54,7 @@ from learning.data.behaviours import PLANNER_PRESETS  # noqa: E402
 from learning.data.coverage import COVERAGE_TARGETS, coverage_report  # noqa: E402
 from learning.data.datasets import BehaviourData, episode_bounds, load_dataset  # noqa: E402
 from learning.data.generate import generate_dataset  # noqa: E402
+from learning.evaluation.trials import DEFAULT_TRIAL_STEPS  # noqa: E402
 
 # The attribute script that measures each robot's height target
 # (BehaviourMode.target_height).
@@ -109,9 +118,20 @@ def target_errors(data: BehaviourData) -> dict:
     }
 
 
+def fall_onsets(data: BehaviourData, fallen: np.ndarray) -> int:
+    """Recorded steps where an episode goes from upright to fallen (or
+    starts fallen)."""
+    onsets = 0
+    for start, end in episode_bounds(data):
+        rows = fallen[start:end].astype(np.int8)
+        onsets += int(rows[0]) + int((np.diff(rows) == 1).sum())
+    return onsets
+
+
 def quality(data: BehaviourData) -> dict:
     test = FALL_TESTS.get(data.env)
-    fallen = None if test is None else float(test(data.observations).mean())
+    fallen_steps = None if test is None else test(data.observations)
+    fallen = None if fallen_steps is None else float(fallen_steps.mean())
     report = coverage_report(data)
     coverage = {
         name: {
@@ -124,6 +144,12 @@ def quality(data: BehaviourData) -> dict:
     }
     episodes = data.metadata.get("episodes") or []
     simulated = sum(e.get("simulated_steps", e.get("steps", 0)) for e in episodes)
+    rewinds = sum(e.get("rewinds", 0) for e in episodes)
+    rate = None  # the controller's falls per simulated step
+    if fallen_steps is not None:
+        falls = rewinds + fall_onsets(data, fallen_steps)
+        rate = falls / (simulated or data.n_steps)
+    trial_steps = DEFAULT_TRIAL_STEPS.get(data.env)
     return {
         "env": data.env,
         "steps": data.n_steps,
@@ -132,10 +158,15 @@ def quality(data: BehaviourData) -> dict:
         "coverage_passed": report.passed,
         "jerk": round(jerk(data), 4),
         "target_error": target_errors(data),
-        "rewinds": sum(e.get("rewinds", 0) for e in episodes),
+        "rewinds": rewinds,
         "rewound_share": round(simulated / data.n_steps - 1.0, 4)
         if simulated
         else None,
+        "teacher_falls_per_1000": None if rate is None else round(1000 * rate, 3),
+        "imitator_trial_fall_share": None
+        if rate is None or trial_steps is None
+        else round(1.0 - float(np.exp(-trial_steps * rate)), 4),
+        "trial_steps": trial_steps,
     }
 
 

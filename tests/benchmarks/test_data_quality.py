@@ -77,3 +77,31 @@ def test_an_unknown_controller_setting_is_named(monkeypatch, capsys):
     with pytest.raises(SystemExit):
         data_quality.main()
     assert "--planner: unknown planner option 'horizn'" in capsys.readouterr().err
+
+
+def test_the_teachers_falls_count_rewound_and_recorded_ones(tiny, monkeypatch):
+    """Two rewinds in the metadata and, by a fall rule that calls steps 3-4 and
+    the first step of the second episode fallen, two recorded onsets: four
+    falls over the steps simulated."""
+    import dataclasses
+
+    first = int((tiny.episode_ids == tiny.episode_ids[0]).sum())
+    fallen = np.zeros(tiny.n_steps, bool)
+    fallen[[3, 4, first]] = True
+    monkeypatch.setitem(data_quality.FALL_TESTS, "walker", lambda obs: fallen)
+    episodes = [
+        dict(e, rewinds=0, simulated_steps=e["steps"])
+        for e in tiny.metadata["episodes"]
+    ]
+    episodes[0]["rewinds"] = 2
+    episodes[0]["simulated_steps"] += 50
+    simulated = tiny.n_steps + 50
+    data = dataclasses.replace(tiny, metadata={**tiny.metadata, "episodes": episodes})
+    figures = data_quality.quality(data)
+    assert data_quality.fall_onsets(data, fallen) == 2
+    rate = 4 / simulated
+    assert figures["teacher_falls_per_1000"] == pytest.approx(1000 * rate, abs=1e-3)
+    assert figures["trial_steps"] == 192
+    assert figures["imitator_trial_fall_share"] == pytest.approx(
+        1 - np.exp(-192 * rate), abs=1e-4
+    )
