@@ -40,15 +40,16 @@ def dataset_create_generated(
         raise ServiceError(
             f"steps must be at least one episode ({episode_steps}), got {steps}"
         )
-    if not 0.0 <= action_noise <= 1.0:
-        raise ServiceError(f"action_noise must lie in [0, 1], got {action_noise}")
-    plan = plan_episodes(
-        env,
-        total_steps=steps,
-        episode_steps=episode_steps,
-        seed=seed,
-        action_noise=action_noise,
-    )
+    try:  # plan_episodes checks the settings (action_noise's range among them)
+        plan = plan_episodes(
+            env,
+            total_steps=steps,
+            episode_steps=episode_steps,
+            seed=seed,
+            action_noise=action_noise,
+        )
+    except ValueError as error:
+        raise ServiceError(str(error)) from None
     return BehaviourDataset.objects.create(
         name=name,
         env=env,

@@ -434,6 +434,18 @@ def test_executed_actions_are_drawn_again_from_each_episodes_seed(tmp_path):
     assert executed_actions(imported) is None
 
 
+def _replay_gap(data, actions) -> float:
+    """The largest |qpos| gap between a recorded next step and the one that
+    `actions` simulate from the recorded step before it."""
+    env = make_env(data.env)
+    gaps = []
+    for t in range(data.n_steps - 1):
+        env.set_state(data.qpos[t], data.qvel[t])
+        env.step(actions[t])
+        gaps.append(float(np.abs(env.state()[0] - data.qpos[t + 1]).max()))
+    return max(gaps)
+
+
 def _falls_at(calls: set[int]):
     """A fall test that reports a fall on the given calls (counted from 0)."""
     count = iter(range(10**6))
@@ -456,14 +468,8 @@ def test_a_fall_is_rewound_and_the_recorded_steps_still_follow_each_other(
     assert data.metadata["rewinds"] == 2
     # steps 0-20 (falls), back to 12; 12-21 (falls), back to 13; 13-39
     assert data.metadata["simulated_steps"] == 21 + 10 + 27
-    env = make_env("walker")
-    gaps = []
-    for t in range(data.n_steps - 1):
-        env.set_state(data.qpos[t], data.qvel[t])
-        env.step(data.actions[t])
-        gaps.append(float(np.abs(env.state()[0] - data.qpos[t + 1]).max()))
     # Every recorded step is the one simulated from the step before it.
-    assert max(gaps) < 1e-6
+    assert _replay_gap(data, data.actions) < 1e-6
 
 
 def test_rewinds_stop_at_the_budget_and_later_falls_are_recorded(monkeypatch):
@@ -492,13 +498,7 @@ def test_falls_under_action_noise_are_rewound_and_pushed_the_same_way_again(
 
     executed = executed_actions(data)
     assert np.abs(executed - data.actions).max() > 0.1  # pushed
-    env = make_env("walker")
-    gaps = []
-    for t in range(data.n_steps - 1):
-        env.set_state(data.qpos[t], data.qvel[t])
-        env.step(executed[t])
-        gaps.append(float(np.abs(env.state()[0] - data.qpos[t + 1]).max()))
-    assert max(gaps) < 1e-6
+    assert _replay_gap(data, executed) < 1e-6
 
 
 def test_smoothness_makes_the_actions_change_less():
