@@ -13,6 +13,25 @@ from learning.labels.aggregation import AGGREGATIONS
 from . import selectors, services
 from .models import BehaviourDataset, Job, ModelArtifact, Respondent, Study
 
+
+def _seed_field() -> forms.IntegerField:
+    """The seed of a study's pair sampling or of a job's draws."""
+    return forms.IntegerField(min_value=0, max_value=2**31 - 1, initial=0)
+
+
+def _percent_field(
+    label: str, *, initial: float, max_value: float = 100, help_text: str = ""
+) -> forms.FloatField:
+    """A share in percent, from 0 to ``max_value``."""
+    return forms.FloatField(
+        min_value=0,
+        max_value=max_value,
+        initial=initial,
+        label=label,
+        help_text=help_text,
+    )
+
+
 # --- studies and label quality --------------------------------------------
 
 
@@ -47,18 +66,15 @@ class StudyForm(forms.Form):
     labels_per_worker = forms.IntegerField(
         min_value=1, max_value=10_000, initial=120, label="Label sets per worker"
     )
-    overlap_percent = forms.FloatField(
-        min_value=0,
-        max_value=100,
+    overlap_percent = _percent_field(
+        "Overlap pairs (%)",
         initial=10,
-        label="Overlap pairs (%)",
         help_text="pairs labelled by three workers, for inter-annotator agreement",
     )
-    gold_percent = forms.FloatField(
-        min_value=0,
-        max_value=50,
+    gold_percent = _percent_field(
+        "Gold rate (%)",
         initial=5,
-        label="Gold rate (%)",
+        max_value=50,
         help_text="share of each worker's pairs that are obvious control pairs",
     )
     assignment_expiry_minutes = forms.IntegerField(
@@ -74,7 +90,7 @@ class StudyForm(forms.Form):
         assume_scheme="https",
         help_text="where finished workers go, e.g. the platform's completion URL",
     )
-    seed = forms.IntegerField(min_value=0, max_value=2**31 - 1, initial=0)
+    seed = _seed_field()
 
     def __init__(self, *args, env: str, **kwargs):
         super().__init__(*args, **kwargs)
@@ -149,9 +165,7 @@ class StudyForm(forms.Form):
 
 
 class ExcludeBelowForm(forms.Form):
-    min_gold_accuracy_percent = forms.FloatField(
-        min_value=0, max_value=100, initial=60, label="Gold accuracy below (%)"
-    )
+    min_gold_accuracy_percent = _percent_field("Gold accuracy below (%)", initial=60)
     min_gold_labels = forms.IntegerField(
         min_value=1,
         max_value=10_000,
@@ -226,7 +240,7 @@ class TrainASMForm(forms.Form):
         required=False,
         help_text="gradient steps; empty for the preset's",
     )
-    seed = forms.IntegerField(min_value=0, max_value=2**31 - 1, initial=0)
+    seed = _seed_field()
 
     def __init__(self, *args, study: Study | None = None, **kwargs):
         super().__init__(*args, **kwargs)
@@ -325,7 +339,7 @@ class BuildForm(forms.Form):
     video_size = forms.ChoiceField(
         choices=[(k, k) for k in VIDEO_SIZES], initial="320x240"
     )
-    seed = forms.IntegerField(min_value=0, max_value=2**31 - 1, initial=0)
+    seed = _seed_field()
     completion_redirect_url = forms.URLField(
         required=False,
         assume_scheme="https",

@@ -502,6 +502,11 @@ class Job(models.Model):
         EVALUATE = "evaluate", "Train and evaluate planners"
         VIDEO_SETS = "video_sets", "Render questionnaire video sets"
 
+    kind = models.CharField(max_length=16, choices=Kind.choices)
+    study = models.ForeignKey(
+        Study, null=True, blank=True, on_delete=models.CASCADE, related_name="jobs"
+    )
+
     class Status(models.TextChoices):
         QUEUED = "queued", "Queued"
         RUNNING = "running", "Running"
@@ -509,10 +514,6 @@ class Job(models.Model):
         FAILED = "failed", "Failed"
         CANCELLED = "cancelled", "Cancelled"
 
-    kind = models.CharField(max_length=16, choices=Kind.choices)
-    study = models.ForeignKey(
-        Study, null=True, blank=True, on_delete=models.CASCADE, related_name="jobs"
-    )
     status = models.CharField(
         max_length=16, choices=Status.choices, default=Status.QUEUED
     )
@@ -773,33 +774,6 @@ class Respondent(models.Model):
     """An evaluator in one questionnaire: how they entered, who they are, where
     they got to."""
 
-    class Gender(models.TextChoices):
-        MALE = "male", "Male"
-        FEMALE = "female", "Female"
-        OTHER = "other", "Another gender"
-        UNSAID = "unsaid", "Prefer not to say"
-
-    class AgeBand(models.TextChoices):
-        UNDER_25 = "18-24", "18 to 24"
-        UNDER_35 = "25-34", "25 to 34"
-        UNDER_45 = "35-44", "35 to 44"
-        UNDER_55 = "45-54", "45 to 54"
-        OLDER = "55+", "55 or older"
-        UNSAID = "unsaid", "Prefer not to say"
-
-    class Education(models.TextChoices):
-        SCHOOL = "school", "Secondary school or less"
-        BACHELOR = "bachelor", "Bachelor's degree or equivalent"
-        MASTER = "master", "Master's degree or equivalent"
-        DOCTORATE = "doctorate", "Doctorate"
-        UNSAID = "unsaid", "Prefer not to say"
-
-    class AIExperience(models.TextChoices):
-        NONE = "none", "No experience with AI"
-        STUDIED = "studied", "I have studied AI or machine learning"
-        WORK = "work", "I work with AI or machine learning"
-        UNSAID = "unsaid", "Prefer not to say"
-
     questionnaire = models.ForeignKey(
         Questionnaire, on_delete=models.CASCADE, related_name="respondents"
     )
@@ -810,12 +784,44 @@ class Respondent(models.Model):
     platform_study_id = models.CharField(max_length=64, blank=True)
     platform_session_id = models.CharField(max_length=64, blank=True)
     consented_at = models.DateTimeField(null=True, blank=True)
+
+    class Gender(models.TextChoices):
+        MALE = "male", "Male"
+        FEMALE = "female", "Female"
+        OTHER = "other", "Another gender"
+        UNSAID = "unsaid", "Prefer not to say"
+
     gender = models.CharField(max_length=16, choices=Gender.choices, blank=True)
+
+    class AgeBand(models.TextChoices):
+        UNDER_25 = "18-24", "18 to 24"
+        UNDER_35 = "25-34", "25 to 34"
+        UNDER_45 = "35-44", "35 to 44"
+        UNDER_55 = "45-54", "45 to 54"
+        OLDER = "55+", "55 or older"
+        UNSAID = "unsaid", "Prefer not to say"
+
     age_band = models.CharField(max_length=16, choices=AgeBand.choices, blank=True)
+
+    class Education(models.TextChoices):
+        SCHOOL = "school", "Secondary school or less"
+        BACHELOR = "bachelor", "Bachelor's degree or equivalent"
+        MASTER = "master", "Master's degree or equivalent"
+        DOCTORATE = "doctorate", "Doctorate"
+        UNSAID = "unsaid", "Prefer not to say"
+
     education = models.CharField(max_length=16, choices=Education.choices, blank=True)
+
+    class AIExperience(models.TextChoices):
+        NONE = "none", "No experience with AI"
+        STUDIED = "studied", "I have studied AI or machine learning"
+        WORK = "work", "I work with AI or machine learning"
+        UNSAID = "unsaid", "Prefer not to say"
+
     ai_experience = models.CharField(
         max_length=16, choices=AIExperience.choices, blank=True
     )
+
     demographics_at = models.DateTimeField(null=True, blank=True)
     completed_at = models.DateTimeField(null=True, blank=True)
     completion_code = models.CharField(max_length=16, blank=True)

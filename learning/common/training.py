@@ -29,6 +29,8 @@ from learning.common.checkpoints import (
 
 # on_step(steps done, report): returning False stops the run after that step.
 OnStep = Callable[[int, dict[str, Any]], bool | None]
+# save(steps done, torch rng state): writes the run's checkpoint.
+Save = Callable[[int, dict[str, Any]], None]
 
 
 class Outcome(NamedTuple):
@@ -92,6 +94,25 @@ def resume_run(
     return int(checkpoint["step"]), metrics, checkpoint.get("rng")
 
 
+def checkpoint_saver(
+    trained: Any,
+    write: Callable[..., Any],
+    path: Path | None,
+    **options: Any,
+) -> Save | None:
+    """`run_steps`' ``save`` for a model whose checkpoint ``write(trained,
+    path, rng=..., **options)`` writes (`save_asm`, `save_diffuser`), with
+    ``trained.step`` set to the steps done first; None without a ``path``."""
+    if path is None:
+        return None
+
+    def save(done: int, rng: dict[str, Any]) -> None:
+        trained.step = done
+        write(trained, path, rng=rng, **options)
+
+    return save
+
+
 def run_steps(
     train_step: Callable[[int], dict[str, float]],
     *,
@@ -105,7 +126,7 @@ def run_steps(
     after_step: Callable[[int, dict[str, float], bool], dict[str, Any]] | None = None,
     finish: Callable[[int], None] | None = None,
     postfix: Callable[[dict[str, Any]], dict[str, str]] | None = None,
-    save: Callable[[int, dict[str, Any]], None] | None = None,
+    save: Save | None = None,
     checkpoint_every: int = 500,
     on_step: OnStep | None = None,
     progress: bool = True,

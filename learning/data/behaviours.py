@@ -228,9 +228,18 @@ _SENSOR_TYPES = {
 }
 
 
+# (sensor name, kind, body): the torso's position and up axis and the whole
+# body's centre-of-mass velocity, which every cost reads, and two feet.
+_TORSO_SENSORS = (
+    ("torso", "pos", "torso"),
+    ("torso_z", "zaxis", "torso"),
+    ("com_vel", "com_vel", "torso"),
+)
+_FEET_SENSORS = (("left_foot", "pos", "left_foot"), ("right_foot", "pos", "right_foot"))
+
+
 class _Cost(abc.ABC):
-    # (sensor name, kind, body)
-    sensors: tuple[tuple[str, str, str], ...] = ()
+    sensors: tuple[tuple[str, str, str], ...] = ()  # (sensor name, kind, body)
 
     def bind(self, model: mujoco.MjModel) -> None:
         self.slices = {}
@@ -256,11 +265,8 @@ class WalkerCost(_Cost):
     """Planar walker: speed, torso height, stride, leading/dragging leg."""
 
     sensors = (
-        ("torso", "pos", "torso"),
-        ("torso_z", "zaxis", "torso"),
-        ("com_vel", "com_vel", "torso"),
-        ("left_foot", "pos", "left_foot"),
-        ("right_foot", "pos", "right_foot"),
+        *_TORSO_SENSORS,
+        *_FEET_SENSORS,
         ("left_shin", "pos", "left_leg"),
         ("right_shin", "pos", "right_leg"),
     )
@@ -316,12 +322,7 @@ class WalkerCost(_Cost):
 class HopperCost(_Cost):
     """One-legged hopper: forward speed and the apex height of its hops."""
 
-    sensors = (
-        ("torso", "pos", "torso"),
-        ("torso_z", "zaxis", "torso"),
-        ("com_vel", "com_vel", "torso"),
-        ("foot", "pos", "foot"),
-    )
+    sensors = (*_TORSO_SENSORS, ("foot", "pos", "foot"))
     w_speed = 2.0
     w_apex = 20.0
     w_floor = 100.0
@@ -353,14 +354,7 @@ class HopperCost(_Cost):
 class HumanoidCost(_Cost):
     """3D humanoid: forward speed, head height, upright torso, stay on course."""
 
-    sensors = (
-        ("head", "pos", "head"),
-        ("torso", "pos", "torso"),
-        ("torso_z", "zaxis", "torso"),
-        ("com_vel", "com_vel", "torso"),
-        ("left_foot", "pos", "left_foot"),
-        ("right_foot", "pos", "right_foot"),
-    )
+    sensors = (("head", "pos", "head"), *_TORSO_SENSORS, *_FEET_SENSORS)
     w_speed = 2.0
     w_lateral = 1.0
     w_height = 20.0

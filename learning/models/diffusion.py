@@ -706,9 +706,14 @@ class TrainedDiffuser:
 
 
 def plot_loss_curves(
-    metrics: dict[str, Any], path: str | os.PathLike, *, title: str = ""
+    metrics: dict[str, Any],
+    path: str | os.PathLike,
+    *,
+    title: str = "",
+    prediction: str = "epsilon",
 ) -> bool:
-    """Training loss (and the EMA loss on the fixed batch) per step as a PNG.
+    """Training loss (and the EMA loss on the fixed batch) per step as a PNG;
+    ``prediction`` (the config's, "epsilon" or "v") names the loss's target.
 
     False without matplotlib.
     """
@@ -718,7 +723,7 @@ def plot_loss_curves(
             Series("train", metrics.get("loss", []), "train"),
             Series("EMA, fixed batch", metrics.get("eval_loss", []), "points"),
         ],
-        ylabel="noise-prediction MSE",
+        ylabel="v-prediction MSE" if prediction == "v" else "noise-prediction MSE",
         log_y=True,
     )
     return plot_panels([panel], path)
@@ -777,7 +782,10 @@ def save_diffuser(
         ("config", "seed", "step", "env", "attributes", "metrics"),
         also={"version": trained.version},
         plot=lambda png: plot_loss_curves(
-            trained.metrics, png, title=f"diffuser {path.name} step {trained.step}"
+            trained.metrics,
+            png,
+            title=f"diffuser {path.name} step {trained.step}",
+            prediction=trained.config.prediction,
         ),
     )
 

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from learning.common.checkpoints import pick_device
-from learning.common.training import resume_run, run_steps
+from learning.common.training import checkpoint_saver, resume_run, run_steps
 from learning.labels.pairs import FeedbackPairs
 from learning.models.asm import (
     ASMConfig,
@@ -258,16 +258,9 @@ def train_asm(
     ]
     length = pairs.segment_length
 
-    def save(done: int, rng: dict[str, Any]) -> None:
-        if checkpoint_path is not None:
-            asm.step = done
-            save_asm(
-                asm,
-                checkpoint_path,
-                optimizer=optimizer,
-                rng=rng,
-                data_sha256=data_sha256,
-            )
+    save = checkpoint_saver(
+        asm, save_asm, checkpoint_path, optimizer=optimizer, data_sha256=data_sha256
+    )
 
     def train_step(i: int) -> dict[str, float]:
         model.train()

@@ -21,7 +21,12 @@ import torch
 from torch import nn
 
 from learning.common.checkpoints import forked_torch_rng, pick_device
-from learning.common.training import ema_update, resume_run, run_steps
+from learning.common.training import (
+    checkpoint_saver,
+    ema_update,
+    resume_run,
+    run_steps,
+)
 from learning.models.diffusion import (
     DiffusionConfig,
     NoiseSchedule,
@@ -305,16 +310,13 @@ def train_diffuser(
         0, config.n_diffusion_steps - 1, n_eval, device=device
     ).long()
 
-    def save(done: int, rng: dict[str, Any]) -> None:
-        if checkpoint_path is not None:
-            trained.step = done
-            save_diffuser(
-                trained,
-                checkpoint_path,
-                optimizer=optimizer,
-                rng=rng,
-                data_sha256=data_sha256,
-            )
+    save = checkpoint_saver(
+        trained,
+        save_diffuser,
+        checkpoint_path,
+        optimizer=optimizer,
+        data_sha256=data_sha256,
+    )
 
     def train_step(i: int) -> dict[str, float]:
         model.train()
