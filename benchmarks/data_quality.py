@@ -3,6 +3,8 @@
     .venv/bin/python benchmarks/data_quality.py --env walker --steps 50000
     .venv/bin/python benchmarks/data_quality.py --dataset var/datasets/walker.h5
     .venv/bin/python benchmarks/data_quality.py --env hopper --planner horizon=40
+    .venv/bin/python benchmarks/data_quality.py --env humanoid --steps 2000 --workers 1 \
+        --cost w_speed=8 min_head=1.0
 
 Generates a dataset (into a temporary directory unless --out is given; an
 --out that holds finished shards resumes them) or measures an existing one,
@@ -50,7 +52,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from learning.data.attributes import FALL_TESTS, segment_attributes  # noqa: E402
-from learning.data.behaviours import PLANNER_PRESETS  # noqa: E402
+from learning.data.behaviours import COSTS, PLANNER_PRESETS  # noqa: E402
 from learning.data.coverage import COVERAGE_TARGETS, coverage_report  # noqa: E402
 from learning.data.datasets import BehaviourData, episode_bounds, load_dataset  # noqa: E402
 from learning.data.generate import generate_dataset  # noqa: E402
@@ -170,6 +172,32 @@ def quality(data: BehaviourData) -> dict:
     }
 
 
+def apply_cost_options(env: str, options: dict[str, str]) -> dict[str, float]:
+    """Set ``name=value`` weights and thresholds of ``env``'s cost class (the
+    float class attributes of `learning.data.behaviours.COSTS`) in this
+    process; returns them as numbers. ValueError naming an unknown name or a
+    value that is not a number, before anything is set."""
+    cost = COSTS[env]
+    valid = sorted(
+        name
+        for name, value in vars(cost).items()
+        if isinstance(value, float) and not name.startswith("_")
+    )
+    values = {}
+    for name, text in options.items():
+        if name not in valid:
+            raise ValueError(
+                f"unknown {cost.__name__} option {name!r}; valid: {', '.join(valid)}"
+            )
+        try:
+            values[name] = float(text)
+        except ValueError:
+            raise ValueError(f"{name}={text!r} is not a number") from None
+    for name, value in values.items():
+        setattr(cost, name, value)
+    return values
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="walker")
@@ -188,6 +216,14 @@ def main() -> None:
         metavar="NAME=VALUE",
         help="controller settings over the env's preset, e.g. horizon=40",
     )
+    parser.add_argument(
+        "--cost",
+        nargs="*",
+        default=[],
+        metavar="NAME=VALUE",
+        help="cost weights over the env's, e.g. w_speed=8 (with --workers 1: "
+        "spawned workers import the costs afresh)",
+    )
     args = parser.parse_args()
 
     figures: dict = {"cpus": os.cpu_count()}
@@ -198,6 +234,15 @@ def main() -> None:
         parser.error(f"--planner: {error}")
     if planner is not None:
         figures["planner"] = dataclasses.asdict(planner)
+    if args.cost:
+        if args.dataset or args.workers != 1:
+            parser.error("--cost changes the generation in this process: --workers 1")
+        try:
+            figures["cost"] = apply_cost_options(
+                args.env, dict(item.partition("=")[::2] for item in args.cost)
+            )
+        except ValueError as error:
+            parser.error(f"--cost: {error}")
     if args.dataset:
         data = load_dataset(args.dataset)
         figures |= {"dataset": args.dataset, "seconds": None, "steps_per_s": None}

@@ -79,6 +79,36 @@ def test_an_unknown_controller_setting_is_named(monkeypatch, capsys):
     assert "--planner: unknown planner option 'horizn'" in capsys.readouterr().err
 
 
+def test_cost_options_are_set_and_unknown_ones_named(monkeypatch):
+    from learning.data.behaviours import HumanoidCost
+
+    monkeypatch.setattr(HumanoidCost, "w_speed", HumanoidCost.w_speed)
+    min_head = HumanoidCost.min_head
+    assert data_quality.apply_cost_options("humanoid", {"w_speed": "8"}) == {
+        "w_speed": 8.0
+    }
+    assert HumanoidCost.w_speed == 8.0
+    with pytest.raises(ValueError, match="unknown HumanoidCost option 'w_sped'"):
+        data_quality.apply_cost_options("humanoid", {"w_sped": "8"})
+    with pytest.raises(ValueError, match="min_head='high' is not a number"):
+        data_quality.apply_cost_options("humanoid", {"min_head": "high"})
+    with pytest.raises(ValueError, match="min_head='high' is not a number"):
+        data_quality.apply_cost_options(
+            "humanoid", {"w_speed": "3", "min_head": "high"}
+        )
+    assert (HumanoidCost.w_speed, HumanoidCost.min_head) == (8.0, min_head)
+
+
+def test_cost_options_need_one_worker(monkeypatch, capsys):
+    monkeypatch.setattr(
+        "sys.argv",
+        ["data_quality.py", "--env", "humanoid", "--workers", "2", "--cost", "w_speed=8"],
+    )  # fmt: skip
+    with pytest.raises(SystemExit):
+        data_quality.main()
+    assert "--cost changes the generation in this process" in capsys.readouterr().err
+
+
 def test_the_teachers_falls_count_rewound_and_recorded_ones(tiny, monkeypatch):
     """Two rewinds in the metadata and, by a fall rule that calls steps 3-4 and
     the first step of the second episode fallen, two recorded onsets: four
