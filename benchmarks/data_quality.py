@@ -235,7 +235,9 @@ def main() -> None:
     if planner is not None:
         figures["planner"] = dataclasses.asdict(planner)
     if args.cost:
-        if args.dataset or args.workers != 1:
+        if args.dataset:
+            parser.error("--cost changes the generation; --dataset generates nothing")
+        if args.workers != 1:
             parser.error("--cost changes the generation in this process: --workers 1")
         try:
             figures["cost"] = apply_cost_options(

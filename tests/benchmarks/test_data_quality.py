@@ -99,14 +99,21 @@ def test_cost_options_are_set_and_unknown_ones_named(monkeypatch):
     assert (HumanoidCost.w_speed, HumanoidCost.min_head) == (8.0, min_head)
 
 
-def test_cost_options_need_one_worker(monkeypatch, capsys):
+@pytest.mark.parametrize(
+    ("source", "message"),
+    [
+        (["--workers", "2"], "--cost changes the generation in this process"),
+        (["--dataset", "d.h5", "--workers", "1"], "--dataset generates nothing"),
+    ],
+)
+def test_cost_options_need_one_worker_generating(source, message, monkeypatch, capsys):
     monkeypatch.setattr(
         "sys.argv",
-        ["data_quality.py", "--env", "humanoid", "--workers", "2", "--cost", "w_speed=8"],
-    )  # fmt: skip
+        ["data_quality.py", "--env", "humanoid", *source, "--cost", "w_speed=8"],
+    )
     with pytest.raises(SystemExit):
         data_quality.main()
-    assert "--cost changes the generation in this process" in capsys.readouterr().err
+    assert message in capsys.readouterr().err
 
 
 def test_the_teachers_falls_count_rewound_and_recorded_ones(tiny, monkeypatch):
