@@ -51,6 +51,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from learning.common.options import split_assignments  # noqa: E402
 from learning.data.attributes import FALL_TESTS, segment_attributes  # noqa: E402
 from learning.data.behaviours import COSTS, PLANNER_PRESETS  # noqa: E402
 from learning.data.coverage import COVERAGE_TARGETS, coverage_report  # noqa: E402
@@ -227,7 +228,11 @@ def main() -> None:
     args = parser.parse_args()
 
     figures: dict = {"cpus": os.cpu_count()}
-    options = dict(item.partition("=")[::2] for item in args.planner)
+    try:
+        options = split_assignments(args.planner, "--planner")
+        costs = split_assignments(args.cost, "--cost")
+    except ValueError as error:
+        parser.error(str(error))
     try:
         planner = PLANNER_PRESETS[args.env].with_options(options) if options else None
     except ValueError as error:
@@ -240,9 +245,7 @@ def main() -> None:
         if args.workers != 1:
             parser.error("--cost changes the generation in this process: --workers 1")
         try:
-            figures["cost"] = apply_cost_options(
-                args.env, dict(item.partition("=")[::2] for item in args.cost)
-            )
+            figures["cost"] = apply_cost_options(args.env, costs)
         except ValueError as error:
             parser.error(f"--cost: {error}")
     if args.dataset:

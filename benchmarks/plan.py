@@ -40,6 +40,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from learning.common.options import read_assignments  # noqa: E402
 from learning.evaluation.experiment import load_run_inputs, model_checkpoint  # noqa: E402
 from learning.evaluation.seeds import check_screening_seeds  # noqa: E402
 from learning.evaluation.trials import ASMJudge, MatchingSettings, matching_trials  # noqa: E402
@@ -60,20 +61,10 @@ FAST = (
 
 def parse_setting(text: str) -> dict:
     """``"n_candidates=32,sampler=dpm,warm_start=true"`` -> PlannerSettings fields."""
-    fields = {}
-    for item in filter(None, (part.strip() for part in text.split(","))):
-        name, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"a setting is NAME=VALUE[,NAME=VALUE...], got {item!r}")
-        if value in ("true", "false"):
-            fields[name] = value == "true"
-        else:
-            for kind in (int, float, str):
-                try:
-                    fields[name] = kind(value)
-                    break
-                except ValueError:
-                    continue
+    try:
+        fields = read_assignments(filter(None, text.split(",")), "a setting")
+    except ValueError as error:
+        raise SystemExit(str(error)) from None
     PlannerSettings.from_dict(fields)  # names and values checked before any work
     return fields
 

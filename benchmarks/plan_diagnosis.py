@@ -62,6 +62,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from learning.baselines import baseline_policy, load_baseline  # noqa: E402
+from learning.common.options import read_assignments  # noqa: E402
 from learning.data.attributes import walker_upright  # noqa: E402
 from learning.data.quantities import segment_quantities  # noqa: E402
 from learning.evaluation.experiment import (  # noqa: E402
@@ -270,20 +271,8 @@ def smoothness(trained, scorer, data, planning, n: int = 32) -> dict:
 
 def settings_text(text: str) -> dict:
     """``"noise_scale=0.5,elites=8"`` -> PlannerSettings overrides."""
-    values = {}
-    for item in filter(None, text.split(",")):
-        name, sep, value = item.partition("=")
-        if not sep or not name or not value:
-            raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {item!r}")
-        for kind in (int, float):
-            try:
-                values[name] = kind(value)
-                break
-            except ValueError:
-                continue
-        else:
-            values[name] = {"true": True, "false": False}.get(value, value)
     try:
+        values = read_assignments(filter(None, text.split(",")), "a setting")
         PlannerSettings(**values)
     except (TypeError, ValueError) as error:
         raise argparse.ArgumentTypeError(f"{text!r}: {error}") from None

@@ -40,7 +40,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("MUJOCO_GL", "egl")  # the playground renders off-screen
 
-from benchmarks.playground import _setting, add_run_arguments, start_run  # noqa: E402
+from benchmarks.playground import add_run_arguments, start_run  # noqa: E402
+from learning.common.options import read_assignments  # noqa: E402
 
 
 class OracleDynamics:
@@ -100,6 +101,10 @@ def main() -> None:
         help="execute the simulator's best action instead of the model's",
     )
     args = parser.parse_args()
+    try:
+        planner = read_assignments(args.planner, "--planner")
+    except ValueError as error:
+        parser.error(str(error))
 
     import numpy as np
     import torch
@@ -112,7 +117,7 @@ def main() -> None:
     options = {
         **PLAYGROUND_PLANNER,
         "action_source": "inverse_dynamics",
-        **dict(_setting(item) for item in args.planner),
+        **planner,
     }
     runs = []
     first = args.first_start

@@ -27,18 +27,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from learning.common.options import read_assignments  # noqa: E402
+
 # The playground renders its frames off-screen, as manage.py sets it up.
 os.environ.setdefault("MUJOCO_GL", "egl")
-
-
-def _setting(item: str) -> tuple[str, object]:
-    name, _, value = item.partition("=")
-    for parse in (int, float):
-        try:
-            return name, parse(value)
-        except ValueError:
-            pass
-    return name, {"true": True, "false": False}.get(value.lower(), value)
 
 
 def add_run_arguments(
@@ -96,6 +88,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     add_run_arguments(parser, seconds=60.0, first_start=101)
     args = parser.parse_args()
+    try:
+        planner = read_assignments(args.planner, "--planner")
+    except ValueError as error:
+        parser.error(str(error))
 
     import numpy as np
     import torch
@@ -106,7 +102,7 @@ def main() -> None:
     torch.set_num_threads(1)  # as the worker runs it
     started = time.perf_counter()
     runs = []
-    options = {**PLAYGROUND_PLANNER, **dict(_setting(item) for item in args.planner)}
+    options = {**PLAYGROUND_PLANNER, **planner}
     first = args.first_start
     for start in tqdm(range(first, first + args.starts), desc="playground runs"):
         _, run = start_run(args, options, start)

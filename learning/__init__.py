@@ -2,7 +2,7 @@
 imports only from the folders above it in this list:
 
 - `learning.common`: atomic writes, checkpoints, the training loop, plots,
-  torch devices and generators;
+  torch devices and generators, ``NAME=VALUE`` command-line settings;
 - `learning.data`: the robots, their attributes, behaviour generation, datasets;
 - `learning.labels`: feedback pairs, label files, aggregation, active pair choice;
 - `learning.models`: the attribute strength model, relabelling, the diffusion

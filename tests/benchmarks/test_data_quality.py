@@ -70,13 +70,18 @@ def test_the_command_generates_with_other_controller_settings(monkeypatch, capsy
     assert 0.0 <= figures["fall_share"] <= 1.0
 
 
-def test_an_unknown_controller_setting_is_named(monkeypatch, capsys):
-    monkeypatch.setattr(
-        "sys.argv", ["data_quality.py", "--env", "hopper", "--planner", "horizn=8"]
-    )
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        (["--planner", "horizn=8"], "--planner: unknown planner option 'horizn'"),
+        (["--cost", "w_speed"], "--cost takes NAME=VALUE, got 'w_speed'"),
+    ],
+)
+def test_a_wrong_setting_is_named(monkeypatch, capsys, option, message):
+    monkeypatch.setattr("sys.argv", ["data_quality.py", "--env", "hopper", *option])
     with pytest.raises(SystemExit):
         data_quality.main()
-    assert "--planner: unknown planner option 'horizn'" in capsys.readouterr().err
+    assert message in capsys.readouterr().err
 
 
 def test_cost_options_are_set_and_unknown_ones_named(monkeypatch):
@@ -84,10 +89,11 @@ def test_cost_options_are_set_and_unknown_ones_named(monkeypatch):
 
     monkeypatch.setattr(HumanoidCost, "w_speed", HumanoidCost.w_speed)
     min_head = HumanoidCost.min_head
-    assert data_quality.apply_cost_options("humanoid", {"w_speed": "8"}) == {
-        "w_speed": 8.0
+    assert HumanoidCost.w_speed != 5.0
+    assert data_quality.apply_cost_options("humanoid", {"w_speed": "5"}) == {
+        "w_speed": 5.0
     }
-    assert HumanoidCost.w_speed == 8.0
+    assert HumanoidCost.w_speed == 5.0
     with pytest.raises(ValueError, match="unknown HumanoidCost option 'w_sped'"):
         data_quality.apply_cost_options("humanoid", {"w_sped": "8"})
     with pytest.raises(ValueError, match="min_head='high' is not a number"):
@@ -96,7 +102,7 @@ def test_cost_options_are_set_and_unknown_ones_named(monkeypatch):
         data_quality.apply_cost_options(
             "humanoid", {"w_speed": "3", "min_head": "high"}
         )
-    assert (HumanoidCost.w_speed, HumanoidCost.min_head) == (8.0, min_head)
+    assert (HumanoidCost.w_speed, HumanoidCost.min_head) == (5.0, min_head)
 
 
 @pytest.mark.parametrize(

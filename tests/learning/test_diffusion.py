@@ -38,7 +38,6 @@ TINY = dataclasses.replace(
     depth=1,
     n_heads=2,
     attr_width=16,
-    attr_heads=2,
     batch_size=16,
     lr=3e-3,
     warmup_steps=0,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from django.core.management.base import BaseCommand, CommandError
 
+from learning.common.options import read_value, split_assignments
 from learning.evaluation.algorithms import ALGORITHM_NAMES, BUDGETS
 from learning.evaluation.seeds import SEED_SETS
 
@@ -136,7 +137,7 @@ class Command(BaseCommand):
                 "seeds": seeds,
                 "n_trials": options["trials"],
                 "train_steps": _pairs(options["steps"], int, "--steps"),
-                "planner": _pairs(options["planner"], _number, "--planner"),
+                "planner": _pairs(options["planner"], read_value, "--planner"),
                 "switching": not options["no_switching"],
                 "train_options": _options(options["option"]),
                 "asm_steps": options["asm_steps"],
@@ -218,21 +219,10 @@ class Command(BaseCommand):
             )
 
 
-def _number(text: str):
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    if text in ("true", "false"):
-        return text == "true"
-    return text
-
-
 def _options(items):
     """``["TDL.reward_steps=500"]`` -> ``{"TDL": {"reward_steps": 500}}``."""
     values: dict[str, dict] = {}
-    for key, value in _pairs(items, _number, "--option").items():
+    for key, value in _pairs(items, read_value, "--option").items():
         name, sep, field = key.partition(".")
         if not sep or not field:
             raise CommandError(f"--option takes NAME.FIELD=VALUE, got {key!r}")
@@ -241,13 +231,14 @@ def _options(items):
 
 
 def _pairs(items, convert, option):
+    try:
+        texts = split_assignments(items, option)
+    except ValueError as error:
+        raise CommandError(str(error)) from None
     values = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep or not name:
-            raise CommandError(f"{option} takes NAME=VALUE, got {item!r}")
+    for name, value in texts.items():
         try:
             values[name] = convert(value)
         except ValueError as error:
-            raise CommandError(f"{option} {item!r}: {error}") from error
+            raise CommandError(f"{option} {name}={value!r}: {error}") from error
     return values

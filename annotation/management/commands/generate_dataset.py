@@ -166,14 +166,13 @@ class Command(BaseCommand):
         """The preset with ``NAME=VALUE`` options applied (None: no options)."""
         if not options:
             return None
+        from learning.common.options import split_assignments
         from learning.data.behaviours import PLANNER_PRESETS
 
-        values = {}
-        for option in options:
-            name, sep, value = option.partition("=")
-            if not sep or not name or not value:
-                raise CommandError(f"--planner takes NAME=VALUE, got {option!r}")
-            values[name] = value
+        try:
+            values = split_assignments(options, "--planner")
+        except ValueError as error:
+            raise CommandError(str(error)) from None
         try:
             return PLANNER_PRESETS[env].with_options(values)
         except ValueError as error:
