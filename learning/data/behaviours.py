@@ -25,9 +25,10 @@ smoothness term); `benchmarks/data_quality.py` measures all of it. The
 deepest crouches (torso near 0.8 m) move in a squatting scoot rather than a
 clean gait. Hopper (Gymnasium's model) hops in place and forward at up to
 about 2 m/s with apexes of 1.3-1.7 m; 2.3% of 50,000 steps stay fallen after
-rewinds, nearly all in its fastest low hops. Humanoid walks slowly (under
-0.45 m/s whatever it is asked for) with its head at 1.05-1.4 m; with its falls
-rewound none of 10,000 steps stays fallen (see `PLANNER_PRESETS` and
+rewinds, nearly all in its fastest low hops. Humanoid stands and walks at
+0-0.8 m/s, faster the faster it is asked (about half the asked speed), with
+its head at 1.0-1.27 m, crouched when it walks fast; 0.6% of 50,000 steps
+stay fallen after rewinds (see `PLANNER_PRESETS` and
 `learning.data.generate.REWIND_ENVS`).
 
 A `BehaviourMode` says what the cost asks for (target speed, torso height,
@@ -355,7 +356,12 @@ class HumanoidCost(_Cost):
     """3D humanoid: forward speed, head height, upright torso, stay on course."""
 
     sensors = (("head", "pos", "head"), *_TORSO_SENSORS, *_FEET_SENSORS)
-    w_speed = 2.0
+    # Speed weighs 8 rather than 2 and the head floor sits at 1.0 m rather
+    # than 1.2 m: with the higher floor the plans bought their safety by not
+    # striding, and achieved speed stayed at 0-0.42 m/s whatever was asked;
+    # now it rises with the asked speed to 0.81 m/s over 50,000 steps, 0.6%
+    # of them fallen (README "Behaviour data" has the screens and figures).
+    w_speed = 8.0
     w_lateral = 1.0
     w_height = 20.0
     w_upright = 3.0
@@ -363,9 +369,8 @@ class HumanoidCost(_Cost):
     w_lead = 4.0
     w_effort = 0.02
     w_floor = 500.0
-    # A plan whose head sinks below this is on its way down; head-height
-    # targets below it (from 1.0 m) are still asked for by w_height.
-    min_head = 1.2
+    # A plan whose head sinks below this is on its way down.
+    min_head = 1.0
 
     def __call__(self, sensordata, qvel, controls, mode):
         head = self.get(sensordata, "head")
