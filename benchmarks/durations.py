@@ -1,8 +1,9 @@
 """Seconds per unit of work of the long actions, for `learning.evaluation.durations`.
 
 The forms estimate how long a job will take before it starts (training the
-attribute model, train and evaluate, building a questionnaire, generating
-data) as units of work times seconds per unit. This measures those seconds
+attribute model, train and evaluate, building a questionnaire) as units of
+work times seconds per unit (generating data: from benchmarks/data_quality.py's
+50,000-step runs, `learning.evaluation.durations.GENERATION_SECONDS_PER_STEP`). This measures those seconds
 on this machine, with one torch thread as the workers run:
 
 1. a scaled-down `run_experiment` (every algorithm 200 training steps, the
@@ -13,8 +14,7 @@ on this machine, with one torch thread as the workers run:
 2. the same run's models evaluated again under a second planner setting
    (64 candidates, 4 trials), which separates AlignDiff's per-step
    cost into a fixed part and a part per candidate and sampler step;
-3. one questionnaire video set rendered (3 levels of ``--clip-seconds``);
-4. 50 steps of the data generator.
+3. one questionnaire video set rendered (3 levels of ``--clip-seconds``).
 
 Ends with one JSON line: {"unit_seconds": {...}, "seconds": ...}, the
 values `learning.evaluation.durations.UNIT_SECONDS` holds.
@@ -92,7 +92,6 @@ def main() -> None:
     import torch
 
     from learning.data.datasets import first_steps, save_dataset
-    from learning.data.generate import plan_episodes, run_episode
     from learning.evaluation.algorithms import ALGORITHM_NAMES
     from learning.evaluation.experiment import ExperimentSpec, run_experiment
     from learning.planning.planner import PlannerSettings
@@ -216,11 +215,6 @@ def main() -> None:
             None,
         )
         units["video_set_second"] = (time.perf_counter() - tick) / args.clip_seconds
-
-    spec0 = plan_episodes("walker", total_steps=50, episode_steps=50)[0]
-    tick = time.perf_counter()
-    run_episode("walker", spec0)
-    units["generate_step"] = (time.perf_counter() - tick) / 50
 
     print(
         json.dumps(

@@ -28,7 +28,16 @@ UNIT_SECONDS: dict[str, float] = {
     "AlignDiff_trial_step_fixed": 0.055636,
     "AlignDiff_trial_step_per_denoise": 0.001014,
     "video_set_second": 8.049654,
-    "generate_step": 0.017573,
+}
+# Seconds per generated step and worker: the "seconds" of
+# ``benchmarks/data_quality.py --env E --steps 50000 --workers 2`` (Walker's
+# default seed, Hopper --seed 101, Humanoid --seed 102) times the 2 workers over
+# the 50,000 steps; the falls rewound and planned again are in them (27%, 114%
+# and 60% more steps simulated), which a short episode without falls misses.
+GENERATION_SECONDS_PER_STEP: dict[str, float] = {
+    "walker": 1360 * 2 / 50_000,
+    "hopper": 759 * 2 / 50_000,
+    "humanoid": 3197 * 2 / 50_000,
 }
 
 
@@ -89,10 +98,10 @@ def video_sets_seconds(*, sets: int, seconds: float, before_seconds: float = 0.0
 def generation_seconds(*, env: str, steps: int, workers: int = 1) -> float | None:
     """Generating ``steps`` behaviour steps with the env's default generator
     over ``workers`` processes (None: no figure for that env)."""
-    if env != "walker":
+    if env not in GENERATION_SECONDS_PER_STEP:
         return None
     parallel = max(min(workers, os.cpu_count() or 1), 1)
-    return steps * _unit("generate_step") / parallel
+    return steps * GENERATION_SECONDS_PER_STEP[env] / parallel
 
 
 def describe(seconds: float) -> str:

@@ -4,12 +4,19 @@ it starts (learning.evaluation.durations' measured figures, on the forms and as 
 from __future__ import annotations
 
 import dataclasses
+import io
 
 import pytest
 
 from annotation import services
 from annotation.models import Role
-from learning.evaluation.durations import UNIT_SECONDS, describe, experiment_seconds
+from learning.data.behaviours import COSTS
+from learning.evaluation.durations import (
+    UNIT_SECONDS,
+    describe,
+    experiment_seconds,
+    generation_seconds,
+)
 from learning.evaluation.experiment import ExperimentSpec
 from learning.planning.planner import PlannerSettings
 
@@ -22,7 +29,6 @@ def test_every_unit_has_a_measured_figure():
         "AlignDiff_trial_step_fixed",
         "AlignDiff_trial_step_per_denoise",
         "video_set_second",
-        "generate_step",
     }
     for name in ("AlignDiff", "GC", "SM", "TDL"):
         needed.add(f"{name}_train_step")
@@ -45,6 +51,34 @@ def test_the_estimate_follows_the_settings():
         assert experiment_seconds(spec, "walker", dataset_steps=50_000)["total"] > total
     reused = experiment_seconds(base, "walker", dataset_steps=50_000, trains=False)
     assert reused["total"] < total and "training AlignDiff" not in reused
+
+
+def test_generating_data_is_estimated_for_every_robot(monkeypatch):
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    for env in COSTS:  # the robots data is generated for
+        one = generation_seconds(env=env, steps=50_000, workers=1)
+        assert one is not None and one > 0
+        # Two workers share the steps; more workers than cores do not help.
+        assert generation_seconds(env=env, steps=50_000, workers=2) == one / 2
+        assert generation_seconds(env=env, steps=50_000, workers=8) == one / 2
+        assert generation_seconds(env=env, steps=100_000, workers=1) == 2 * one
+    assert generation_seconds(env="gym-hopper", steps=1000) is None
+
+
+def test_generate_dataset_says_how_long_it_will_take(tmp_path, monkeypatch):
+    from django.core.management import call_command
+
+    out = io.StringIO()
+    call_command(
+        "generate_dataset",
+        "--env=humanoid",
+        "--steps=3",
+        "--episode-steps=3",
+        f"--out={tmp_path / 'h.h5'}",
+        stdout=out,
+    )
+    expected = describe(generation_seconds(env="humanoid", steps=3))
+    assert f"Estimated duration: {expected}" in out.getvalue()
 
 
 def test_durations_read_as_people_say_them():
