@@ -62,7 +62,8 @@ FAST = (
 def parse_setting(text: str) -> dict:
     """``"n_candidates=32,sampler=dpm,warm_start=true"`` -> PlannerSettings fields."""
     try:
-        fields = read_assignments(filter(None, text.split(",")), "a setting")
+        parts = filter(None, (part.strip() for part in text.split(",")))
+        fields = read_assignments(parts, "a setting")
     except ValueError as error:
         raise SystemExit(str(error)) from None
     PlannerSettings.from_dict(fields)  # names and values checked before any work
