@@ -262,8 +262,12 @@ LOGGING = {
         "plain": {"format": "%(asctime)s %(levelname)s %(name)s %(message)s"}
     },
     "handlers": {"console": {"class": "logging.StreamHandler", "formatter": "plain"}},
+    # The handler sits on the root logger, so that absl (dm_control's logging)
+    # finds one there and does not add its own, which printed every
+    # annotation message a second time.
+    "root": {"handlers": ["console"], "level": "WARNING"},
     "loggers": {
-        "annotation": {"handlers": ["console"], "level": "INFO"},
+        "annotation": {"level": "INFO"},
         # 500s with their tracebacks, also when DEBUG is off.
         "django.request": {
             "handlers": ["console"],

@@ -105,10 +105,21 @@ def test_demo_serves_a_study_with_a_playing_pair_video(demo_var, page, screensho
         screenshot("study")
     finally:
         os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C does
+        # ... and a SIGTERM while it stops, as `kill` or `timeout` of the
+        # process group sends one more to each process.
+        time.sleep(0.5)
+        os.killpg(proc.pid, signal.SIGTERM)
         try:
-            proc.wait(timeout=30)
+            proc.wait(timeout=60)
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
+    out = log.read_text()
+    assert proc.returncode == 0, out[-3000:]
+    assert "stopping ..." in out and "\nstopped" in out, out[-3000:]
+    assert "Traceback" not in out, out[-3000:]
+    # Each log message once, in the project's format (a second root handler,
+    # which absl adds when it finds none, printed "INFO:annotation...:" too).
+    assert "INFO:annotation" not in out and " INFO annotation." in out, out[-3000:]
 
     # A second run reuses what the first built: no shard or video is made again.
     stamps = {p: p.stat().st_mtime_ns for p in demo_var.rglob("*.h5")}

@@ -136,6 +136,11 @@ class Command(BaseCommand):
         except KeyboardInterrupt:
             self.stdout.write("\nstopping ...")
         finally:
+            # A second Ctrl-C or SIGTERM (`kill` of the process group sends
+            # one to each process) waits for the shutdown below, which is
+            # bounded, instead of breaking it off with a traceback.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
             for proc in (server, worker):
                 if proc.poll() is None:
                     proc.send_signal(signal.SIGTERM)
@@ -144,6 +149,7 @@ class Command(BaseCommand):
                     proc.wait(timeout=20)
                 except subprocess.TimeoutExpired:
                     proc.kill()
+            self.stdout.write("stopped")
 
 
 def _raise_keyboard_interrupt(signum, frame):
