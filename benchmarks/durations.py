@@ -2,9 +2,10 @@
 
 The forms estimate how long a job will take before it starts (training the
 attribute model, train and evaluate, building a questionnaire) as units of
-work times seconds per unit (generating data: from benchmarks/data_quality.py's
-50,000-step runs, `learning.evaluation.durations.GENERATION_SECONDS_PER_STEP`). This measures those seconds
-on this machine, with one torch thread as the workers run:
+work times seconds per unit; generating data is estimated from
+benchmarks/data_quality.py's 50,000-step runs instead
+(`learning.evaluation.durations.GENERATION_SECONDS_PER_STEP`). This measures
+those seconds on this machine, with one torch thread as the workers run:
 
 1. a scaled-down `run_experiment` (every algorithm 200 training steps, the
    attribute model 100, one seed of 16 trials under the "idm" planner) on the

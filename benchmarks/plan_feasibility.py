@@ -40,8 +40,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("MUJOCO_GL", "egl")  # the playground renders off-screen
 
-from benchmarks.playground import add_run_arguments, start_run  # noqa: E402
-from learning.common.options import read_assignments  # noqa: E402
+from benchmarks.playground import (  # noqa: E402
+    add_run_arguments,
+    parse_run_arguments,
+    start_run,
+)
 
 
 class OracleDynamics:
@@ -100,11 +103,7 @@ def main() -> None:
         action="store_true",
         help="execute the simulator's best action instead of the model's",
     )
-    args = parser.parse_args()
-    try:
-        planner = read_assignments(args.planner, "--planner")
-    except ValueError as error:
-        parser.error(str(error))
+    args = parse_run_arguments(parser)
 
     import numpy as np
     import torch
@@ -117,7 +116,7 @@ def main() -> None:
     options = {
         **PLAYGROUND_PLANNER,
         "action_source": "inverse_dynamics",
-        **planner,
+        **args.planner,
     }
     runs = []
     first = args.first_start

@@ -61,6 +61,17 @@ def add_run_arguments(
     )
 
 
+def parse_run_arguments(parser: argparse.ArgumentParser) -> argparse.Namespace:
+    """``parser.parse_args()`` with ``--planner``'s items read into a dict, a
+    malformed one refused as a usage error."""
+    args = parser.parse_args()
+    try:
+        args.planner = read_assignments(args.planner, "--planner")
+    except ValueError as error:
+        parser.error(str(error))
+    return args
+
+
 def start_run(args, options: dict, start: int):
     """(policy, run) from start seed ``start``: the bundle's planner with
     ``options``, its first learnt attribute asked for at ``args.value``."""
@@ -87,11 +98,7 @@ def start_run(args, options: dict, start: int):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     add_run_arguments(parser, seconds=60.0, first_start=101)
-    args = parser.parse_args()
-    try:
-        planner = read_assignments(args.planner, "--planner")
-    except ValueError as error:
-        parser.error(str(error))
+    args = parse_run_arguments(parser)
 
     import numpy as np
     import torch
@@ -102,7 +109,7 @@ def main() -> None:
     torch.set_num_threads(1)  # as the worker runs it
     started = time.perf_counter()
     runs = []
-    options = {**PLAYGROUND_PLANNER, **planner}
+    options = {**PLAYGROUND_PLANNER, **args.planner}
     first = args.first_start
     for start in tqdm(range(first, first + args.starts), desc="playground runs"):
         _, run = start_run(args, options, start)
