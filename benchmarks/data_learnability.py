@@ -23,10 +23,21 @@ Walker preset's, 32 samples and noise 0.3):
 * ``action_singular_values``: median singular values of the Jacobian of the
   next observation with respect to the action (finite differences, 50
   states): small ones mean directions of the action that one step barely
-  shows, which no inverse dynamics model can recover.
+  shows, which no inverse dynamics model can recover;
+* ``bc_trial_fall_share`` / ``bc_speed_error``: the same behaviour cloning
+  in closed loop, the measure a planner that imitates the data is held to.
+  An MLP a = f(s, the targets the generator asked for at s) fitted on the
+  recorded actions runs the robot for the evaluation's 192 steps (4.8 s)
+  from ``--trials`` upright recorded states (drawn among those with 192
+  steps of their episode ahead), asked at every step what the data asked
+  there, without rewinds: the share of those trials with a fallen step (the
+  data's fall rule) and the mean |achieved - asked| forward speed (the ask
+  capped at 3 m/s, the coverage range). Datasets whose metadata names no
+  modes (imported ones) print null.
 
 Ends with one JSON line: ``{"datasets": [{"name": ..., ...}, ...]}``. About
-3 minutes per generated 8,000-step dataset and 1 per measured one on 2 cores.
+3 minutes per generated 8,000-step dataset and 1 per measured one on 2 cores,
+plus about half a minute for the closed-loop clone.
 
     .venv/bin/python benchmarks/data_learnability.py \\
         --dataset var/datasets/walker-50k.h5 --generate 0:32 0.1:32
@@ -48,14 +59,26 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.data_quality import jerk  # noqa: E402
-from learning.data.attributes import WALKER_FALL_HEIGHT  # noqa: E402
-from learning.data.behaviours import PLANNER_PRESETS  # noqa: E402
+from learning.data.attributes import FALL_TESTS, WALKER_FALL_HEIGHT  # noqa: E402
+from learning.data.behaviours import (  # noqa: E402
+    MODE_RANGES,
+    PLANNER_PRESETS,
+    behaviour_modes,
+)
 from learning.data.datasets import concatenate, load_dataset  # noqa: E402
 from learning.data.envs import make_env  # noqa: E402
-from learning.data.generate import executed_actions, plan_episodes, run_episode  # noqa: E402
+from learning.data.generate import (  # noqa: E402
+    DEFAULT_MODE_COUNTS,
+    executed_actions,
+    plan_episodes,
+    run_episode,
+)
 from learning.data.quantities import segment_quantities  # noqa: E402
 
 CHUNK = 50  # steps per held-out chunk
+TRIAL_STEPS = 192  # control steps of an evaluation trial (4.8 s)
+SPEED_RANGE = 3.0  # m/s, the top of the coverage report's speed range
+MODE_FIELDS = ("target_speed", "target_height", "target_stride", "asymmetry")
 
 
 def _episode(args):
@@ -91,39 +114,133 @@ def generated(setting: str, steps: int, workers: int):
         parts = list(
             tqdm(pool.imap(_episode, jobs), total=len(jobs), desc=f"MPC {setting}")
         )
-    return concatenate(parts)
+    data = concatenate(parts)
+    # The modes asked for, as a merged dataset records them (`step_modes`).
+    data.metadata["episodes"] = [
+        {"mode": part.metadata["mode"], "steps": part.n_steps} for part in parts
+    ]
+    return data
+
+
+class _Fit:
+    """An MLP from standardised inputs to targets, fitted by Adam on ``rows``."""
+
+    def __init__(self, inputs: np.ndarray, targets: np.ndarray, rows, steps: int):
+        torch.manual_seed(0)
+        rng = np.random.default_rng(0)
+        self.mean, self.std = inputs.mean(axis=0), inputs.std(axis=0) + 1e-6
+        x = torch.as_tensor((inputs - self.mean) / self.std, dtype=torch.float32)
+        y = torch.as_tensor(targets, dtype=torch.float32)
+        self.network = torch.nn.Sequential(
+            torch.nn.Linear(x.shape[1], 256),
+            torch.nn.Mish(),
+            torch.nn.Linear(256, 256),
+            torch.nn.Mish(),
+            torch.nn.Linear(256, y.shape[1]),
+        )
+        optimizer = torch.optim.Adam(self.network.parameters(), lr=1e-3)
+        for _ in range(steps):
+            batch = torch.as_tensor(rng.choice(rows, 256))
+            loss = ((self.network(x[batch]) - y[batch]) ** 2).mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+
+    @torch.no_grad()
+    def __call__(self, inputs: np.ndarray) -> np.ndarray:
+        x = torch.as_tensor((inputs - self.mean) / self.std, dtype=torch.float32)
+        return self.network(x).numpy()
 
 
 def unexplained(inputs: np.ndarray, targets: np.ndarray, steps: int = 3000) -> float:
     """Held-out MSE / variance of an MLP fitted on the other chunks."""
-    torch.manual_seed(0)
-    rng = np.random.default_rng(0)
     held = (np.arange(len(inputs)) // CHUNK) % 8 == 0
-    mean, std = inputs.mean(axis=0), inputs.std(axis=0) + 1e-6
-    x = torch.as_tensor((inputs - mean) / std, dtype=torch.float32)
-    y = torch.as_tensor(targets, dtype=torch.float32)
-    network = torch.nn.Sequential(
-        torch.nn.Linear(x.shape[1], 256),
-        torch.nn.Mish(),
-        torch.nn.Linear(256, 256),
-        torch.nn.Mish(),
-        torch.nn.Linear(256, y.shape[1]),
+    fit = _Fit(inputs, targets, np.flatnonzero(~held), steps)
+    error = ((fit(inputs[held]) - targets[held]) ** 2).mean()
+    return round(float(error / targets[held].var(axis=0).mean()), 3)
+
+
+def step_modes(data) -> list[dict] | None:
+    """The mode the generator asked for at each step (None: not recorded)."""
+    episodes = data.metadata.get("episodes")
+    if not episodes:
+        return None
+    named = {
+        m.name: m.to_dict()
+        for m in behaviour_modes("walker", DEFAULT_MODE_COUNTS["walker"])
+    }
+    named.update({e["mode"]["name"]: e["mode"] for e in episodes})
+    modes: list[dict] = []
+    for episode in episodes:
+        schedule = episode.get("mode_schedule") or [
+            {"start": 0, "mode": episode["mode"]["name"]}
+        ]
+        ends = [part["start"] for part in schedule[1:]] + [episode["steps"]]
+        for part, end in zip(schedule, ends, strict=True):
+            if part["mode"] not in named:
+                raise SystemExit(
+                    f"mode {part['mode']!r} of the data is not a Walker mode"
+                )
+            modes += [named[part["mode"]]] * (end - part["start"])
+    if len(modes) != data.n_steps:
+        return None  # the metadata does not describe these rows
+    return modes
+
+
+def _targets(mode: dict) -> np.ndarray:
+    """A mode's targets scaled to about [0, 1] by the generator's ranges."""
+    values = []
+    for name in MODE_FIELDS:
+        low, high = MODE_RANGES["walker"][name]
+        values.append((mode[name] - low) / (high - low))
+    return np.asarray(values, np.float32)
+
+
+def closed_loop(data, *, fit_steps: int = 6000, trials: int = 16) -> dict:
+    """Behaviour cloning of the recorded actions, run on the robot (docstring)."""
+    modes = step_modes(data)
+    if modes is None:
+        return {"bc_trial_fall_share": None, "bc_speed_error": None}
+    targets = np.stack([_targets(mode) for mode in modes])
+    inputs = np.concatenate([data.observations, targets], axis=1)
+    fit = _Fit(inputs, data.actions, np.arange(data.n_steps), fit_steps)
+    fallen = FALL_TESTS["walker"]
+    # Starts as the evaluation's: upright recorded states with a trial's
+    # length of their episode ahead; each trial asks what the data asked next.
+    ids = data.episode_ids
+    ahead = np.flatnonzero(ids[:-TRIAL_STEPS] == ids[TRIAL_STEPS:])
+    ahead = ahead[~fallen(data.observations[ahead])]
+    if not len(ahead):
+        raise SystemExit(f"no episode of the data runs {TRIAL_STEPS} steps")
+    starts = np.sort(
+        np.random.default_rng(0).choice(ahead, min(trials, len(ahead)), replace=False)
     )
-    optimizer = torch.optim.Adam(network.parameters(), lr=1e-3)
-    train = np.flatnonzero(~held)
-    for _ in range(steps):
-        batch = torch.as_tensor(rng.choice(train, 256))
-        loss = ((network(x[batch]) - y[batch]) ** 2).mean()
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-    with torch.no_grad():
-        rows = torch.as_tensor(np.flatnonzero(held))
-        error = ((network(x[rows]) - y[rows]) ** 2).mean()
-        return round(float(error / y[rows].var(dim=0).mean()), 3)
+    env = make_env("walker")
+    fell, errors = [], []
+    for start in starts:
+        observation = env.set_state(data.qpos[start], data.qvel[start])
+        qpos, falls = [env.state()[0]], False
+        for t in range(start, start + TRIAL_STEPS):
+            action = fit(np.concatenate([observation, targets[t]])[None])[0]
+            observation, _, done = env.step(action)
+            qpos.append(env.state()[0])
+            falls = falls or done or bool(fallen(observation[None])[0])
+            if done:
+                break
+        x = segment_quantities("walker", np.asarray(qpos))["x"]
+        speed = (x[-1] - x[0]) / ((len(x) - 1) * env.control_timestep)
+        asked = [min(m["target_speed"], SPEED_RANGE) for m in modes[start : t + 1]]
+        fell.append(falls)
+        errors.append(abs(speed - float(np.mean(asked))))
+    return {
+        "bc_trial_fall_share": round(float(np.mean(fell)), 3),
+        "bc_speed_error": round(float(np.mean(errors)), 3),
+    }
 
 
-def measure(name: str, data, *, fit_steps: int = 3000, states: int = 50) -> dict:
+def measure(
+    name: str, data, *, fit_steps: int = 3000, states: int = 50, trials: int = 16
+) -> dict:
     ids = data.episode_ids
     # What the simulator ran: with action noise (DART) not the recorded action.
     executed = executed_actions(data)
@@ -167,6 +284,7 @@ def measure(name: str, data, *, fit_steps: int = 3000, states: int = 50) -> dict
         "idm_unexplained": unexplained(pairs[same], ran[:-1][same], fit_steps),
         "replay_error": float(np.max(replay)),
         "action_singular_values": np.round(np.median(singular, axis=0), 3).tolist(),
+        **closed_loop(data, fit_steps=2 * fit_steps, trials=trials),
     }
     print(result, flush=True)
     return result
@@ -179,7 +297,12 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=8000, help="per generated set")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--trials", type=int, default=16, help="closed-loop trials from data states"
+    )
     args = parser.parse_args()
+    if args.trials < 1:
+        parser.error(f"--trials must be >= 1, got {args.trials}")
     if not args.dataset and not args.generate:
         raise SystemExit("give --dataset FILE and/or --generate TEMPERATURE:SAMPLES")
     torch.set_num_threads(args.threads)
@@ -188,10 +311,10 @@ def main() -> None:
         data = load_dataset(path)
         if data.env != "walker":
             raise SystemExit(f"{path}: a {data.env} dataset; this measures Walker")
-        results.append(measure(str(path), data))
+        results.append(measure(str(path), data, trials=args.trials))
     for setting in args.generate:
         data = generated(setting, args.steps, args.workers)
-        results.append(measure(f"mpc {setting}", data))
+        results.append(measure(f"mpc {setting}", data, trials=args.trials))
     print(json.dumps({"datasets": results}))
 
 

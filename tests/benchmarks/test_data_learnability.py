@@ -17,7 +17,7 @@ def tiny(tiny_shards, tmp_path_factory):
 
 
 def test_generated_data_replays_and_a_shifted_action_column_does_not(tiny):
-    result = data_learnability.measure("tiny", tiny, fit_steps=50, states=4)
+    result = data_learnability.measure("tiny", tiny, fit_steps=50, states=4, trials=1)
     assert result["steps"] == tiny.n_steps
     assert result["replay_error"] < 0.01  # metres / radians after 50 steps
     assert 0.0 <= result["fallen"] <= 1.0
@@ -25,7 +25,9 @@ def test_generated_data_replays_and_a_shifted_action_column_does_not(tiny):
     values = result["action_singular_values"]
     assert len(values) == tiny.actions.shape[1] and values == sorted(values)[::-1]
     shifted = dataclasses.replace(tiny, actions=np.roll(tiny.actions, 1, axis=0))
-    broken = data_learnability.measure("shifted", shifted, fit_steps=50, states=4)
+    broken = data_learnability.measure(
+        "shifted", shifted, fit_steps=50, states=4, trials=1
+    )
     assert broken["replay_error"] > 10 * max(result["replay_error"], 1e-3)
 
 
@@ -48,3 +50,27 @@ def test_mpc_settings_parse_and_refuse_garbage():
     for bad in ("fast", "0.1:many", "0:32:0.2:9"):
         with pytest.raises(SystemExit, match="TEMPERATURE"):
             data_learnability.mpc_setting(bad)
+
+
+def test_each_step_gets_the_mode_its_episode_asked_for(tiny):
+    modes = data_learnability.step_modes(tiny)
+    assert len(modes) == tiny.n_steps
+    for episode, first in zip(
+        tiny.metadata["episodes"],
+        np.flatnonzero(np.r_[True, np.diff(tiny.episode_ids) != 0]),
+        strict=True,
+    ):
+        assert modes[first] == episode["mode"]
+    imported = dataclasses.replace(tiny, metadata={"env": "walker"})
+    assert data_learnability.step_modes(imported) is None
+    assert data_learnability.closed_loop(imported, fit_steps=10) == {
+        "bc_trial_fall_share": None,
+        "bc_speed_error": None,
+    }
+
+
+def test_a_clone_of_limp_actions_falls_in_closed_loop(tiny):
+    limp = dataclasses.replace(tiny, actions=np.zeros_like(tiny.actions))
+    result = data_learnability.closed_loop(limp, fit_steps=200, trials=2)
+    assert result["bc_trial_fall_share"] == 1.0  # no torque: the walker folds up
+    assert result["bc_speed_error"] >= 0.0
