@@ -59,7 +59,11 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.data_quality import jerk  # noqa: E402
-from learning.data.attributes import FALL_TESTS, WALKER_FALL_HEIGHT  # noqa: E402
+from learning.data.attributes import (  # noqa: E402
+    FALL_TESTS,
+    WALKER_FALL_HEIGHT,
+    segment_attributes,
+)
 from learning.data.behaviours import (  # noqa: E402
     MODE_RANGES,
     PLANNER_PRESETS,
@@ -74,9 +78,10 @@ from learning.data.generate import (  # noqa: E402
     run_episode,
 )
 from learning.data.quantities import segment_quantities  # noqa: E402
+from learning.evaluation.trials import DEFAULT_TRIAL_STEPS  # noqa: E402
 
 CHUNK = 50  # steps per held-out chunk
-TRIAL_STEPS = 192  # control steps of an evaluation trial (4.8 s)
+TRIAL_STEPS = DEFAULT_TRIAL_STEPS["walker"]  # control steps of an evaluation trial
 SPEED_RANGE = 3.0  # m/s, the top of the coverage report's speed range
 MODE_FIELDS = ("target_speed", "target_height", "target_stride", "asymmetry")
 
@@ -219,16 +224,16 @@ def closed_loop(data, *, fit_steps: int = 6000, trials: int = 16) -> dict:
     fell, errors = [], []
     for start in starts:
         observation = env.set_state(data.qpos[start], data.qvel[start])
-        qpos, falls = [env.state()[0]], False
+        states, falls = [env.state()], False
         for t in range(start, start + TRIAL_STEPS):
             action = fit(np.concatenate([observation, targets[t]])[None])[0]
             observation, _, done = env.step(action)
-            qpos.append(env.state()[0])
+            states.append(env.state())
             falls = falls or done or bool(fallen(observation[None])[0])
             if done:
                 break
-        x = segment_quantities("walker", np.asarray(qpos))["x"]
-        speed = (x[-1] - x[0]) / ((len(x) - 1) * env.control_timestep)
+        qpos, qvel = (np.asarray(column) for column in zip(*states, strict=True))
+        speed = segment_attributes("walker", qpos, qvel, env.control_timestep)["speed"]
         asked = [min(m["target_speed"], SPEED_RANGE) for m in modes[start : t + 1]]
         fell.append(falls)
         errors.append(abs(speed - float(np.mean(asked))))
