@@ -33,11 +33,19 @@ Walker preset's, 32 samples and noise 0.3):
   there, without rewinds: the share of those trials with a fallen step (the
   data's fall rule) and the mean |achieved - asked| forward speed (the ask
   capped at 3 m/s, the coverage range). Datasets whose metadata names no
-  modes (imported ones) print null.
+  modes (imported ones) print null;
+* ``teacher_trial_fall_share`` / ``teacher_speed_error``: the same trials
+  run by the controller that generated the data (its planner settings and
+  cost weights as the metadata records them), cold-started as after one of
+  the generator's rewinds and never rewound: what the data's teacher
+  achieves without its rewinds, the bound on what imitating it can achieve
+  (null without recorded modes or settings). A trial takes 5 s on one core
+  with the Walker preset, 10 s with 64 MPPI samples over 1 s.
 
 Ends with one JSON line: ``{"datasets": [{"name": ..., ...}, ...]}``. About
 3 minutes per generated 8,000-step dataset and 1 per measured one on 2 cores,
-plus about half a minute for the closed-loop clone.
+plus about half a minute for the closed-loop clone and 2-4 minutes for 48
+teacher trials with ``--workers 2``.
 
     .venv/bin/python benchmarks/data_learnability.py \\
         --dataset var/datasets/walker-50k.h5 --generate 0:32 0.1:32
@@ -67,6 +75,9 @@ from learning.data.attributes import (  # noqa: E402
 from learning.data.behaviours import (  # noqa: E402
     MODE_RANGES,
     PLANNER_PRESETS,
+    BehaviourMode,
+    MPCController,
+    PlannerConfig,
     behaviour_modes,
 )
 from learning.data.datasets import concatenate, load_dataset  # noqa: E402
@@ -120,6 +131,7 @@ def generated(setting: str, steps: int, workers: int):
             tqdm(pool.imap(_episode, jobs), total=len(jobs), desc=f"MPC {setting}")
         )
     data = concatenate(parts)
+    data.metadata["generator"] = parts[0].metadata["generator"]
     # The modes asked for, as a merged dataset records them (`step_modes`).
     data.metadata["episodes"] = [
         {"mode": part.metadata["mode"], "steps": part.n_steps} for part in parts
@@ -201,6 +213,46 @@ def _targets(mode: dict) -> np.ndarray:
     return np.asarray(values, np.float32)
 
 
+def _trial_starts(data, trials: int) -> np.ndarray:
+    """Starts as the evaluation's: upright recorded states with a trial's length
+    of their episode ahead (the same ``trials`` for every measure)."""
+    ids = data.episode_ids
+    ahead = np.flatnonzero(ids[:-TRIAL_STEPS] == ids[TRIAL_STEPS:])
+    ahead = ahead[~FALL_TESTS["walker"](data.observations[ahead])]
+    if not len(ahead):
+        raise SystemExit(f"no episode of the data runs {TRIAL_STEPS} steps")
+    return np.sort(
+        np.random.default_rng(0).choice(ahead, min(trials, len(ahead)), replace=False)
+    )
+
+
+def _trial(env, qpos, qvel, modes: list[dict], act) -> tuple[bool, float]:
+    """Run ``act(observation, t)`` from the state (qpos, qvel) for a trial
+    without rewinds, ``modes[t]`` asked at step t: (fell, |achieved - asked|
+    forward speed)."""
+    fallen = FALL_TESTS["walker"]
+    observation = env.set_state(qpos, qvel)
+    states, falls = [env.state()], False
+    for t in range(TRIAL_STEPS):
+        observation, _, done = env.step(act(observation, t))
+        states.append(env.state())
+        falls = falls or done or bool(fallen(observation[None])[0])
+        if done:
+            break
+    qpos, qvel = (np.asarray(column) for column in zip(*states, strict=True))
+    speed = segment_attributes("walker", qpos, qvel, env.control_timestep)["speed"]
+    asked = [min(m["target_speed"], SPEED_RANGE) for m in modes[: t + 1]]
+    return falls, abs(speed - float(np.mean(asked)))
+
+
+def _summary(prefix: str, results: list[tuple[bool, float]]) -> dict:
+    fell, errors = zip(*results, strict=True)
+    return {
+        f"{prefix}_trial_fall_share": round(float(np.mean(fell)), 3),
+        f"{prefix}_speed_error": round(float(np.mean(errors)), 3),
+    }
+
+
 def closed_loop(data, *, fit_steps: int = 6000, trials: int = 16) -> dict:
     """Behaviour cloning of the recorded actions, run on the robot (docstring)."""
     modes = step_modes(data)
@@ -209,42 +261,74 @@ def closed_loop(data, *, fit_steps: int = 6000, trials: int = 16) -> dict:
     targets = np.stack([_targets(mode) for mode in modes])
     inputs = np.concatenate([data.observations, targets], axis=1)
     fit = _Fit(inputs, data.actions, np.arange(data.n_steps), fit_steps)
-    fallen = FALL_TESTS["walker"]
-    # Starts as the evaluation's: upright recorded states with a trial's
-    # length of their episode ahead; each trial asks what the data asked next.
-    ids = data.episode_ids
-    ahead = np.flatnonzero(ids[:-TRIAL_STEPS] == ids[TRIAL_STEPS:])
-    ahead = ahead[~fallen(data.observations[ahead])]
-    if not len(ahead):
-        raise SystemExit(f"no episode of the data runs {TRIAL_STEPS} steps")
-    starts = np.sort(
-        np.random.default_rng(0).choice(ahead, min(trials, len(ahead)), replace=False)
-    )
     env = make_env("walker")
-    fell, errors = [], []
-    for start in starts:
-        observation = env.set_state(data.qpos[start], data.qvel[start])
-        states, falls = [env.state()], False
-        for t in range(start, start + TRIAL_STEPS):
-            action = fit(np.concatenate([observation, targets[t]])[None])[0]
-            observation, _, done = env.step(action)
-            states.append(env.state())
-            falls = falls or done or bool(fallen(observation[None])[0])
-            if done:
-                break
-        qpos, qvel = (np.asarray(column) for column in zip(*states, strict=True))
-        speed = segment_attributes("walker", qpos, qvel, env.control_timestep)["speed"]
-        asked = [min(m["target_speed"], SPEED_RANGE) for m in modes[start : t + 1]]
-        fell.append(falls)
-        errors.append(abs(speed - float(np.mean(asked))))
-    return {
-        "bc_trial_fall_share": round(float(np.mean(fell)), 3),
-        "bc_speed_error": round(float(np.mean(errors)), 3),
-    }
+
+    results = []
+    for start in _trial_starts(data, trials):
+
+        def act(observation, t, start=start):
+            return fit(np.concatenate([observation, targets[start + t]])[None])[0]
+
+        window = modes[start : start + TRIAL_STEPS]
+        results.append(_trial(env, data.qpos[start], data.qvel[start], window, act))
+    return _summary("bc", results)
+
+
+def _teacher_trial(args) -> tuple[bool, float]:
+    qpos, qvel, modes, generator, seed = args
+    env = make_env("walker")
+    config = PlannerConfig.from_dict(generator["planner"])
+    controller = MPCController(
+        env,
+        BehaviourMode.from_dict(modes[0]),
+        config=config,
+        seed=seed,
+        cost=generator.get("cost_weights"),
+    )
+
+    def act(observation, t):
+        controller.mode = BehaviourMode.from_dict(modes[t])
+        return controller.act()
+
+    try:
+        return _trial(env, qpos, qvel, modes, act)
+    finally:
+        controller.close()
+
+
+def teacher_closed_loop(data, *, trials: int = 16, workers: int = 2) -> dict:
+    """The generator's own controller (its stored planner settings and cost
+    weights) from the clone's starts, cold-started as after a rewind and never
+    rewound: how much of the data's standing is the controller's own."""
+    modes = step_modes(data)
+    generator = data.metadata.get("generator") or {}
+    if modes is None or "planner" not in generator:
+        return {"teacher_trial_fall_share": None, "teacher_speed_error": None}
+    jobs = [
+        (
+            data.qpos[start],
+            data.qvel[start],
+            modes[start : start + TRIAL_STEPS],
+            generator,
+            int(start),
+        )
+        for start in _trial_starts(data, trials)
+    ]
+    with Pool(workers) as pool:
+        results = list(
+            tqdm(pool.imap(_teacher_trial, jobs), total=len(jobs), desc="teacher")
+        )
+    return _summary("teacher", results)
 
 
 def measure(
-    name: str, data, *, fit_steps: int = 3000, states: int = 50, trials: int = 16
+    name: str,
+    data,
+    *,
+    fit_steps: int = 3000,
+    states: int = 50,
+    trials: int = 16,
+    workers: int = 2,
 ) -> dict:
     ids = data.episode_ids
     # What the simulator ran: with action noise (DART) not the recorded action.
@@ -290,6 +374,7 @@ def measure(
         "replay_error": float(np.max(replay)),
         "action_singular_values": np.round(np.median(singular, axis=0), 3).tolist(),
         **closed_loop(data, fit_steps=2 * fit_steps, trials=trials),
+        **teacher_closed_loop(data, trials=trials, workers=workers),
     }
     print(result, flush=True)
     return result
@@ -316,10 +401,14 @@ def main() -> None:
         data = load_dataset(path)
         if data.env != "walker":
             raise SystemExit(f"{path}: a {data.env} dataset; this measures Walker")
-        results.append(measure(str(path), data, trials=args.trials))
+        results.append(
+            measure(str(path), data, trials=args.trials, workers=args.workers)
+        )
     for setting in args.generate:
         data = generated(setting, args.steps, args.workers)
-        results.append(measure(f"mpc {setting}", data, trials=args.trials))
+        results.append(
+            measure(f"mpc {setting}", data, trials=args.trials, workers=args.workers)
+        )
     print(json.dumps({"datasets": results}))
 
 

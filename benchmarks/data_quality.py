@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/data_quality.py --env walker --steps 50000
     .venv/bin/python benchmarks/data_quality.py --dataset var/datasets/walker.h5
     .venv/bin/python benchmarks/data_quality.py --env hopper --planner horizon=40
-    .venv/bin/python benchmarks/data_quality.py --env humanoid --steps 2000 --workers 1 \
+    .venv/bin/python benchmarks/data_quality.py --env humanoid --steps 2000 \
         --cost w_speed=8 min_head=1.0
 
 Generates a dataset (into a temporary directory unless --out is given; an
@@ -53,7 +53,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from learning.common.options import split_assignments  # noqa: E402
 from learning.data.attributes import FALL_TESTS, segment_attributes  # noqa: E402
-from learning.data.behaviours import COSTS, PLANNER_PRESETS  # noqa: E402
+from learning.data.behaviours import PLANNER_PRESETS, cost_weights  # noqa: E402
 from learning.data.coverage import COVERAGE_TARGETS, coverage_report  # noqa: E402
 from learning.data.datasets import BehaviourData, episode_bounds, load_dataset  # noqa: E402
 from learning.data.generate import generate_dataset  # noqa: E402
@@ -173,32 +173,6 @@ def quality(data: BehaviourData) -> dict:
     }
 
 
-def apply_cost_options(env: str, options: dict[str, str]) -> dict[str, float]:
-    """Set ``name=value`` weights and thresholds of ``env``'s cost class (the
-    float class attributes of `learning.data.behaviours.COSTS`) in this
-    process; returns them as numbers. ValueError naming an unknown name or a
-    value that is not a number, before anything is set."""
-    cost = COSTS[env]
-    valid = sorted(
-        name
-        for name, value in vars(cost).items()
-        if isinstance(value, float) and not name.startswith("_")
-    )
-    values = {}
-    for name, text in options.items():
-        if name not in valid:
-            raise ValueError(
-                f"unknown {cost.__name__} option {name!r}; valid: {', '.join(valid)}"
-            )
-        try:
-            values[name] = float(text)
-        except ValueError:
-            raise ValueError(f"{name}={text!r} is not a number") from None
-    for name, value in values.items():
-        setattr(cost, name, value)
-    return values
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="walker")
@@ -222,8 +196,7 @@ def main() -> None:
         nargs="*",
         default=[],
         metavar="NAME=VALUE",
-        help="cost weights over the env's, e.g. w_speed=8 (with --workers 1: "
-        "spawned workers import the costs afresh)",
+        help="cost weights over the env's, e.g. w_speed=8",
     )
     args = parser.parse_args()
 
@@ -242,10 +215,8 @@ def main() -> None:
     if args.cost:
         if args.dataset:
             parser.error("--cost changes the generation; --dataset generates nothing")
-        if args.workers != 1:
-            parser.error("--cost changes the generation in this process: --workers 1")
         try:
-            figures["cost"] = apply_cost_options(args.env, costs)
+            figures["cost"] = cost_weights(args.env, costs)
         except ValueError as error:
             parser.error(f"--cost: {error}")
     if args.dataset:
@@ -269,6 +240,7 @@ def main() -> None:
                 episode_steps=args.episode_steps,
                 progress=not args.no_progress,
                 planner=planner,
+                cost=figures.get("cost"),
             )
             seconds = time.perf_counter() - started
         finally:

@@ -403,6 +403,33 @@ COSTS: dict[str, type[_Cost]] = {
 }
 
 
+def cost_weights(env_name: str, changes: dict[str, Any]) -> dict[str, float]:
+    """``changes`` (name -> number or its text) to the weights and thresholds
+    of ``env_name``'s cost (the float attributes of its `COSTS` class), as
+    floats; a ValueError names an unknown name or a value that is no finite
+    number."""
+    check_env_name(env_name)
+    cost = COSTS[env_name]
+    valid = sorted(
+        name
+        for name, value in vars(cost).items()
+        if isinstance(value, float) and not name.startswith("_")
+    )
+    values = {}
+    for name, value in changes.items():
+        if name not in valid:
+            raise ValueError(
+                f"unknown {cost.__name__} option {name!r}; valid: {', '.join(valid)}"
+            )
+        try:
+            values[name] = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}={value!r} is not a number") from None
+        if not math.isfinite(values[name]):
+            raise ValueError(f"{name}={value!r} is not a finite number")
+    return values
+
+
 # -- the planner --------------------------------------------------------------
 
 
@@ -465,6 +492,7 @@ class MPCController:
         *,
         config: PlannerConfig | None = None,
         seed: int = 0,
+        cost: dict[str, float] | None = None,
     ) -> None:
         check_env_name(env.name)
         self.env = env
@@ -472,6 +500,9 @@ class MPCController:
         self.config = config or PLANNER_PRESETS[env.name]
         self.rng = np.random.default_rng(seed)
         self.cost = COSTS[env.name]()
+        # Weights other than the class's (`cost_weights`), on this instance only.
+        for name, value in cost_weights(env.name, cost or {}).items():
+            setattr(self.cost, name, value)
         cfg = self.config
         self.plan_substeps = cfg.plan_substeps or env.n_substeps
         self.model = _planning_model(

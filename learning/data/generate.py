@@ -25,7 +25,7 @@ import os
 import queue
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
@@ -40,6 +40,7 @@ from learning.data.behaviours import (
     MPCController,
     PlannerConfig,
     behaviour_modes,
+    cost_weights,
 )
 from learning.data.datasets import (
     BehaviourData,
@@ -101,6 +102,8 @@ class EpisodeSpec:
     # the episode switches to later_modes[j] at step (j + 1) * mode_steps
     mode_steps: int = 0
     later_modes: tuple[BehaviourMode, ...] = ()
+    # cost weights over the env's (`learning.data.behaviours.cost_weights`)
+    cost: dict[str, float] = field(default_factory=dict)
 
     def mode_at(self, step: int) -> BehaviourMode:
         """The mode the controller is asked to hold at ``step``."""
@@ -134,6 +137,8 @@ class EpisodeSpec:
         if self.mode_steps:
             values["mode_steps"] = self.mode_steps
             values["later_modes"] = [mode.to_dict() for mode in self.later_modes]
+        if self.cost:
+            values["cost"] = dict(self.cost)
         return values
 
     @classmethod
@@ -150,6 +155,7 @@ class EpisodeSpec:
             later_modes=tuple(
                 BehaviourMode.from_dict(mode) for mode in values.get("later_modes", ())
             ),
+            cost={name: float(value) for name, value in values.get("cost", {}).items()},
         )
 
 
@@ -168,9 +174,12 @@ def plan_episodes(
     planner: PlannerConfig | None = None,
     action_noise: float = 0.0,
     mode_steps: int = 0,
+    cost: dict[str, float] | None = None,
 ) -> list[EpisodeSpec]:
     """Episodes of `episode_steps` steps (the last may be shorter) that add up
-    to `total_steps`, cycling through `n_modes` behaviour modes.
+    to `total_steps`, cycling through `n_modes` behaviour modes, each
+    controlled with `planner` and the env's cost with the weights in `cost`
+    changed.
 
     With `mode_steps` > 0 an episode starts in its cycled mode and switches
     every `mode_steps` steps to another mode drawn (from the episode's seed)
@@ -187,6 +196,7 @@ def plan_episodes(
         raise ValueError(f"action_noise must lie in [0, 1], got {action_noise}")
     if mode_steps < 0:
         raise ValueError(f"mode_steps must be >= 0, got {mode_steps}")
+    weights = cost_weights(env_name, cost or {})
     modes = behaviour_modes(env_name, n_modes or DEFAULT_MODE_COUNTS[env_name])
     n_episodes = math.ceil(total_steps / episode_steps)
     specs = []
@@ -211,23 +221,24 @@ def plan_episodes(
                 action_noise=float(action_noise),
                 mode_steps=mode_steps if later else 0,
                 later_modes=tuple(later),
+                cost=weights,
             )
         )
     return specs
 
 
-def generator_settings(env_name: str) -> dict:
-    """What produced the data, for the dataset's metadata."""
-    cost = COSTS[env_name]
+def generator_settings(env_name: str, cost: dict[str, float] | None = None) -> dict:
+    """What produced the data, for the dataset's metadata: the cost's weights
+    are the class's with ``cost``'s changes."""
     weights = {
         name: value
-        for name, value in vars(cost).items()
+        for name, value in vars(COSTS[env_name]).items()
         if not name.startswith("_") and isinstance(value, int | float)
-    }
+    } | (cost or {})
     return {
         "name": GENERATOR_NAME,
         "planner": PLANNER_PRESETS[env_name].to_dict(),
-        "cost": cost.__name__,
+        "cost": COSTS[env_name].__name__,
         "cost_weights": weights,
         "start": (
             f"upright, joint angles {_START_POSTURE_SCALE[env_name]} x those of "
@@ -318,7 +329,9 @@ def run_episode(
         else None
     )
     observation = initial_state(env, spec.seed)
-    controller = MPCController(env, spec.mode, config=config, seed=spec.seed)
+    controller = MPCController(
+        env, spec.mode, config=config, seed=spec.seed, cost=spec.cost
+    )
     rows: dict[str, np.ndarray] = {
         "observations": np.zeros((spec.steps, env.obs_dim), np.float32),
         "actions": np.zeros((spec.steps, env.act_dim), np.float32),
@@ -401,7 +414,7 @@ def run_episode(
             if spec.mode_steps
             else {}
         ),
-        "generator": generator_settings(env_name)
+        "generator": generator_settings(env_name, spec.cost)
         | {"planner": config.to_dict(), "action_noise": spec.action_noise},
         "control_timestep": env.control_timestep,
         "seconds": round(seconds, 3),  # wall clock
@@ -494,6 +507,17 @@ def shard_is_complete(path: Path, spec: EpisodeSpec) -> bool:
             f"{generator.get('action_noise', 0.0)}), not episode {spec.index}'s "
             f"(planner {planner}, action noise {spec.action_noise}); use a fresh "
             "shard_dir"
+        )
+    weights = generator_settings(meta.get("env", "walker"), spec.cost)["cost_weights"]
+    if generator.get("cost_weights", weights) != weights:
+        changed = sorted(
+            name
+            for name in weights
+            if generator["cost_weights"].get(name) != weights[name]
+        )
+        raise ValueError(
+            f"{path} was generated with other cost weights ({', '.join(changed)}"
+            f" differ from episode {spec.index}'s); use a fresh shard_dir"
         )
     later = [mode.to_dict() for mode in spec.later_modes]
     if meta.get("later_modes", []) != later:
@@ -647,6 +671,7 @@ def generate_dataset(
     planner: PlannerConfig | None = None,
     action_noise: float = 0.0,
     mode_steps: int = 0,
+    cost: dict[str, float] | None = None,
 ) -> BehaviourData:
     """Generate (or finish generating) a dataset and merge it into `out_path`.
 
@@ -663,6 +688,7 @@ def generate_dataset(
         planner=planner,
         action_noise=action_noise,
         mode_steps=mode_steps,
+        cost=cost,
     )
     shard_dir = out_path.with_name(out_path.name + ".parts")
     shard_dir.mkdir(parents=True, exist_ok=True)
@@ -680,6 +706,8 @@ def generate_dataset(
         plan["action_noise"] = float(action_noise)
     if mode_steps:
         plan["mode_steps"] = mode_steps
+    if specs[0].cost:
+        plan["cost"] = specs[0].cost
     _write_plan(shard_dir, plan)
     # Temporary files of writes killed half way.
     for stale in shard_dir.glob(".episode_*.tmp"):

@@ -20,14 +20,24 @@ def _generate(out, *arguments):
 
 def test_planner_options_and_action_noise_reach_the_data(tmp_path):
     out = tmp_path / "walker-small.h5"
-    _generate(out, "--planner", "n_samples=8", "temperature=0.05", "--action-noise=0.1")
+    _generate(
+        out,
+        "--planner",
+        "n_samples=8",
+        "temperature=0.05",
+        "--cost",
+        "w_upright=10",
+        "--action-noise=0.1",
+    )
     data = load_dataset(out, env="walker")
     assert data.n_steps == 6
     generator = data.metadata["generator"]
     assert generator["planner"]["n_samples"] == 8
     assert generator["planner"]["temperature"] == 0.05
     assert generator["action_noise"] == 0.1
+    assert generator["cost_weights"]["w_upright"] == 10.0
     assert data.metadata["plan"]["action_noise"] == 0.1
+    assert data.metadata["plan"]["cost"] == {"w_upright": 10.0}
 
     # The same out path with other settings is refused, and its shards stay.
     with pytest.raises(ValueError, match="another plan"):
@@ -42,6 +52,9 @@ def test_planner_options_and_action_noise_reach_the_data(tmp_path):
         (["--planner", "samples=8"], "unknown planner option 'samples'"),
         (["--planner", "n_samples=1"], "n_samples must be at least 2"),
         (["--action-noise=1.5"], r"--action-noise must lie in \[0, 1\]"),
+        (["--cost", "w_upright"], "--cost takes NAME=VALUE, got 'w_upright'"),
+        (["--cost", "w_up=3"], "--cost: unknown WalkerCost option 'w_up'"),
+        (["--celery", "--cost", "w_upright=3"], "not supported with --celery"),
         (["--celery", "--mode-steps=2"], "not supported with --celery"),
         (["--celery", "--register"], "--register is for local generation"),
     ],

@@ -74,3 +74,26 @@ def test_a_clone_of_limp_actions_falls_in_closed_loop(tiny):
     result = data_learnability.closed_loop(limp, fit_steps=200, trials=2)
     assert result["bc_trial_fall_share"] == 1.0  # no torque: the walker folds up
     assert result["bc_speed_error"] >= 0.0
+
+
+def test_the_teacher_runs_with_the_data_s_stored_settings(tiny):
+    generator = tiny.metadata["generator"]
+    # Only the effort counts: the controller's cheapest plan is no torque at
+    # all, and the walker folds up; with the weights ignored it would walk.
+    weights = {name: 0.0 for name in generator["cost_weights"] if name.startswith("w_")}
+    limp = {
+        **generator,
+        "planner": {**generator["planner"], "n_samples": 4, "horizon": 4},
+        "cost_weights": {**weights, "w_effort": 1e6},
+    }
+    data = dataclasses.replace(tiny, metadata={**tiny.metadata, "generator": limp})
+    result = data_learnability.teacher_closed_loop(data, trials=2, workers=1)
+    assert result["teacher_trial_fall_share"] == 1.0
+    assert result["teacher_speed_error"] >= 0.0
+    unnamed = dataclasses.replace(
+        tiny, metadata={k: v for k, v in tiny.metadata.items() if k != "generator"}
+    )
+    assert data_learnability.teacher_closed_loop(unnamed, trials=2) == {
+        "teacher_trial_fall_share": None,
+        "teacher_speed_error": None,
+    }

@@ -84,42 +84,29 @@ def test_a_wrong_setting_is_named(monkeypatch, capsys, option, message):
     assert message in capsys.readouterr().err
 
 
-def test_cost_options_are_set_and_unknown_ones_named(monkeypatch):
-    from learning.data.behaviours import HumanoidCost
+def test_cost_options_are_numbers_and_unknown_ones_named():
+    from learning.data.behaviours import HumanoidCost, cost_weights
 
-    monkeypatch.setattr(HumanoidCost, "w_speed", HumanoidCost.w_speed)
-    min_head = HumanoidCost.min_head
-    assert HumanoidCost.w_speed != 5.0
-    assert data_quality.apply_cost_options("humanoid", {"w_speed": "5"}) == {
-        "w_speed": 5.0
-    }
-    assert HumanoidCost.w_speed == 5.0
+    before = (HumanoidCost.w_speed, HumanoidCost.min_head)
+    assert cost_weights("humanoid", {"w_speed": "5"}) == {"w_speed": 5.0}
+    assert (HumanoidCost.w_speed, HumanoidCost.min_head) == before
     with pytest.raises(ValueError, match="unknown HumanoidCost option 'w_sped'"):
-        data_quality.apply_cost_options("humanoid", {"w_sped": "8"})
+        cost_weights("humanoid", {"w_sped": "8"})
     with pytest.raises(ValueError, match="min_head='high' is not a number"):
-        data_quality.apply_cost_options("humanoid", {"min_head": "high"})
-    with pytest.raises(ValueError, match="min_head='high' is not a number"):
-        data_quality.apply_cost_options(
-            "humanoid", {"w_speed": "3", "min_head": "high"}
-        )
-    assert (HumanoidCost.w_speed, HumanoidCost.min_head) == (5.0, min_head)
+        cost_weights("humanoid", {"w_speed": "3", "min_head": "high"})
+    with pytest.raises(ValueError, match="w_speed='nan' is not a finite number"):
+        cost_weights("humanoid", {"w_speed": "nan"})
 
 
-@pytest.mark.parametrize(
-    ("source", "message"),
-    [
-        (["--workers", "2"], "--cost changes the generation in this process"),
-        (["--dataset", "d.h5", "--workers", "1"], "--dataset generates nothing"),
-    ],
-)
-def test_cost_options_need_one_worker_generating(source, message, monkeypatch, capsys):
+def test_cost_options_need_a_generation(monkeypatch, capsys):
     monkeypatch.setattr(
         "sys.argv",
-        ["data_quality.py", "--env", "humanoid", *source, "--cost", "w_speed=8"],
+        ["data_quality.py", "--env", "humanoid", "--dataset", "d.h5"]
+        + ["--cost", "w_speed=8"],
     )
     with pytest.raises(SystemExit):
         data_quality.main()
-    assert message in capsys.readouterr().err
+    assert "--dataset generates nothing" in capsys.readouterr().err
 
 
 def test_the_teachers_falls_count_rewound_and_recorded_ones(tiny, monkeypatch):

@@ -21,6 +21,8 @@ from learning.data.generate import (
     merge_shards,
     plan_episodes,
     run_episode,
+    shard_is_complete,
+    shard_path,
 )
 
 WALKER_DT = 0.025
@@ -287,6 +289,32 @@ def test_episode_spec_carries_planner_settings_and_keeps_old_dicts():
     assert {(s.planner, s.action_noise) for s in specs} == {(config, 0.1)}
     with pytest.raises(ValueError, match="action_noise must lie in"):
         plan_episodes("walker", total_steps=1_000, action_noise=-0.1)
+
+
+def test_cost_weights_travel_with_the_spec_into_the_episode(tmp_path):
+    from learning.data.behaviours import WalkerCost
+
+    specs = plan_episodes(
+        "walker", total_steps=6, episode_steps=6, cost={"w_upright": "9"}
+    )
+    assert specs[0].cost == {"w_upright": 9.0}
+    assert EpisodeSpec.from_dict(specs[0].to_dict()) == specs[0]
+    assert "cost" not in plan_episodes("walker", total_steps=6)[0].to_dict()
+    with pytest.raises(ValueError, match="unknown WalkerCost option 'w_up'"):
+        plan_episodes("walker", total_steps=6, cost={"w_up": 1})
+    default = WalkerCost.w_upright
+    shard_dir = tmp_path / "parts"
+    shard_dir.mkdir()
+    generate_shard("walker", specs[0], shard_dir)
+    data = load_dataset(shard_path(shard_dir, 0))
+    weights = data.metadata["generator"]["cost_weights"]
+    assert weights["w_upright"] == 9.0 and WalkerCost.w_upright == default
+    assert weights["w_speed"] == WalkerCost.w_speed
+    # The same episode with the class's weights is another plan's.
+    plain = plan_episodes("walker", total_steps=6, episode_steps=6)[0]
+    with pytest.raises(ValueError, match="other cost weights .w_upright"):
+        shard_is_complete(shard_path(shard_dir, 0), plain)
+    assert shard_is_complete(shard_path(shard_dir, 0), specs[0])
 
 
 def test_planner_options_name_what_is_wrong():

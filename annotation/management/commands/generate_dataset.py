@@ -32,6 +32,15 @@ class Command(BaseCommand):
             "temperature=0.05 (names: those of learning.data.behaviours.PlannerConfig)",
         )
         parser.add_argument(
+            "--cost",
+            nargs="*",
+            default=[],
+            metavar="NAME=VALUE",
+            help="cost weights over the environment's, e.g. w_upright=10 (names: "
+            "the numbers of learning.data.behaviours.WalkerCost, HopperCost, "
+            "HumanoidCost)",
+        )
+        parser.add_argument(
             "--action-noise",
             type=float,
             default=0.0,
@@ -68,6 +77,7 @@ class Command(BaseCommand):
         episode_steps,
         celery,
         planner,
+        cost,
         action_noise,
         mode_steps,
         register,
@@ -84,6 +94,7 @@ class Command(BaseCommand):
         if mode_steps < 0:
             raise CommandError(f"--mode-steps must be >= 0, got {mode_steps}")
         config = self._planner(env, planner)
+        weights = self._cost(env, cost)
         out = out.resolve()
         if register and celery:
             raise CommandError(
@@ -93,9 +104,9 @@ class Command(BaseCommand):
         if register:
             self._check_name(out)
         if celery:
-            if config is not None or mode_steps:
+            if config is not None or mode_steps or weights:
                 raise CommandError(
-                    "--planner and --mode-steps are not supported with --celery "
+                    "--planner, --cost and --mode-steps are not supported with --celery "
                     "(its episodes are planned from the dataset's record, which "
                     "holds the preset); generate locally with --workers"
                 )
@@ -112,7 +123,7 @@ class Command(BaseCommand):
         from learning.evaluation.durations import describe, generation_seconds
 
         seconds = generation_seconds(env=env, steps=steps, workers=workers)
-        if seconds is not None and config is None:
+        if seconds is not None and config is None and not weights:
             self.stdout.write(
                 f"Estimated duration: {describe(seconds)} on this machine's kind "
                 f"(2 CPU cores) with {workers} worker(s)"
@@ -128,6 +139,7 @@ class Command(BaseCommand):
             planner=config,
             action_noise=action_noise,
             mode_steps=mode_steps,
+            cost=weights,
         )
         self.stdout.write(self.style.SUCCESS(f"wrote {out}"))
         if register:
@@ -177,6 +189,22 @@ class Command(BaseCommand):
             return PLANNER_PRESETS[env].with_options(values)
         except ValueError as error:
             raise CommandError(f"--planner: {error}") from None
+
+    def _cost(self, env, options):
+        """``NAME=VALUE`` cost weights as numbers ({} without options)."""
+        if not options:
+            return {}
+        from learning.common.options import split_assignments
+        from learning.data.behaviours import cost_weights
+
+        try:
+            values = split_assignments(options, "--cost")
+        except ValueError as error:
+            raise CommandError(str(error)) from None
+        try:
+            return cost_weights(env, values)
+        except ValueError as error:
+            raise CommandError(f"--cost: {error}") from None
 
     def _queue(self, *, env, steps, out, seed, episode_steps, action_noise):
         from django.db import transaction
