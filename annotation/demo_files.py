@@ -51,8 +51,8 @@ DEMO_ENV = "walker"
 DATASET_SEED = 0
 # The evaluate form's preselected setting (the README's measured one): the
 # diffuser trained 12,000 steps predicting v, the "fast, actions by inverse
-# dynamics" planner; one evaluation seed of 16 trials keeps the build near an
-# hour on two cores.
+# dynamics" planner; one evaluation seed of 16 trials keeps the build near 80
+# minutes on two cores.
 DEMO_SPEC: dict[str, Any] = {
     **DIFFUSER_CHOICES["long"],
     "planner": dict(PLANNER_PRESETS["idm"]),

@@ -31,7 +31,8 @@ Two measurements on a finished evaluation run (``--run``, the job folder of
    with ``--final``: `learning.evaluation.seeds`) under both judges, for GC, the base
    setting and each variant: planner settings screened on the run's models
    without training again (about 7 minutes per AlignDiff setting for 32
-   trials), with each AlignDiff setting's shares of plans chosen with a
+   trials), with each policy's share of trials ended fallen (the results
+   table's) and each AlignDiff setting's shares of plans chosen with a
    fallen planned state and of plans where every candidate had one.
 
 AlignDiff runs with 32 candidates, 5 DDIM steps and 4 actions a plan
@@ -228,6 +229,8 @@ def matching(policies: dict, data, planning, scorer, *, trials: int, seed: int):
         figures[name] = {
             **{judge: round(area, 4) for judge, area in run.areas.items()},
             "decisions_per_second": round(run.decisions_per_second, 1),
+            # Trials whose last state is fallen, as the results table counts.
+            "ended_fallen": run.fallen_share,
         }
         if isinstance(policy, AlignDiffPlanner):
             # Shares of the plans made: chosen with a fallen planned state,

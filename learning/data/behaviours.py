@@ -19,13 +19,15 @@ Quality, honestly: Walker walks, runs, crouches, stands and limps. A fall
 (torso below 0.6 m or tilted past 60 degrees) is undone by the generator,
 which takes the episode back to an upright step and plans again
 (`learning.data.generate.run_episode`); in the 50,000-step demo no recorded step is
-fallen, for 27% more simulated steps (237 rewinds), and the actions change by
-0.158 a step on average (0.190 before the finer planning model and the
-smoothness term); `benchmarks/data_quality.py` measures all of it. The
-deepest crouches (torso near 0.8 m) move in a squatting scoot rather than a
-clean gait. Hopper (Gymnasium's model) hops in place and forward at up to
-about 2 m/s with apexes of 1.3-1.7 m; 2.3% of 50,000 steps stay fallen after
-rewinds, nearly all in its fastest low hops. Humanoid stands and walks at
+fallen, for 4.2% more simulated steps (41 rewinds), and the actions change by
+0.068 a step on average; `benchmarks/data_quality.py` measures all of it, and
+`benchmarks/controller_falls.py` how often the controller falls without the
+rewinds (1 of 32 trials). Its price is the fastest gaits: asked for 3-3.5
+m/s the walker runs at about 2.3 m/s. The deepest crouches (torso near
+0.8 m) move in a squatting scoot rather than a clean gait. Hopper
+(Gymnasium's model) hops in place and forward at up to about 2 m/s with
+apexes of 1.3-1.7 m; 2.3% of 50,000 steps stay fallen after rewinds, nearly
+all in its fastest low hops. Humanoid stands and walks at
 0-0.8 m/s, faster the faster it is asked (about half the asked speed), with
 its head at 1.0-1.27 m, crouched when it walks fast; 0.6% of 50,000 steps
 stay fallen after rewinds (see `PLANNER_PRESETS` and
@@ -180,9 +182,22 @@ class PlannerConfig:
 
 PLANNER_PRESETS: dict[str, PlannerConfig] = {
     # dm_control walker: 0.0025 s physics, 10 substeps per 0.025 s control step.
-    # Planning at 0.005 s instead of 0.0125 s and the smoothness term cut the
-    # falls and the jerk (benchmarks/data_quality.py) for 2.4x the time.
-    "walker": PlannerConfig(horizon=24, plan_substeps=5, smoothness=20.0),
+    # An MPPI average of 64 plans 1 s ahead, simulated at 0.0125 s with
+    # implicitfast, with WalkerCost's upright weight 10: the controller run
+    # without rewinds falls in 1 of 32 trials of 240 steps, against 15 for the
+    # best of 32 plans 0.6 s ahead at 0.005 s with upright weight 2
+    # (benchmarks/controller_falls.py --env walker --trials 32); on 50,000
+    # steps (benchmarks/data_quality.py) 41 falls rewound against 237, jerk
+    # 0.068 against 0.158, 32 steps/s against 37 with 2 workers; the demo
+    # planner trained on it ends 1 of 16 evaluation trials fallen, against 6.
+    "walker": PlannerConfig(
+        n_samples=64,
+        horizon=40,
+        temperature=0.05,
+        plan_substeps=2,
+        plan_integrator="implicitfast",
+        smoothness=20.0,
+    ),
     # hopper (Gymnasium's): 0.002 s RK4 physics, 10 substeps per 0.02 s
     # control step; planned 0.5 s ahead at 0.01 s with the implicitfast
     # integrator: 74-79 steps/s with 2 workers against 12 for RK4 at 0.005 s,
@@ -271,9 +286,12 @@ class WalkerCost(_Cost):
         ("left_shin", "pos", "left_leg"),
         ("right_shin", "pos", "right_leg"),
     )
-    w_speed = 2.0
+    # Speed 6 and upright 10 (2 and 2 before): with the preset's 1 s
+    # horizon, a tilt now costs more than a missed speed or height, which
+    # took the controller's falls from 18% to 3% of its trials.
+    w_speed = 6.0
     w_height = 40.0
-    w_upright = 2.0
+    w_upright = 10.0
     w_stride = 8.0
     w_lead = 5.0
     w_drag = 15.0

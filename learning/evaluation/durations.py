@@ -30,12 +30,14 @@ UNIT_SECONDS: dict[str, float] = {
     "video_set_second": 8.049654,
 }
 # Seconds per generated step and worker: the "seconds" of
-# ``benchmarks/data_quality.py --env E --steps 50000 --workers 2`` (Walker's
-# default seed, Hopper --seed 101, Humanoid --seed 102) times the 2 workers over
-# the 50,000 steps; the falls rewound and planned again are in them (27%, 114%
-# and 60% more steps simulated), which a short episode without falls misses.
+# ``benchmarks/data_quality.py --env E --steps 50000 --workers 2`` (Hopper
+# --seed 101, Humanoid --seed 102; Walker: the same 50,000 steps generated alone
+# by ``manage.py build_demo_files``, 1,555 s, where data_quality's run shared
+# its first minutes with another job, 1,776 s) times the 2 workers over the
+# 50,000 steps; the falls rewound and planned again are in them (4.2%, 114% and
+# 60% more steps simulated), which a short episode without falls misses.
 GENERATION_SECONDS_PER_STEP: dict[str, float] = {
-    "walker": 1360 * 2 / 50_000,
+    "walker": 1555 * 2 / 50_000,
     "hopper": 759 * 2 / 50_000,
     "humanoid": 3197 * 2 / 50_000,
 }

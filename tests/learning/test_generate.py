@@ -327,8 +327,8 @@ def test_planner_options_name_what_is_wrong():
         preset.with_options({"temperature": "-1"})
     with pytest.raises(ValueError, match="smoothness must be >= 0"):
         preset.with_options({"smoothness": "-0.5"})
-    with pytest.raises(ValueError, match=r"n_knots must lie in \[2, horizon=24\]"):
-        preset.with_options({"n_knots": "30"})
+    with pytest.raises(ValueError, match=r"n_knots must lie in \[2, horizon=40\]"):
+        preset.with_options({"n_knots": "50"})
     assert preset.with_options({"plan_substeps": "none"}).plan_substeps is None
     euler = preset.with_options({"plan_integrator": "euler"})
     assert euler.plan_integrator == "euler"
@@ -336,7 +336,8 @@ def test_planner_options_name_what_is_wrong():
     with pytest.raises(ValueError, match="plan_integrator must be one of euler"):
         preset.with_options({"plan_integrator": "leapfrog"})
     # Unset, it is not stored: older data's settings compare equal.
-    assert "plan_integrator" not in preset.to_dict()
+    unset = euler.with_options({"plan_integrator": "none"})
+    assert "plan_integrator" not in unset.to_dict()
     assert PlannerConfig.from_dict(euler.to_dict()) == euler
 
 
@@ -530,8 +531,11 @@ def test_falls_under_action_noise_are_rewound_and_pushed_the_same_way_again(
 
 
 def test_smoothness_makes_the_actions_change_less():
-    rough = dataclasses.replace(PLANNER_PRESETS["walker"], smoothness=0.0)
-    smooth = dataclasses.replace(PLANNER_PRESETS["walker"], smoothness=200.0)
+    # On the best candidate (no MPPI average, which smooths the actions by
+    # itself and leaves the term little to do).
+    best = dataclasses.replace(PLANNER_PRESETS["walker"], temperature=0.0)
+    rough = dataclasses.replace(best, smoothness=0.0)
+    smooth = dataclasses.replace(best, smoothness=200.0)
 
     def jerk(config):
         data = run_episode("walker", _spec(steps=40, seed=3), config=config)

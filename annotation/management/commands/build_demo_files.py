@@ -12,7 +12,7 @@ from django.core.management.base import BaseCommand, CommandError
 class Command(BaseCommand):
     help = (
         "Generate the demo's dataset, train and evaluate the demo planner on it "
-        "(about an hour on two cores) and write annotation/demo_files/ with its "
+        "(about 80 minutes on two cores) and write annotation/demo_files/ with its "
         "manifest. --dataset reuses an already generated copy of the demo's "
         "dataset (the same plan), --work keeps the run folder to resume."
     )
