@@ -12,6 +12,18 @@ the torso height over each run. Ends with one JSON line:
 
     .venv/bin/python benchmarks/playground.py --seconds 60 --starts 5
 
+With ``--switch-to V`` each run is held at the default target for
+``--seconds``, then the asked attribute is moved to V (as the page's slider
+does) and held for ``--settle`` seconds more; each run then also reports the
+script speed over the last horizon before the move (``speed_before``) and
+after it (``speed_after``), as the page shows them, and the JSON line the
+number of runs whose speed rose by more than 0.1 m/s (``faster``) and of
+those that stood still at the end, under 0.1 m/s (``stalled``; a walker
+wedged with its hips at their limits stays above the fall rule's 0.6 m):
+
+    .venv/bin/python benchmarks/playground.py --first-start 1 --starts 8 \
+        --seconds 2 --switch-to 1.0 --settle 2
+
 Start seeds 101 and up are the reported ones; settings are screened on
 others (``--first-start 1``).
 """
@@ -28,6 +40,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from learning.common.options import read_assignments  # noqa: E402
+
+VISIBLE_SPEED = 0.1  # m/s: a change or a speed the page's reading shows
 
 # The playground renders its frames off-screen, as manage.py sets it up.
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -98,13 +112,32 @@ def start_run(args, options: dict, start: int):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     add_run_arguments(parser, seconds=60.0, first_start=101)
+    parser.add_argument(
+        "--switch-to",
+        type=float,
+        default=None,
+        metavar="V",
+        help="after --seconds, move the asked attribute's target to V",
+    )
+    parser.add_argument(
+        "--settle",
+        type=float,
+        default=2.0,
+        help="simulated seconds held at --switch-to before reading the speed",
+    )
     args = parse_run_arguments(parser)
+    if args.switch_to is not None and not 0.0 <= args.switch_to <= 1.0:
+        parser.error(f"--switch-to must lie in [0, 1], not {args.switch_to}")
 
     import numpy as np
     import torch
     from tqdm import tqdm
 
-    from learning.planning.playground import PLAYGROUND_PLANNER, steady_run
+    from learning.planning.playground import (
+        PLAYGROUND_PLANNER,
+        SteadyRun,
+        steady_run,
+    )
 
     torch.set_num_threads(1)  # as the worker runs it
     started = time.perf_counter()
@@ -114,6 +147,18 @@ def main() -> None:
     for start in tqdm(range(first, first + args.starts), desc="playground runs"):
         _, run = start_run(args, options, start)
         result = steady_run(run, run.target, run.mask, args.seconds)
+        switched = {}
+        if args.switch_to is not None:
+            switched["speed_before"] = round(run.physical().get("speed", np.nan), 3)
+            target = np.where(run.mask > 0, args.switch_to, run.target)
+            after = steady_run(run, target.astype(np.float32), run.mask, args.settle)
+            switched["speed_after"] = round(run.physical().get("speed", np.nan), 3)
+            result = SteadyRun(
+                torso_height=np.concatenate([result.torso_height, after.torso_height]),
+                fallen=np.concatenate([result.fallen, after.fallen]),
+                speed=result.speed,
+                diverged=result.diverged or after.diverged,
+            )
         runs.append(
             {
                 "start": start,
@@ -128,6 +173,7 @@ def main() -> None:
                 ),
                 "speed": round(result.speed, 3),
                 "diverged": result.diverged,
+                **switched,
             }
         )
     print(
@@ -137,6 +183,19 @@ def main() -> None:
                 "value": args.value,
                 "runs": runs,
                 "fell": sum(r["fallen_share"] > 0 or r["diverged"] for r in runs),
+                **(
+                    {
+                        "switch_to": args.switch_to,
+                        "settle": args.settle,
+                        "faster": sum(
+                            r["speed_after"] > r["speed_before"] + VISIBLE_SPEED
+                            for r in runs
+                        ),
+                        "stalled": sum(r["speed_after"] < VISIBLE_SPEED for r in runs),
+                    }
+                    if args.switch_to is not None
+                    else {}
+                ),
                 "seconds": round(time.perf_counter() - started, 1),
             }
         )

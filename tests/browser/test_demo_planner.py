@@ -27,6 +27,7 @@ ADMIN, ADMIN_PASSWORD, _ = DEMO_USERS[0]
 EVALUATOR, EVALUATOR_PASSWORD, _ = DEMO_USERS[2]
 SETTLE_S = 2.0  # simulated seconds for the speed over the last horizon to follow
 CONTROL_DT = 0.025  # Walker's control step, s
+FASTER = 0.7  # the speed asked after the default 0.5, as the README measures it
 
 
 @pytest.fixture
@@ -92,8 +93,9 @@ def test_the_speed_slider_reaches_the_running_demo_planner(
     """Moving the slider changes the target the running planner plans for
     within a few simulated seconds, and the page keeps reporting what the
     walker does. Whether the walker then goes faster is the planner's
-    behaviour, measured (it often falls within seconds) by
-    benchmarks/playground.py; the readings are printed here."""
+    behaviour, measured by benchmarks/playground.py --switch-to 0.7 (from
+    some starts it stands wedged and does not follow); the readings are
+    printed here."""
     demo_planner_install(study=demo_study)
     worker = start_worker(
         broker_url="filesystem://",
@@ -117,14 +119,14 @@ def test_the_speed_slider_reaches_the_running_demo_planner(
         default = _after(page, SETTLE_S)
         session = PlaygroundSession.objects.get()
         asked_at = _clock(page)
-        _slide(page, "speed", 1.0)
+        _slide(page, "speed", FASTER)
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             history = _history(session)
-            if history and history[-1]["target"]["speed"] == pytest.approx(1.0):
+            if history and history[-1]["target"]["speed"] == pytest.approx(FASTER):
                 break
             time.sleep(0.2)
-        assert history[-1]["target"]["speed"] == pytest.approx(1.0), history[-1:]
+        assert history[-1]["target"]["speed"] == pytest.approx(FASTER), history[-1:]
         taken_at = history[-1]["step"] * CONTROL_DT
         assert taken_at - asked_at < SETTLE_S, (asked_at, taken_at)
         fast = _after(page, SETTLE_S)
