@@ -151,7 +151,7 @@ def main() -> None:
         if args.switch_to is not None:
             switched["speed_before"] = round(run.physical().get("speed", np.nan), 3)
             target = np.where(run.mask > 0, args.switch_to, run.target)
-            after = steady_run(run, target.astype(np.float32), run.mask, args.settle)
+            after = steady_run(run, target, run.mask, args.settle)
             switched["speed_after"] = round(run.physical().get("speed", np.nan), 3)
             result = SteadyRun(
                 torso_height=np.concatenate([result.torso_height, after.torso_height]),

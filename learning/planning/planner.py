@@ -184,9 +184,10 @@ class PlannerSettings(StoredConfig):
 # plans' next states by an inverse dynamics model (averaged), and guidance
 # w = 1: the conditional model alone. With the authors' w = 3 (and 1.5) the
 # demo planner, a 12,000-step CPU-trained diffuser (measured on the earlier
-# Walker generator's data), plans gaits it cannot keep: on the playground's tuning starts 1 and 2 it fell after 1.2 and 2.7 s
-# (w = 1.5: 11.8 and 0.9 s) and stayed up for the 15 s at w = 1
-# (benchmarks/playground.py --first-start 1 --starts 2 --seconds 15).
+# Walker generator's data), plans gaits it cannot keep: on the playground's
+# tuning starts 1 and 2 it fell after 1.2 and 2.7 s (w = 1.5: 11.8 and 0.9 s)
+# and stayed up for the 15 s at w = 1 (benchmarks/playground.py --first-start 1
+# --starts 2 --seconds 15).
 _FAST = {
     "n_candidates": 32,
     "sampler": "dpm",
