@@ -18,7 +18,9 @@ once) and are counted apart. Ends with one JSON line:
      "fell_at": [step or null per trial],
      "speed_error": <mean |achieved - asked| forward speed of the trials that
                      stay up, the start's acceleration included>,
-     "jerk": <mean |a_t - a_t-1| of the actions>, "seconds": ...}
+     "jerk": <mean |a_t - a_t-1| of the actions>,
+     "at_limit": <per limited hinge, the share of states it is within
+                  0.05 rad of a stop, the mean over trials>, "seconds": ...}
 
     .venv/bin/python benchmarks/controller_falls.py --env walker --trials 32
     .venv/bin/python benchmarks/controller_falls.py --env walker --trials 32 \\
@@ -52,6 +54,7 @@ from learning.data.behaviours import (  # noqa: E402
 )
 from learning.data.envs import make_env  # noqa: E402
 from learning.data.generate import DEFAULT_MODE_COUNTS, initial_state  # noqa: E402
+from learning.data.quantities import at_joint_limit  # noqa: E402
 
 
 def trial(args) -> dict:
@@ -80,6 +83,10 @@ def trial(args) -> dict:
     changes = np.abs(np.diff(np.asarray(actions), axis=0))
     return {
         "fell_at": fell_at,
+        "at_limit": {
+            name: float(flags.mean())
+            for name, flags in at_joint_limit(env_name, qpos).items()
+        },
         "speed_error": abs(speed - mode.target_speed),
         "jerk": float(changes.mean()) if len(changes) else 0.0,
     }
@@ -116,6 +123,10 @@ def screen(
         "fell_at": fell,
         "speed_error": round(float(np.mean(up)), 3) if up else None,
         "jerk": round(float(np.mean([r["jerk"] for r in results])), 3),
+        "at_limit": {
+            name: round(float(np.mean([r["at_limit"][name] for r in results])), 3)
+            for name in results[0]["at_limit"]
+        },
         "seconds": round(time.perf_counter() - started, 1),
     }
 

@@ -20,6 +20,9 @@ and ends with one JSON line:
 * ``jerk``: mean |a_t - a_{t-1}| over consecutive steps of an episode. Run the
   same command with ``--dataset`` on a dataset of another generator to
   compare (``reference_jerk`` with ``--reference PATH``).
+* ``at_limit``: per limited hinge, the share of steps it spends within 0.05
+  rad of one of its stops (`learning.data.quantities.at_joint_limit`): a
+  walker wedged in a split holds both hips and ankles there.
 * ``target_error``: per behaviour mode, the speed and height it was asked for
   and the mean of what its episodes did after their first second.
 * ``rewound_share``: physics steps simulated for falls that were undone, per
@@ -57,6 +60,7 @@ from learning.data.behaviours import PLANNER_PRESETS, cost_weights  # noqa: E402
 from learning.data.coverage import COVERAGE_TARGETS, coverage_report  # noqa: E402
 from learning.data.datasets import BehaviourData, episode_bounds, load_dataset  # noqa: E402
 from learning.data.generate import generate_dataset  # noqa: E402
+from learning.data.quantities import at_joint_limit  # noqa: E402
 from learning.evaluation.trials import DEFAULT_TRIAL_STEPS  # noqa: E402
 
 # The attribute script that measures each robot's height target
@@ -160,6 +164,10 @@ def quality(data: BehaviourData) -> dict:
         "coverage": coverage,
         "coverage_passed": report.passed,
         "jerk": round(jerk(data), 4),
+        "at_limit": {
+            name: round(float(flags.mean()), 4)
+            for name, flags in at_joint_limit(data.env, data.qpos).items()
+        },
         "target_error": target_errors(data),
         "rewinds": rewinds,
         "rewound_share": round(simulated / data.n_steps - 1.0, 4)

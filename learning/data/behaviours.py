@@ -254,14 +254,43 @@ _TORSO_SENSORS = (
 _FEET_SENSORS = (("left_foot", "pos", "left_foot"), ("right_foot", "pos", "right_foot"))
 
 
+def limited_hinges(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """The qpos addresses (J,) and ranges (J, 2) of the model's limited hinges."""
+    hinges = np.flatnonzero(
+        (model.jnt_limited == 1) & (model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
+    )
+    return model.jnt_qposadr[hinges], model.jnt_range[hinges]
+
+
 class _Cost(abc.ABC):
     sensors: tuple[tuple[str, str, str], ...] = ()  # (sensor name, kind, body)
+    # Weight of the joint-limit term (`limit_cost`); 0 leaves it out. A float
+    # here is an option (``--cost w_limit=5``) for every robot's cost.
+    w_limit = 0.0
+    limit_margin = 0.15  # rad from a joint's limit where its cost begins
 
     def bind(self, model: mujoco.MjModel) -> None:
         self.slices = {}
         for name, _, _ in self.sensors:
             sensor = model.sensor(f"plan_{name}")
             self.slices[name] = slice(sensor.adr[0], sensor.adr[0] + sensor.dim[0])
+        self.limit_qpos, self.limit_range = limited_hinges(model)
+
+    def limit_cost(self, qpos: np.ndarray) -> np.ndarray:
+        """Per candidate, (N,): the mean over the plan of the squared depth,
+        in margins, of every limited hinge inside ``limit_margin`` of a limit.
+
+        A walker with both hips and ankles at their stops stands wedged in a
+        split. Off by default: for Walker, weight 5 takes the hips' share of
+        steps at a stop from about 70% to 45%, but the fast modes slow down
+        (the top speed bin empties) and a clone of its data falls more often
+        (README, "Behaviour data").
+        """
+        angles = qpos[..., self.limit_qpos]  # (N, H, J)
+        low = self.limit_range[:, 0] + self.limit_margin - angles
+        high = angles - (self.limit_range[:, 1] - self.limit_margin)
+        depth = np.maximum(np.maximum(low, high), 0.0) / self.limit_margin
+        return (depth**2).sum(axis=-1).mean(axis=-1)
 
     @abc.abstractmethod
     def __call__(
@@ -423,15 +452,19 @@ COSTS: dict[str, type[_Cost]] = {
 
 def cost_weights(env_name: str, changes: dict[str, Any]) -> dict[str, float]:
     """``changes`` (name -> number or its text) to the weights and thresholds
-    of ``env_name``'s cost (the float attributes of its `COSTS` class), as
+    of ``env_name``'s cost (the float attributes of its `COSTS` class and of
+    `_Cost`, such as the joint-limit weight ``w_limit``), as
     floats; a ValueError names an unknown name or a value that is no finite
     number."""
     check_env_name(env_name)
     cost = COSTS[env_name]
     valid = sorted(
-        name
-        for name, value in vars(cost).items()
-        if isinstance(value, float) and not name.startswith("_")
+        {
+            name
+            for klass in cost.__mro__
+            for name, value in vars(klass).items()
+            if isinstance(value, float) and not name.startswith("_")
+        }
     )
     values = {}
     for name, value in changes.items():
@@ -590,6 +623,9 @@ class MPCController:
         state_ends = self._states[:, self.plan_substeps - 1 :: self.plan_substeps]
         qvel = state_ends[..., 1 + self.env.nq : 1 + self.env.nq + self.env.nv]
         costs = self.cost(step_ends, qvel, controls, self.mode)  # (N,)
+        if self.cost.w_limit > 0:
+            qpos = state_ends[..., 1 : 1 + self.env.nq]
+            costs = costs + self.cost.w_limit * self.cost.limit_cost(qpos)
         if cfg.smoothness > 0:
             previous = np.broadcast_to(
                 self.previous_action, (cfg.n_samples, 1, self.env.act_dim)

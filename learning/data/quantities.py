@@ -154,3 +154,28 @@ def segment_quantities(env_name: str, qpos: np.ndarray) -> dict[str, np.ndarray]
     if head is not None:
         quantities["head_z"] = head_z
     return quantities
+
+
+AT_LIMIT = 0.05  # rad: a hinge this close to one of its stops is at its limit
+
+
+def at_joint_limit(
+    env: str, qpos: np.ndarray, tolerance: float = AT_LIMIT
+) -> dict[str, np.ndarray]:
+    """Per limited hinge of ``env``'s robot (by name), per row of ``qpos``,
+    (T,): whether it is within ``tolerance`` rad of one of its stops (a hip
+    in a split, a knee folded shut, a locked ankle)."""
+    model = env_model(env)
+    qpos = np.asarray(qpos)
+    flags = {}
+    for joint in range(model.njnt):
+        if (
+            model.jnt_limited[joint]
+            and model.jnt_type[joint] == mujoco.mjtJoint.mjJNT_HINGE
+        ):
+            angle = qpos[:, model.jnt_qposadr[joint]]
+            low, high = model.jnt_range[joint]
+            flags[model.joint(joint).name] = (angle < low + tolerance) | (
+                angle > high - tolerance
+            )
+    return flags

@@ -58,3 +58,5 @@ def test_it_prints_one_json_line(monkeypatch, capsys):
     figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert figures["trials"] == 1 and figures["planner"]["n_samples"] == 4
     assert len(figures["fell_at"]) == 1
+    assert len(figures["at_limit"]) == 6  # the walker's hips, knees and ankles
+    assert all(0.0 <= share <= 1.0 for share in figures["at_limit"].values())

@@ -36,6 +36,16 @@ def test_figures_of_a_generated_dataset(tiny):
     for mode in modes:
         assert {"asked_speed", "speed", "asked_height", "torso_height"} <= set(mode)
     assert figures["rewinds"] >= 0 and figures["rewound_share"] >= 0
+    # Steps within 0.05 rad of a stop, by the walker's ranges in degrees.
+    for name, column, (low, high) in (
+        ("right_hip", 3, (-20, 100)),
+        ("right_knee", 4, (-150, 0)),
+        ("left_ankle", 8, (-45, 45)),
+    ):
+        angle = tiny.qpos[:, column]
+        stopped = (angle < np.radians(low) + 0.05) | (angle > np.radians(high) - 0.05)
+        assert figures["at_limit"][name] == pytest.approx(stopped.mean(), abs=1e-4)
+    assert len(figures["at_limit"]) == 6
 
 
 def test_the_command_measures_a_dataset_file_and_ends_with_json(

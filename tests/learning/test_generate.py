@@ -1,5 +1,6 @@
 import dataclasses
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -542,3 +543,72 @@ def test_smoothness_makes_the_actions_change_less():
         return float(np.abs(np.diff(data.actions, axis=0)).mean())
 
     assert jerk(smooth) < 0.8 * jerk(rough)
+
+
+def _mid_range_qpos(model) -> np.ndarray:
+    """A walker pose with every limited hinge halfway between its stops."""
+    qpos = np.zeros(model.nq)
+    for joint in range(model.njnt):
+        if model.jnt_limited[joint]:
+            qpos[model.jnt_qposadr[joint]] = model.jnt_range[joint].mean()
+    return qpos
+
+
+def test_joints_at_their_stops_are_flagged_and_cost():
+    from learning.data.behaviours import WalkerCost, limited_hinges
+    from learning.data.quantities import at_joint_limit, env_model
+
+    model = env_model("walker")
+    hip = model.joint("right_hip")
+    middle = _mid_range_qpos(model)
+    split = middle.copy()
+    split[hip.qposadr[0]] = hip.range[1]  # right hip thrown forward to its stop
+    inside = middle.copy()  # half the cost's margin inside the stop
+    inside[hip.qposadr[0]] = hip.range[1] - WalkerCost.limit_margin / 2
+
+    flags = at_joint_limit("walker", np.stack([middle, split, inside]))
+    assert set(flags) == {
+        f"{side}_{part}"
+        for side in ("left", "right")
+        for part in ("hip", "knee", "ankle")
+    }
+    assert flags["right_hip"].tolist() == [False, True, False]
+    assert not any(flags[name].any() for name in flags if name != "right_hip")
+
+    cost = WalkerCost()
+    cost.limit_qpos, cost.limit_range = limited_hinges(model)
+    plans = np.stack([middle, split, inside])[:, None, :]  # (N=3, H=1, nq)
+    assert cost.limit_cost(plans) == pytest.approx([0.0, 1.0, 0.25])
+
+
+def test_the_joint_limit_weight_reaches_the_controller():
+    from learning.data.behaviours import MPCController
+
+    config = PLANNER_PRESETS["walker"].with_options({"n_samples": "4", "horizon": "4"})
+    mode = behaviour_modes("walker", generate.DEFAULT_MODE_COUNTS["walker"])[0]
+    costs = {}
+    for weight in (0.0, 1000.0):
+        env = make_env("walker")
+        generate.initial_state(env, 0)
+        knee = env.model.joint("right_knee")
+        env.data.qpos[knee.qposadr[0]] = knee.range[1]  # straight: at its stop
+        mujoco.mj_forward(env.model, env.data)
+        controller = MPCController(
+            env, mode, config=config, seed=0, cost={"w_limit": weight}
+        )
+        try:
+            controller.act()
+        finally:
+            controller.close()
+        costs[weight] = controller.last_cost
+    assert costs[1000.0] > costs[0.0] + 100.0
+
+
+def test_every_robot_takes_the_joint_limit_weight():
+    from learning.data.behaviours import cost_weights
+
+    for env_name in ("walker", "hopper", "humanoid"):
+        assert cost_weights(env_name, {"w_limit": "2", "limit_margin": "0.1"}) == {
+            "w_limit": 2.0,
+            "limit_margin": 0.1,
+        }
