@@ -39,8 +39,18 @@ def _planner_attributes(artifact: ModelArtifact) -> list[str]:
 
 
 def playground_start(
-    *, study: Study, artifact: ModelArtifact, user, options: dict | None = None
+    *,
+    study: Study,
+    artifact: ModelArtifact,
+    user,
+    options: dict | None = None,
+    target: dict | None = None,
+    mask: list | None = None,
 ) -> PlaygroundSession:
+    """A new live run of ``artifact``; ``target`` and ``mask``, when given, are
+    the first preference asked, checked as `playground_set_target` checks them
+    before anything is made or stopped, and stored before the worker starts,
+    so its first decision plans for them."""
     from .. import tasks
 
     if artifact.kind != ModelArtifact.Kind.PLANNER:
@@ -56,6 +66,9 @@ def playground_start(
         if key not in PLAYGROUND_PLANNER:
             raise ServiceError(f"unknown playground option {key!r}")
         merged[key] = value
+    first = {"target": {}, "mask": []}
+    if target is not None or mask is not None:
+        first = _checked_preference(artifact, target or {}, mask or [])
     # One live run per user and study: an older one is asked to stop.
     PlaygroundSession.objects.filter(
         study=study,
@@ -71,6 +84,7 @@ def playground_start(
         created_by=user,
         options=merged,
         last_seen_at=timezone.now(),
+        **first,
     )
     transaction.on_commit(lambda: tasks.run_playground.delay(session.pk))
     return session
@@ -80,7 +94,18 @@ def playground_set_target(
     *, session: PlaygroundSession, target: dict, mask: list
 ) -> PlaygroundSession:
     """Validate and store a new target; the running loop picks it up."""
-    names = _planner_attributes(session.artifact)
+    preference = _checked_preference(session.artifact, target, mask)
+    if session.finished:
+        raise ServiceError("this playground run has ended; start a new one")
+    PlaygroundSession.objects.filter(pk=session.pk).update(**preference)
+    session.refresh_from_db()
+    return session
+
+
+def _checked_preference(artifact: ModelArtifact, target, mask) -> dict:
+    """``{"target": ..., "mask": ...}`` for the session row; a ServiceError
+    names what is wrong with them."""
+    names = _planner_attributes(artifact)
     if not isinstance(target, dict) or not isinstance(mask, list):
         raise ServiceError("target must be an object and mask a list of names")
     unknown = sorted((set(target) | set(mask)) - set(names))
@@ -95,13 +120,7 @@ def playground_set_target(
         if not 0.0 <= float(value) <= 1.0:
             raise ServiceError(f"target for {name} must lie in [0, 1], got {value}")
         clean[name] = float(value)
-    if session.finished:
-        raise ServiceError("this playground run has ended; start a new one")
-    PlaygroundSession.objects.filter(pk=session.pk).update(
-        target=clean, mask=sorted(set(mask))
-    )
-    session.refresh_from_db()
-    return session
+    return {"target": clean, "mask": sorted(set(mask))}
 
 
 _INTERPRETERS: dict[tuple[str, tuple[str, ...]], object] = {}

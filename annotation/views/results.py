@@ -174,22 +174,16 @@ def playground_start(request, study_id: int):
         if artifact is None:
             return _error(f"planner {artifact_id} does not exist", 404)
         session = services.playground_start(
-            study=study, artifact=artifact, user=request.user
+            study=study,
+            artifact=artifact,
+            user=request.user,
+            target=body.get("target"),
+            mask=body.get("mask"),
         )
     except BadBody as error:
         return _error(str(error), error.status)
     except services.ServiceError as error:
         return _error(str(error))
-    if body.get("target") is not None or body.get("mask") is not None:
-        try:
-            session = services.playground_set_target(
-                session=session,
-                target=body.get("target") or {},
-                mask=body.get("mask") or [],
-            )
-        except services.ServiceError as error:
-            services.playground_stop(session=session)  # no run with a bad target
-            return _error(str(error))
     return JsonResponse(_session_urls(session), status=201)
 
 

@@ -666,6 +666,19 @@ BATTERY: list[Bad] = [
         says="planner",
     ),
     Bad(
+        # Checked before the session is made: no run starts, none is stopped.
+        "playground-start-target-out-of-range",
+        "owner",
+        _study_url("playground_start"),
+        data=lambda w: {
+            "planner": w["planner"].pk,
+            "target": {"speed": 2},
+            "mask": ["speed"],
+        },
+        json=True,
+        says="target for speed must lie in [0, 1]",
+    ),
+    Bad(
         "playground-body-deeply-nested",
         "owner",
         _study_url("playground_start"),
