@@ -283,8 +283,8 @@ class _Cost(abc.ABC):
         A walker with both hips and ankles at their stops stands wedged in a
         split. Off by default: for Walker, weight 5 takes the hips' share of
         steps at a stop from about 70% to 45%, but the fast modes slow down
-        (the top speed bin empties) and a clone of its data falls more often
-        (README, "Behaviour data").
+        (the top speed bin thins from 2.4% to 0.6%) and a clone of its data
+        falls more often (README, "Behaviour data").
         """
         angles = qpos[..., self.limit_qpos]  # (N, H, J)
         low = self.limit_range[:, 0] + self.limit_margin - angles
@@ -478,6 +478,8 @@ def cost_weights(env_name: str, changes: dict[str, Any]) -> dict[str, float]:
             raise ValueError(f"{name}={value!r} is not a number") from None
         if not math.isfinite(values[name]):
             raise ValueError(f"{name}={value!r} is not a finite number")
+        if name == "limit_margin" and values[name] <= 0:
+            raise ValueError(f"limit_margin={value!r} must be > 0 (rad)")
     return values
 
 

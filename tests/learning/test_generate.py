@@ -612,3 +612,5 @@ def test_every_robot_takes_the_joint_limit_weight():
             "w_limit": 2.0,
             "limit_margin": 0.1,
         }
+    with pytest.raises(ValueError, match="limit_margin=0 must be > 0"):
+        cost_weights("walker", {"limit_margin": 0})
