@@ -121,7 +121,7 @@ def main() -> None:
     runs = []
     first = args.first_start
     for start in tqdm(range(first, first + args.starts), desc="runs"):
-        policy, run = start_run(args, options, start)
+        policy, run, _ = start_run(args, options, start)
         oracle = OracleDynamics(
             policy.inverse_dynamics, run.env.name, execute_oracle=args.oracle
         )

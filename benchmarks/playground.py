@@ -24,6 +24,10 @@ wedged with its hips at their limits stays above the fall rule's 0.6 m):
     .venv/bin/python benchmarks/playground.py --first-start 1 --starts 8 \
         --seconds 2 --switch-to 1.0 --settle 2
 
+``--also torso_height=0.5 ...`` asks for more attributes from the start,
+as ticking their sliders on the page does (``--switch-to`` still moves only
+the first).
+
 Start seeds 101 and up are the reported ones; settings are screened on
 others (``--first-start 1``).
 """
@@ -39,7 +43,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from learning.common.options import read_assignments  # noqa: E402
+from learning.common.options import read_assignments, split_assignments  # noqa: E402
 
 VISIBLE_SPEED = 0.1  # m/s: a change or a speed the page's reading shows
 
@@ -73,6 +77,14 @@ def add_run_arguments(
         metavar="FIELD=VALUE",
         help="planner settings over the playground's, e.g. fall_guard=true",
     )
+    parser.add_argument(
+        "--also",
+        nargs="*",
+        default=[],
+        metavar="ATTRIBUTE=VALUE",
+        help="more attributes asked for from the start (their sliders ticked), "
+        "e.g. torso_height=0.5; --switch-to moves only the first",
+    )
 
 
 def parse_run_arguments(parser: argparse.ArgumentParser) -> argparse.Namespace:
@@ -81,14 +93,24 @@ def parse_run_arguments(parser: argparse.ArgumentParser) -> argparse.Namespace:
     args = parser.parse_args()
     try:
         args.planner = read_assignments(args.planner, "--planner")
+        also = split_assignments(args.also, "--also")
     except ValueError as error:
         parser.error(str(error))
+    args.also = {}
+    for name, text in also.items():
+        try:
+            args.also[name] = float(text)
+        except ValueError:
+            parser.error(f"--also {name}={text!r}: not a number")
+        if not 0.0 <= args.also[name] <= 1.0:
+            parser.error(f"--also {name}={text}: a target must lie in [0, 1]")
     return args
 
 
 def start_run(args, options: dict, start: int):
-    """(policy, run) from start seed ``start``: the bundle's planner with
-    ``options``, its first learnt attribute asked for at ``args.value``."""
+    """(policy, run, asked) from start seed ``start``: the bundle's planner
+    with ``options``, its first learnt attribute (index ``asked``) asked for
+    at ``args.value`` and the attributes of ``args.also`` at theirs."""
     import numpy as np
 
     from learning.evaluation.experiment import load_planner_bundle
@@ -102,11 +124,13 @@ def start_run(args, options: dict, start: int):
     run = PlaygroundRun(
         policy, labels.env, data.qpos[step], data.qvel[step], horizon=labels.horizon
     )
-    run.set_preference(
-        np.full(len(names), args.value, np.float32),
-        np.array([1.0 if n == asked else 0.0 for n in names], np.float32),
-    )
-    return policy, run
+    unknown = sorted(set(args.also) - set(names))
+    if unknown:
+        raise ValueError(f"--also: unknown attributes {unknown}; known: {names}")
+    target = np.array([args.also.get(n, args.value) for n in names], np.float32)
+    mask = np.array([n == asked or n in args.also for n in names], np.float32)
+    run.set_preference(target, mask)
+    return policy, run, names.index(asked)
 
 
 def main() -> None:
@@ -145,12 +169,13 @@ def main() -> None:
     options = {**PLAYGROUND_PLANNER, **args.planner}
     first = args.first_start
     for start in tqdm(range(first, first + args.starts), desc="playground runs"):
-        _, run = start_run(args, options, start)
+        _, run, asked = start_run(args, options, start)
         result = steady_run(run, run.target, run.mask, args.seconds)
         switched = {}
         if args.switch_to is not None:
             switched["speed_before"] = round(run.physical().get("speed", np.nan), 3)
-            target = np.where(run.mask > 0, args.switch_to, run.target)
+            target = run.target.copy()
+            target[asked] = args.switch_to
             after = steady_run(run, target, run.mask, args.settle)
             switched["speed_after"] = round(run.physical().get("speed", np.nan), 3)
             result = SteadyRun(
@@ -181,6 +206,7 @@ def main() -> None:
             {
                 "planner": options,
                 "value": args.value,
+                "also": args.also,
                 "runs": runs,
                 "fell": sum(r["fallen_share"] > 0 or r["diverged"] for r in runs),
                 **(

@@ -1,0 +1,71 @@
+"""The playground benchmark on the shipped demo planner, a few steps."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from benchmarks import playground
+from learning.planning import playground as live
+
+
+def _args(monkeypatch, *argv) -> argparse.Namespace:
+    monkeypatch.setattr(sys, "argv", ["playground.py", *argv])
+    parser = argparse.ArgumentParser()
+    playground.add_run_arguments(parser, seconds=1.0, first_start=101)
+    return playground.parse_run_arguments(parser)
+
+
+def test_more_attributes_are_asked_from_the_start(monkeypatch):
+    args = _args(monkeypatch, "--value", "0.6", "--also", "torso_height=0.2")
+    _, run, asked = playground.start_run(args, {}, 1)
+    names = list(run.attributes)
+    assert names[asked] == "speed"
+    shown = {n for n, m in zip(names, run.mask, strict=True) if m > 0}
+    assert shown == {"speed", "torso_height"}
+    assert run.target[asked] == pytest.approx(0.6)
+    assert run.target[names.index("torso_height")] == pytest.approx(0.2)
+    unknown = _args(monkeypatch, "--also", "height=0.5")
+    with pytest.raises(ValueError, match="unknown attributes .'height'."):
+        playground.start_run(unknown, {}, 1)
+
+
+def test_a_switch_moves_only_the_first_attribute(monkeypatch, capsys):
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        ["playground.py", "--first-start", "1", "--starts", "1", "--seconds", "0.2"]
+        + ["--switch-to", "0.9", "--settle", "0.2", "--also", "stride=0.2"],
+    )
+    switched = []
+    steady = live.steady_run
+
+    def recording(run, target, mask, seconds):
+        switched.append((np.asarray(target).copy(), np.asarray(mask).copy()))
+        return steady(run, target, mask, seconds)
+
+    monkeypatch.setattr(live, "steady_run", recording)
+    playground.main()
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["also"] == {"stride": 0.2} and len(out["runs"]) == 1
+    (before, mask), (after, same_mask) = switched
+    assert (mask == same_mask).all()
+    changed = np.flatnonzero(before != after)
+    assert len(changed) == 1 and after[changed[0]] == pytest.approx(0.9)
+
+
+@pytest.mark.parametrize(
+    "also, says",
+    [
+        ("torso_height=tall", "not a number"),
+        ("torso_height=1.5", "must lie in [0, 1]"),
+    ],
+)
+def test_bad_extra_targets_are_named(monkeypatch, capsys, also, says):
+    with pytest.raises(SystemExit):
+        _args(monkeypatch, "--also", also)
+    assert says in capsys.readouterr().err
