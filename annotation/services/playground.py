@@ -66,7 +66,7 @@ def playground_start(
         if key not in PLAYGROUND_PLANNER:
             raise ServiceError(f"unknown playground option {key!r}")
         merged[key] = value
-    first = {"target": {}, "mask": []}
+    first = {}  # none asked: the row's defaults, nothing asked yet
     if target is not None or mask is not None:
         first = _checked_preference(artifact, target or {}, mask or [])
     # One live run per user and study: an older one is asked to stop.

@@ -51,6 +51,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from learning.data.envs import Env, check_env_name
+from learning.data.quantities import limited_hinges
 
 
 @dataclass(frozen=True)
@@ -254,14 +255,6 @@ _TORSO_SENSORS = (
 _FEET_SENSORS = (("left_foot", "pos", "left_foot"), ("right_foot", "pos", "right_foot"))
 
 
-def limited_hinges(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
-    """The qpos addresses (J,) and ranges (J, 2) of the model's limited hinges."""
-    hinges = np.flatnonzero(
-        (model.jnt_limited == 1) & (model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
-    )
-    return model.jnt_qposadr[hinges], model.jnt_range[hinges]
-
-
 class _Cost(abc.ABC):
     sensors: tuple[tuple[str, str, str], ...] = ()  # (sensor name, kind, body)
     # Weight of the joint-limit term (`limit_cost`); 0 leaves it out. A float
@@ -274,7 +267,7 @@ class _Cost(abc.ABC):
         for name, _, _ in self.sensors:
             sensor = model.sensor(f"plan_{name}")
             self.slices[name] = slice(sensor.adr[0], sensor.adr[0] + sensor.dim[0])
-        self.limit_qpos, self.limit_range = limited_hinges(model)
+        _, self.limit_qpos, self.limit_range = limited_hinges(model)
 
     def limit_cost(self, qpos: np.ndarray) -> np.ndarray:
         """Per candidate, (N,): the mean over the plan of the squared depth,

@@ -159,23 +159,23 @@ def segment_quantities(env_name: str, qpos: np.ndarray) -> dict[str, np.ndarray]
 AT_LIMIT = 0.05  # rad: a hinge this close to one of its stops is at its limit
 
 
+def limited_hinges(model: mujoco.MjModel) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """The names, qpos addresses (J,) and ranges (J, 2) of the model's limited
+    hinges."""
+    hinges = np.flatnonzero(
+        (model.jnt_limited == 1) & (model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
+    )
+    names = [model.joint(int(joint)).name for joint in hinges]
+    return names, model.jnt_qposadr[hinges], model.jnt_range[hinges]
+
+
 def at_joint_limit(
     env: str, qpos: np.ndarray, tolerance: float = AT_LIMIT
 ) -> dict[str, np.ndarray]:
     """Per limited hinge of ``env``'s robot (by name), per row of ``qpos``,
     (T,): whether it is within ``tolerance`` rad of one of its stops (a hip
     in a split, a knee folded shut, a locked ankle)."""
-    model = env_model(env)
-    qpos = np.asarray(qpos)
-    flags = {}
-    for joint in range(model.njnt):
-        if (
-            model.jnt_limited[joint]
-            and model.jnt_type[joint] == mujoco.mjtJoint.mjJNT_HINGE
-        ):
-            angle = qpos[:, model.jnt_qposadr[joint]]
-            low, high = model.jnt_range[joint]
-            flags[model.joint(joint).name] = (angle < low + tolerance) | (
-                angle > high - tolerance
-            )
-    return flags
+    names, addresses, ranges = limited_hinges(env_model(env))
+    angles = np.asarray(qpos)[:, addresses]  # (T, J)
+    stopped = (angles < ranges[:, 0] + tolerance) | (angles > ranges[:, 1] - tolerance)
+    return {name: stopped[:, j] for j, name in enumerate(names)}

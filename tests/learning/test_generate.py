@@ -555,8 +555,8 @@ def _mid_range_qpos(model) -> np.ndarray:
 
 
 def test_joints_at_their_stops_are_flagged_and_cost():
-    from learning.data.behaviours import WalkerCost, limited_hinges
-    from learning.data.quantities import at_joint_limit, env_model
+    from learning.data.behaviours import WalkerCost
+    from learning.data.quantities import at_joint_limit, env_model, limited_hinges
 
     model = env_model("walker")
     hip = model.joint("right_hip")
@@ -576,7 +576,7 @@ def test_joints_at_their_stops_are_flagged_and_cost():
     assert not any(flags[name].any() for name in flags if name != "right_hip")
 
     cost = WalkerCost()
-    cost.limit_qpos, cost.limit_range = limited_hinges(model)
+    _, cost.limit_qpos, cost.limit_range = limited_hinges(model)
     plans = np.stack([middle, split, inside])[:, None, :]  # (N=3, H=1, nq)
     assert cost.limit_cost(plans) == pytest.approx([0.0, 1.0, 0.25])
 
