@@ -15,17 +15,18 @@ writes ``annotation/demo_files/``:
                               hash, the spec, every file's size and sha256
 ``planner/``                  the published planner folder (diffusion, inverse
                               dynamics and attribute models, strength labels,
-                              ``bundle.json``) with ``starts.h5``: the first
-                              `START_EPISODES` episodes of the dataset, where
-                              the playground and the questionnaire start, and
-                              the strength labels of their windows
+                              ``bundle.json``) with ``starts.h5``: the
+                              dataset's episodes that `start_episodes` picks,
+                              where the playground and the questionnaire
+                              start, and the strength labels of their windows
 ``run/``                      the evaluation run's results, table and plots,
                               and the models of the baselines the demo
                               questionnaire shows
 ============================  ===============================================
 
 `check_demo_files` compares the folder with its manifest (and the installed
-versions with the ones it was built with).
+versions with the ones it was built with). ``--starts-only`` rewrites the start
+states alone, keeping the shipped models and run (`build_demo_starts`).
 """
 
 from __future__ import annotations
@@ -38,6 +39,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from tqdm import tqdm
+
 from learning.planning.planner import PLANNER_PRESETS
 
 from .services.evaluation import DIFFUSER_CHOICES
@@ -46,7 +50,7 @@ DEMO_FILES = Path(__file__).resolve().parent / "demo_files"
 MANIFEST_NAME = "manifest.json"
 COMMAND = "manage.py build_demo_files"
 # Episodes of the training data shipped as start states (500 steps each).
-START_EPISODES = 4
+START_EPISODE_COUNT = 4
 DEMO_ENV = "walker"
 DATASET_SEED = 0
 # The evaluate form's preselected setting (the README's measured one): the
@@ -142,18 +146,108 @@ def check_demo_files(folder: Path = DEMO_FILES) -> dict[str, Any]:
     return manifest
 
 
-def _start_states(data, episodes: int):
-    """The dataset's first ``episodes`` episodes, as a dataset of their own."""
-    from learning.data.datasets import episode_bounds, first_steps
+def planned_episodes(plan: dict[str, Any]) -> list:
+    """The `EpisodeSpec` of every episode of the demo dataset ``plan``."""
+    from learning.data.generate import plan_episodes
 
-    bounds = episode_bounds(data)
-    if not bounds:
-        raise ValueError("the dataset has no episodes")
-    end = bounds[min(episodes, len(bounds)) - 1][1]
-    return first_steps(
-        data,
-        end,
-        metadata={**data.metadata, "start_states_of": data.metadata.get("plan")},
+    return plan_episodes(
+        plan["env"],
+        total_steps=plan["total_steps"],
+        episode_steps=plan["episode_steps"],
+        seed=plan["seed"],
+        action_noise=plan.get("action_noise", 0.0),
+    )
+
+
+def start_episodes(plan: dict[str, Any]) -> list[int]:
+    """The episodes of the demo dataset ``plan`` shipped as start states.
+
+    The playground starts at the middle of every slider (0.5), so its runs
+    start in the data's middle gaits: the first episode of each of the
+    `START_EPISODE_COUNT` behaviour modes whose targets (speed, height,
+    stride, asymmetry: every one the modes vary) lie nearest the middle of
+    the modes' ranges, each range scaled to 1. The dataset's first episodes
+    begin with a squat held still and a deep crouch: started there, the
+    playground's planner stood wedged for whole minutes or fell within
+    seconds (README, "Demo files").
+    """
+    first: dict[str, Any] = {}
+    for spec in planned_episodes(plan):
+        first.setdefault(spec.mode.name, spec)
+    modes = list(first.values())
+    names = [
+        name
+        for name, value in modes[0].mode.to_dict().items()
+        if isinstance(value, (int, float)) and not isinstance(value, bool)
+    ]
+    targets = np.array([[spec.mode.to_dict()[n] for n in names] for spec in modes])
+    low, high = targets.min(axis=0), targets.max(axis=0)
+    span = high - low
+    varied = span > 0
+    scaled = (targets[:, varied] - (low + high)[varied] / 2) / span[varied]
+    distance = np.sqrt((scaled**2).sum(axis=1))
+    nearest = np.argsort(distance, kind="stable")[:START_EPISODE_COUNT]
+    return sorted(modes[i].index for i in nearest)
+
+
+def _start_states(plan: dict[str, Any], work: Path, *, workers: int, progress: bool):
+    """The `start_episodes` of ``plan`` as a dataset of their own.
+
+    Generated again rather than cut out of the dataset: an episode's seed
+    depends on its plan and index alone, so it comes out bit for bit as in
+    the dataset (tested), and the start states can be rebuilt without the
+    dataset's 50,000 steps. Shards go to ``work/starts.parts`` (resumable).
+    """
+    from learning.data.generate import generate_shards, merge_shards
+
+    chosen = start_episodes(plan)
+    specs = [planned_episodes(plan)[index] for index in chosen]
+    parts = work / "starts.parts"
+    for stale in parts.glob("episode_*.h5"):
+        if int(stale.stem.removeprefix("episode_")) not in chosen:
+            stale.unlink()
+    bar = tqdm(
+        total=sum(spec.steps for spec in specs),
+        unit="step",
+        desc="start episodes",
+        disable=not progress,
+    )
+    with bar:
+        generate_shards(plan["env"], specs, parts, workers=workers, bar=bar)
+    starts = merge_shards(parts, work / "starts.h5")
+    starts.metadata["start_states_of"] = plan
+    starts.metadata["start_episodes"] = chosen
+    return starts
+
+
+def _start_labels(asm_path: Path, starts, whole):
+    """Strength labels of the start states' windows by the attribute model at
+    ``asm_path``, normalised with the range of the whole dataset's labels
+    ``whole`` (as the planner was trained with), not the starts' own."""
+    from learning.models.asm import load_asm
+    from learning.models.relabel import normalise_strengths, relabel_dataset
+
+    labels = relabel_dataset(
+        load_asm(asm_path, device="cpu"),
+        starts,
+        horizon=whole.horizon,
+        stride=whole.stride,
+        progress=False,
+    )
+    span = np.where(
+        whole.raw_max - whole.raw_min > 1e-6, whole.raw_max - whole.raw_min, 1.0
+    )
+    own = np.where(
+        labels.raw_max - labels.raw_min > 1e-6, labels.raw_max - labels.raw_min, 1.0
+    )
+    return dataclasses.replace(
+        labels,
+        normalised=normalise_strengths(labels.raw, whole.raw_min, whole.raw_max),
+        std=(labels.std * own / span).astype(np.float32),
+        raw_min=whole.raw_min,
+        raw_max=whole.raw_max,
+        labelled=whole.labelled,
+        dataset_sha256=whole.dataset_sha256,
     )
 
 
@@ -179,19 +273,6 @@ def _inference_checkpoint(source: Path, target: Path) -> None:
     torch.save(checkpoint, target)
 
 
-def _labels_within(labels, n_steps: int):
-    """The strength labels of the windows inside the first ``n_steps`` steps
-    (the start states); the normalisation stays the whole dataset's."""
-    keep = labels.window_starts + labels.horizon <= n_steps
-    return dataclasses.replace(
-        labels,
-        window_starts=labels.window_starts[keep],
-        raw=labels.raw[keep],
-        normalised=labels.normalised[keep],
-        std=labels.std[keep],
-    )
-
-
 def _build_seconds(work: Path, this_call: float) -> float:
     """Seconds the build took over every call on ``work`` (a resumed build
     trains nothing again, so its own time alone would say a few seconds)."""
@@ -211,14 +292,14 @@ def build_demo_files(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Generate the dataset (unless given), train and evaluate, write ``out``."""
-    from learning.data.datasets import dataset_hash, load_dataset, save_dataset
+    from learning.data.datasets import dataset_hash, load_dataset
     from learning.data.generate import generate_dataset
     from learning.evaluation.experiment import (
         ExperimentSpec,
         model_checkpoint,
         run_experiment,
     )
-    from learning.models.relabel import load_strengths, save_strengths
+    from learning.models.relabel import load_strengths
 
     started = time.perf_counter()
     plan = dataset_plan()
@@ -262,11 +343,10 @@ def build_demo_files(
     if (aligndiff.parent / "idm.pt").exists():
         _inference_checkpoint(aligndiff.parent / "idm.pt", planner / "idm.pt")
     _inference_checkpoint(run / "asm" / "asm.pt", planner / "asm.pt")
-    starts = _start_states(data, START_EPISODES)
-    save_dataset(planner / "starts.h5", starts)
-    save_strengths(
-        planner / "strengths.h5",
-        _labels_within(load_strengths(run / "strengths.h5"), starts.n_steps),
+    _write_starts(
+        planner,
+        _start_states(plan, work, workers=workers, progress=progress),
+        whole=load_strengths(run / "strengths.h5"),
     )
     (planner / "bundle.json").write_text(
         json.dumps(
@@ -294,12 +374,29 @@ def build_demo_files(
             "plan": plan,
             "sha256": dataset_hash(dataset),
             "steps": data.n_steps,
-            "start_episodes": START_EPISODES,
+            "start_episodes": start_episodes(plan),
         },
         "spec": spec.to_dict(),
         "seconds": _build_seconds(work, time.perf_counter() - started),
-        "files": _file_table(staging),
     }
+    _publish(staging, out, manifest)
+    return manifest
+
+
+def _write_starts(planner: Path, starts, *, whole) -> None:
+    """``starts.h5`` and its windows' ``strengths.h5`` into ``planner``."""
+    from learning.data.datasets import save_dataset
+    from learning.models.relabel import save_strengths
+
+    save_dataset(planner / "starts.h5", starts)
+    save_strengths(
+        planner / "strengths.h5", _start_labels(planner / "asm.pt", starts, whole)
+    )
+
+
+def _publish(staging: Path, out: Path, manifest: dict[str, Any]) -> None:
+    """Write the manifest of ``staging`` and swap it in for ``out``."""
+    manifest["files"] = _file_table(staging)
     manifest["bytes"] = sum(entry["bytes"] for entry in manifest["files"].values())
     (staging / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
     old = out.with_name(out.name + ".old")
@@ -308,4 +405,33 @@ def build_demo_files(
         out.rename(old)
     staging.rename(out)
     shutil.rmtree(old, ignore_errors=True)
+
+
+def build_demo_starts(
+    *, out: Path = DEMO_FILES, work: Path, workers: int = 2, progress: bool = True
+) -> dict[str, Any]:
+    """Rewrite the start states of the shipped files ``out`` alone.
+
+    The models and the run stay; the `start_episodes` are generated again
+    (about a minute on two cores, where the whole build takes 80) and
+    relabelled by the shipped attribute model with the whole dataset's
+    range, which the shipped labels keep, so the files are what a whole
+    build with the same models writes. The manifest's other entries stay.
+    """
+    from learning.models.relabel import load_strengths
+
+    manifest = check_demo_files(out)
+    plan = manifest["dataset"]["plan"]
+    work.mkdir(parents=True, exist_ok=True)
+    staging = out.with_name(out.name + ".staging")
+    shutil.rmtree(staging, ignore_errors=True)
+    shutil.copytree(out, staging)
+    whole = load_strengths(out / "planner" / "strengths.h5")
+    _write_starts(
+        staging / "planner",
+        _start_states(plan, work, workers=workers, progress=progress),
+        whole=whole,
+    )
+    manifest["dataset"]["start_episodes"] = start_episodes(plan)
+    _publish(staging, out, manifest)
     return manifest

@@ -23,11 +23,14 @@ from annotation.demo import (
 from annotation.demo_files import (
     DEMO_FILES,
     MAX_BYTES,
-    START_EPISODES,
+    START_EPISODE_COUNT,
     DemoFilesError,
+    build_demo_starts,
     check_demo_files,
     dataset_plan,
     load_manifest,
+    planned_episodes,
+    start_episodes,
     versions,
 )
 from annotation.models import Job, ModelArtifact, Questionnaire
@@ -49,27 +52,92 @@ def test_the_shipped_files_are_small():
 
 
 def test_the_start_states_are_the_dataset_the_demo_generates():
-    """The demo's generator, run again for episode 0, gives the shipped start
-    states bit for bit: the planner was trained on the data the demo generates
-    (same plan, same physics). The whole episode, since a fall late in it can
-    rewind it to an early step."""
+    """The demo's generator, run again for the first start episode, gives the
+    shipped start states bit for bit: the planner was trained on the data the
+    demo generates (same plan, same physics). The whole episode, since a fall
+    late in it can rewind it to an early step."""
     from learning.data.datasets import load_dataset
-    from learning.data.generate import plan_episodes, run_episode
+    from learning.data.generate import run_episode
 
     plan = dataset_plan()
-    first = plan_episodes(
-        plan["env"],
-        total_steps=plan["total_steps"],
-        episode_steps=plan["episode_steps"],
-        seed=plan["seed"],
-        action_noise=plan.get("action_noise", 0.0),
-    )[0]
-    again = run_episode(plan["env"], first)
+    chosen = start_episodes(plan)
     shipped = load_dataset(DEMO_FILES / "planner" / "starts.h5")
-    assert len(set(shipped.episode_ids.tolist())) == START_EPISODES
+    assert shipped.metadata["start_episodes"] == chosen
+    assert load_manifest()["dataset"]["start_episodes"] == chosen
+    assert [e["index"] for e in shipped.metadata["episodes"]] == chosen
+    again = run_episode(plan["env"], planned_episodes(plan)[chosen[0]])
     rows = shipped.episode_ids == shipped.episode_ids[0]
     for name in ("qpos", "qvel", "actions", "observations"):
         assert np.array_equal(getattr(again, name), getattr(shipped, name)[rows])
+
+
+def test_the_start_episodes_are_middle_gaits_of_distinct_modes():
+    """Not the squat held still that the demo data begins with: the playground
+    starts at the middle of every slider."""
+    plan = dataset_plan()
+    specs = planned_episodes(plan)
+    chosen = start_episodes(plan)
+    assert len(chosen) == START_EPISODE_COUNT and chosen == sorted(chosen)
+    modes = [specs[index].mode for index in chosen]
+    assert len({mode.name for mode in modes}) == START_EPISODE_COUNT
+    for index, mode in zip(chosen, modes, strict=True):
+        assert min(s.index for s in specs if s.mode.name == mode.name) == index
+    speeds = [s.mode.target_speed for s in specs]
+    assert all(min(speeds) < mode.target_speed < max(speeds) for mode in modes)
+    assert 0 not in chosen  # walker-000: speed 0, a held squat
+
+
+def test_the_shipped_labels_are_the_shipped_models_on_the_starts():
+    """The start windows' labels: the shipped attribute model on the shipped
+    starts, in the whole dataset's range (not the starts' own)."""
+    from learning.data.datasets import load_dataset
+    from learning.models.asm import load_asm
+    from learning.models.relabel import load_strengths, relabel_dataset
+
+    shipped = load_strengths(DEMO_FILES / "planner" / "strengths.h5")
+    starts = load_dataset(DEMO_FILES / "planner" / "starts.h5")
+    again = relabel_dataset(
+        load_asm(DEMO_FILES / "planner" / "asm.pt", device="cpu"),
+        starts,
+        horizon=shipped.horizon,
+        progress=False,
+    )
+    assert np.array_equal(again.window_starts, shipped.window_starts)
+    assert np.allclose(again.raw, shipped.raw, atol=1e-5)
+    labelled = shipped.labelled
+    # the whole dataset's range holds the starts' outputs
+    assert (shipped.raw_min[labelled] <= again.raw_min[labelled] + 1e-5).all()
+    assert (shipped.raw_max[labelled] >= again.raw_max[labelled] - 1e-5).all()
+    span = shipped.raw_max - shipped.raw_min
+    expected = (shipped.raw[:, labelled] - shipped.raw_min[labelled]) / span[labelled]
+    assert np.allclose(shipped.normalised[:, labelled], expected, atol=1e-5)
+
+
+def test_rewriting_the_start_states_keeps_the_models(tmp_path, monkeypatch):
+    """`build_demo_starts` on a copy, for a small plan (8 episodes of 40
+    steps): the models and the run stay byte for byte, the starts are the
+    plan's chosen episodes and the folder matches its new manifest."""
+    import annotation.demo_files as demo_files
+    from learning.data.datasets import load_dataset
+
+    folder = _copy(tmp_path)
+    small = {**dataset_plan(), "total_steps": 320, "episode_steps": 40}
+    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest["dataset"]["plan"] = small
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    monkeypatch.setattr(demo_files, "dataset_plan", lambda: small)
+    before = manifest["files"]
+    written = build_demo_starts(
+        out=folder, work=tmp_path / "work", workers=1, progress=False
+    )
+    assert check_demo_files(folder) == written
+    chosen = start_episodes(small)
+    assert written["dataset"]["start_episodes"] == chosen
+    starts = load_dataset(folder / "planner" / "starts.h5")
+    assert starts.n_steps == START_EPISODE_COUNT * 40
+    assert [e["index"] for e in starts.metadata["episodes"]] == chosen
+    changed = {name for name in before if before[name] != written["files"][name]}
+    assert changed == {"planner/starts.h5", "planner/strengths.h5"}
 
 
 def _copy(tmp_path):
@@ -125,7 +193,7 @@ def test_installing_gives_a_finished_evaluation_and_a_planner_once(demo_study, c
     from learning.evaluation.experiment import load_planner_bundle
 
     policy, data, labels = load_planner_bundle(Path(settings.MEDIA_ROOT) / planner.path)
-    assert labels.env == "walker" and data.n_steps == START_EPISODES * 500
+    assert labels.env == "walker" and data.n_steps == START_EPISODE_COUNT * 500
     assert policy.settings.action_source == "inverse_dynamics"
 
     client.login(username=DEMO_USERS[0][0], password=DEMO_USERS[0][1])
@@ -151,3 +219,22 @@ def test_the_demo_evaluator_finds_an_open_questionnaire(demo_study, client):
     client.login(username=DEMO_USERS[2][0], password=DEMO_USERS[2][1])
     home = client.get("/").content.decode()
     assert 'id="my-questionnaires"' in home and questionnaire.name in home
+
+
+def test_rewriting_the_starts_of_files_that_do_not_match_is_refused(tmp_path):
+    """The start states are rewritten only over files that match their
+    manifest (they keep its models); the command names what was wrong."""
+    from django.core.management import CommandError, call_command
+
+    folder = _copy(tmp_path)
+    with (folder / "run" / "table.md").open("a") as handle:
+        handle.write("edited\n")
+    with pytest.raises(CommandError, match="run/table.md differs"):
+        call_command(
+            "build_demo_files", "--starts-only", "--out", str(folder), "--workers", "1"
+        )
+    assert (folder / "planner" / "starts.h5").read_bytes() == (
+        DEMO_FILES / "planner" / "starts.h5"
+    ).read_bytes()
+    with pytest.raises(CommandError, match="drop --dataset"):
+        call_command("build_demo_files", "--starts-only", "--dataset", "x.h5")
