@@ -12,8 +12,9 @@ Two measurements on a finished evaluation run (``--run``, the job folder of
    dynamics model (trained into the run folder when missing) and GC;
 3. actions: from 64 dataset windows, conditioned on their own strengths, the
    mean squared error (in units of the action range) between the executed
-   action and the dataset's: GC, AlignDiff with the chosen plan's action
-   (elites = 1) and with the mean over all N candidates (elites = N), the
+   action and the dataset's: GC, AlignDiff with the base settings (by
+   default the chosen plan's action, elites = 1) and with the mean over all
+   N candidates (elites = N), the
    inverse dynamics model given the dataset's own next state, and the
    dataset's mean action as the floor any state-aware policy should beat;
 4. upright: the share of 16 trials (random dataset starts and preferences)
@@ -335,7 +336,7 @@ def main() -> None:
     fast = {"seed": 0, **args.base}
     policies = {
         # The base as given (plan actions unless --base names another source).
-        "AlignDiff (plan actions)": AlignDiffPlanner(
+        "AlignDiff (base)": AlignDiffPlanner(
             trained, scorer, PlannerSettings(**fast), inverse_dynamics=idm
         ),
         "AlignDiff (inverse dynamics)": AlignDiffPlanner(
@@ -357,7 +358,7 @@ def main() -> None:
     n = fast["n_candidates"]
     chosen = {
         "GC": policies["GC"],
-        "AlignDiff (elites 1)": policies["AlignDiff (plan actions)"],
+        "AlignDiff (base)": policies["AlignDiff (base)"],
         f"AlignDiff (elites {n})": AlignDiffPlanner(
             trained,
             run_scorer,
