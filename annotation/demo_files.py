@@ -413,7 +413,7 @@ def build_demo_starts(
     """Rewrite the start states of the shipped files ``out`` alone.
 
     The models and the run stay; the `start_episodes` are generated again
-    (about a minute on two cores, where the whole build takes 80) and
+    (107 s measured on two cores, where the whole build takes 80 min) and
     relabelled by the shipped attribute model with the whole dataset's
     range, which the shipped labels keep, so the files are what a whole
     build with the same models writes. The manifest's other entries stay.

@@ -16,7 +16,7 @@ class Command(BaseCommand):
         "manifest. --dataset reuses an already generated copy of the demo's "
         "dataset (the same plan), --work keeps the run folder to resume. "
         "--starts-only rewrites only the start states the playground and the "
-        "questionnaire begin from, keeping the shipped models (about a minute)."
+        "questionnaire begin from, keeping the shipped models (about two minutes)."
     )
 
     def add_arguments(self, parser):
