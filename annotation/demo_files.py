@@ -31,7 +31,6 @@ states alone, keeping the shipped models and run (`build_demo_starts`).
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import shutil
@@ -225,29 +224,16 @@ def _start_labels(asm_path: Path, starts, whole):
     ``asm_path``, normalised with the range of the whole dataset's labels
     ``whole`` (as the planner was trained with), not the starts' own."""
     from learning.models.asm import load_asm
-    from learning.models.relabel import normalise_strengths, relabel_dataset
+    from learning.models.relabel import relabel_dataset
 
-    labels = relabel_dataset(
+    return relabel_dataset(
         load_asm(asm_path, device="cpu"),
         starts,
         horizon=whole.horizon,
         stride=whole.stride,
         progress=False,
-    )
-    span = np.where(
-        whole.raw_max - whole.raw_min > 1e-6, whole.raw_max - whole.raw_min, 1.0
-    )
-    own = np.where(
-        labels.raw_max - labels.raw_min > 1e-6, labels.raw_max - labels.raw_min, 1.0
-    )
-    return dataclasses.replace(
-        labels,
-        normalised=normalise_strengths(labels.raw, whole.raw_min, whole.raw_max),
-        std=(labels.std * own / span).astype(np.float32),
-        raw_min=whole.raw_min,
-        raw_max=whole.raw_max,
-        labelled=whole.labelled,
         dataset_sha256=whole.dataset_sha256,
+        raw_range=(whole.raw_min, whole.raw_max),
     )
 
 

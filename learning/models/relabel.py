@@ -131,11 +131,15 @@ def relabel_dataset(
     batch_size: int = 1024,
     progress: bool = True,
     dataset_sha256: str = "",
+    raw_range: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> StrengthLabels:
     """Strength vectors of every ``horizon``-step window of ``data``.
 
     ``horizon`` defaults to `DEFAULT_HORIZONS` of the dataset's env; windows
     start every ``stride`` steps inside each episode (`segment_starts`).
+    ``raw_range`` (raw_min, raw_max) normalises with another labelling's
+    range (a larger dataset's, these windows among them) instead of these
+    windows' own.
     """
     if horizon is None:
         if data.env not in DEFAULT_HORIZONS:
@@ -174,7 +178,7 @@ def relabel_dataset(
     raw_std = np.concatenate(stds)  # (M, k)
     label_counts = asm.metrics.get("label_counts") or {}
     labelled = np.array([label_counts.get(name, 1) > 0 for name in asm.attributes])
-    raw_min, raw_max = raw.min(axis=0), raw.max(axis=0)  # (k,)
+    raw_min, raw_max = raw_range or (raw.min(axis=0), raw.max(axis=0))  # (k,)
     # Untrained outputs are noise around 0: no range to normalise over.
     raw_min = np.where(labelled, raw_min, 0.0)
     raw_max = np.where(labelled, raw_max, 0.0)
