@@ -121,6 +121,15 @@ class DiffusionConfig(StoredConfig):
     # as the paper's eq. 2.
     action_weight: float = 1.0
     action_weight_steps: int = 1
+    # Noise on the current state the plan is conditioned on, in units of each
+    # observation dimension's standard deviation (0: the data's state as it
+    # is, the paper). Training on x[0] + N(0, sigma^2) with the window's own
+    # future teaches plans that lead from a state near the data's back to
+    # it: executed plans drift off the states the data visits, and the
+    # planner is then conditioned on states it never saw. As noise on the
+    # observations of Diffusion Policy (Chi et al. 2023) and the state
+    # perturbations of DART (Laskey et al. 2017). The loss on x[0] stays 0.
+    condition_noise: float = 0.0
     log_every: int = 10  # steps averaged into one point of the loss curve
     eval_every: int = 1000  # steps between two EMA losses on a fixed batch
     # Sizes of the data, filled in by `train_diffuser` (None: not known yet).
@@ -180,6 +189,7 @@ class DiffusionConfig(StoredConfig):
             ("ema_decay", 0.0 <= self.ema_decay < 1.0, "in [0, 1)"),
             ("action_weight", self.action_weight > 0, "> 0"),
             ("action_weight_steps", self.action_weight_steps >= 1, ">= 1"),
+            ("condition_noise", self.condition_noise >= 0, ">= 0"),
             ("bin_slack", 0.0 < self.bin_slack < 1.0 / self.n_bins, "in (0, 1/V)"),
             ("lr", self.lr > 0, "> 0"),
             ("weight_decay", self.weight_decay >= 0, ">= 0"),

@@ -144,13 +144,20 @@ class _Trajectories:
         noise = torch.randn(
             x0.shape, generator=generator, device=self.device
         )  # (B, H, D)
-        return {
+        batch = {
             "x0": x0,
             "t": t,
             "noise": noise,
             "strengths": self.strengths[ids],  # (B, k)
             "mask": torch.from_numpy(masks).to(self.device),  # (B, k)
         }
+        sigma = self.config.condition_noise
+        if sigma > 0 and not full_mask:
+            # Drawn after the rest, so a run without it draws the same batches.
+            batch["condition"] = x0[:, 0, : self.data.obs_dim] + sigma * torch.randn(
+                (batch_size, self.data.obs_dim), generator=generator, device=self.device
+            )  # (B, obs)
+        return batch
 
 
 def diffusion_loss(
@@ -161,14 +168,17 @@ def diffusion_loss(
     obs_dim: int,
 ) -> torch.Tensor:
     """Eq. (2): masked noise-prediction MSE, the current state kept clean
-    (with ``prediction == "v"`` the MSE of the v-prediction instead).
+    (with ``prediction == "v"`` the MSE of the v-prediction instead). A
+    batch's ``"condition"`` (B, obs_dim), where given, stands in for that
+    state (`DiffusionConfig.condition_noise`).
 
     ``weights`` (H, D) is 0 on x[0, :obs_dim], ``action_weight`` on the first
     steps' actions and 1 elsewhere; the mean is the weighted one.
     """
     x0, t, noise = batch["x0"], batch["t"], batch["noise"]  # (B, H, D), (B,), (B, H, D)
     x_t = schedule.add_noise(x0, t, noise)  # (B, H, D)
-    x_t[:, 0, :obs_dim] = x0[:, 0, :obs_dim]  # the known state is never noised
+    # The known state is never noised by the diffusion.
+    x_t[:, 0, :obs_dim] = batch.get("condition", x0[:, 0, :obs_dim])
     predicted = network.predict(x_t, t, batch["strengths"], batch["mask"])
     target = noise  # (B, H, D)
     if network.config.prediction == "v":

@@ -2,6 +2,7 @@
 (`learning.models.samplers`): the maths pinned on small tensors, training and
 checkpoints on the tiny Walker dataset."""
 
+import contextlib
 import dataclasses
 import math
 
@@ -68,6 +69,19 @@ def trained(tiny_planning, checkpoint):
     return train_diffuser(
         tiny_planning, TINY, seed=0, progress=False, checkpoint_path=checkpoint
     )
+
+
+@contextlib.contextmanager
+def _inputs_seen(network):
+    """The x_t (B, H, D) each forward of ``network`` is given, while inside."""
+    seen: list[torch.Tensor] = []
+    hook = network.input.register_forward_pre_hook(
+        lambda module, args: seen.append(args[0].clone())
+    )
+    try:
+        yield seen
+    finally:
+        hook.remove()
 
 
 def _inputs(config, batch=3, seed=0):
@@ -217,31 +231,22 @@ def test_training_batch_keeps_the_current_state_clean(tiny_planning, trained):
         assert torch.equal(batch[key], again[key]), key
     assert not torch.equal(batch["noise"], trajectories.batch([0, 0, 4], 8)["noise"])
 
-    seen = []
-    hook = trained.network.input.register_forward_pre_hook(
-        lambda module, args: seen.append(args[0].clone())
-    )
-    try:
-        with torch.no_grad():
-            loss = diffusion_loss(
-                trained.network, trained.schedule, batch, weights, obs_dim
-            )
-            x_t = seen[0]  # (B, H, D) what the network was given
-            predicted = trained.network(
-                x_t, batch["t"], batch["strengths"], batch["mask"]
-            )
-            shifted = dict(batch, noise=batch["noise"].clone())
-            shifted["noise"][:, 0, :obs_dim] += 5.0
-            loss_shifted = diffusion_loss(
-                trained.network, trained.schedule, shifted, weights, obs_dim
-            )
-            moved = dict(batch, noise=batch["noise"].clone())
-            moved["noise"][:, 1, :obs_dim] += 5.0
-            loss_moved = diffusion_loss(
-                trained.network, trained.schedule, moved, weights, obs_dim
-            )
-    finally:
-        hook.remove()
+    with _inputs_seen(trained.network) as seen, torch.no_grad():
+        loss = diffusion_loss(
+            trained.network, trained.schedule, batch, weights, obs_dim
+        )
+        x_t = seen[0]  # (B, H, D) what the network was given
+        predicted = trained.network(x_t, batch["t"], batch["strengths"], batch["mask"])
+        shifted = dict(batch, noise=batch["noise"].clone())
+        shifted["noise"][:, 0, :obs_dim] += 5.0
+        loss_shifted = diffusion_loss(
+            trained.network, trained.schedule, shifted, weights, obs_dim
+        )
+        moved = dict(batch, noise=batch["noise"].clone())
+        moved["noise"][:, 1, :obs_dim] += 5.0
+        loss_moved = diffusion_loss(
+            trained.network, trained.schedule, moved, weights, obs_dim
+        )
     x0, noise = batch["x0"], batch["noise"]
     assert torch.equal(x_t[:, 0, :obs_dim], x0[:, 0, :obs_dim])
     noised = trained.schedule.add_noise(x0, batch["t"], noise)
@@ -255,6 +260,38 @@ def test_training_batch_keeps_the_current_state_clean(tiny_planning, trained):
     # Noise drawn for the current state reaches neither x_t nor the loss.
     assert float(loss_shifted) == float(loss)
     assert float(loss_moved) != float(loss)
+
+
+def test_condition_noise_moves_only_the_conditioning_state(tiny_planning, trained):
+    data, obs_dim = tiny_planning, tiny_planning.obs_dim
+    clean = _Trajectories(data, data.action_scale(), trained.config, 0, CPU)
+    noisy_config = dataclasses.replace(trained.config, condition_noise=0.5)
+    noisy = _Trajectories(data, data.action_scale(), noisy_config, 0, CPU)
+    batch, base = noisy.batch([0, 0, 3], 64), clean.batch([0, 0, 3], 64)
+    # The same windows, times and noise as without it: only "condition" is new.
+    assert "condition" not in base and set(batch) == set(base) | {"condition"}
+    for key in base:
+        assert torch.equal(batch[key], base[key]), key
+    offset = batch["condition"] - batch["x0"][:, 0, :obs_dim]  # (B, obs)
+    assert 0.4 < float(offset.std()) < 0.6 and abs(float(offset.mean())) < 0.1
+    # The evaluation batch (every attribute unmasked) stays clean.
+    assert "condition" not in noisy.batch([0, 1], 8, full_mask=True)
+
+    with _inputs_seen(trained.network) as seen, torch.no_grad():
+        loss = diffusion_loss(
+            trained.network, trained.schedule, batch, clean.weights, obs_dim
+        )
+        loss_clean = diffusion_loss(
+            trained.network, trained.schedule, base, clean.weights, obs_dim
+        )
+    x_t, x_t_clean = seen
+    # The network sees the perturbed state; every other element is as before.
+    assert torch.equal(x_t[:, 0, :obs_dim], batch["condition"])
+    assert torch.equal(x_t[:, 1:], x_t_clean[:, 1:])
+    assert torch.equal(x_t[:, 0, obs_dim:], x_t_clean[:, 0, obs_dim:])
+    assert float(loss) != float(loss_clean)
+    with pytest.raises(ValueError, match="condition_noise must be >= 0"):
+        dataclasses.replace(trained.config, condition_noise=-0.1)
 
 
 def test_action_weight_weights_the_executed_actions(tiny_planning, trained):
