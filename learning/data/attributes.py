@@ -244,41 +244,60 @@ def _observations(observations: np.ndarray, env: str, width: int) -> np.ndarray:
     return observations
 
 
-def walker_fallen_observations(observations: np.ndarray) -> np.ndarray:
+def _stricter(height: float, cosine: float, margin: float) -> tuple[float, float]:
+    """A fall rule's height and tilt-cosine thresholds moved ``margin`` of the
+    way towards upright: the height up by that share of itself, the cosine by
+    that share of what lies between it and 1 (standing straight)."""
+    if not 0.0 <= margin < 1.0:
+        raise ValueError(f"the fall margin must lie in [0, 1), got {margin}")
+    return height * (1.0 + margin), cosine + margin * (1.0 - cosine)
+
+
+def walker_fallen_observations(
+    observations: np.ndarray, margin: float = 0.0
+) -> np.ndarray:
     """(...,) bool: Walker observations (..., 24) that are fallen, by the same
     test as `walker_upright` read off dm_control's observation instead of the
     physics: ``orientations`` comes first and its first entry is the torso's
     xx rotation entry, which for a planar walker equals zz, the cosine of the
-    tilt; ``height`` (the torso's z) follows the 14 orientation entries."""
+    tilt; ``height`` (the torso's z) follows the 14 orientation entries.
+    ``margin`` > 0 tightens both thresholds (`_stricter`): near a fall."""
     observations = _observations(observations, "Walker", WALKER_OBS_DIM)
-    return (observations[..., WALKER_OBS_HEIGHT] < WALKER_FALL_HEIGHT) | (
-        observations[..., WALKER_OBS_UPRIGHT] < WALKER_UPRIGHT_MIN
+    height, cosine = _stricter(WALKER_FALL_HEIGHT, WALKER_UPRIGHT_MIN, margin)
+    return (observations[..., WALKER_OBS_HEIGHT] < height) | (
+        observations[..., WALKER_OBS_UPRIGHT] < cosine
     )
 
 
-def hopper_fallen_observations(observations: np.ndarray) -> np.ndarray:
+def hopper_fallen_observations(
+    observations: np.ndarray, margin: float = 0.0
+) -> np.ndarray:
     """(...,) bool: Hopper observations (..., 11) whose torso is below 0.7 m or
-    pitched past 60 degrees either way."""
+    pitched past 60 degrees either way (``margin``: as Walker's, on the
+    cosine of the pitch)."""
     observations = _observations(observations, "Hopper", HOPPER_OBS_DIM)
-    height = observations[..., 0]
-    return (height < HOPPER_FALL_HEIGHT) | (
-        np.abs(observations[..., 1]) > HOPPER_MAX_TILT
-    )
+    height, cosine = _stricter(HOPPER_FALL_HEIGHT, math.cos(HOPPER_MAX_TILT), margin)
+    tilt = math.acos(cosine) if margin else HOPPER_MAX_TILT
+    return (observations[..., 0] < height) | (np.abs(observations[..., 1]) > tilt)
 
 
-def humanoid_fallen_observations(observations: np.ndarray) -> np.ndarray:
+def humanoid_fallen_observations(
+    observations: np.ndarray, margin: float = 0.0
+) -> np.ndarray:
     """(...,) bool: Humanoid observations (..., 67) whose head is below 0.8 m
-    or whose torso is tilted past 60 degrees."""
+    or whose torso is tilted past 60 degrees (``margin``: as Walker's)."""
     observations = _observations(observations, "Humanoid", HUMANOID_OBS_DIM)
-    return (observations[..., HUMANOID_OBS_HEAD] < HUMANOID_FALL_HEAD_HEIGHT) | (
-        observations[..., HUMANOID_OBS_UPRIGHT] < WALKER_UPRIGHT_MIN
+    height, cosine = _stricter(HUMANOID_FALL_HEAD_HEIGHT, WALKER_UPRIGHT_MIN, margin)
+    return (observations[..., HUMANOID_OBS_HEAD] < height) | (
+        observations[..., HUMANOID_OBS_UPRIGHT] < cosine
     )
 
 
 # Per robot: observations (..., obs_dim) -> (...,) bool, fallen or not. The
 # generator undoes falls by this rule, the planner's fall guard avoids them and
-# the evaluation counts the trials that end fallen.
-FALL_TESTS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+# the evaluation counts the trials that end fallen. ``margin=m`` (keyword)
+# tightens the rule towards upright: states near a fall (`_stricter`).
+FALL_TESTS: dict[str, Callable[..., np.ndarray]] = {
     "walker": walker_fallen_observations,
     "hopper": hopper_fallen_observations,
     "humanoid": humanoid_fallen_observations,

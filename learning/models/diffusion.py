@@ -129,6 +129,9 @@ class DiffusionConfig(StoredConfig):
     # planner is then conditioned on states it never saw. As noise on the
     # observations of Diffusion Policy (Chi et al. 2023) and the state
     # perturbations of DART (Laskey et al. 2017). The loss on x[0] stays 0.
+    # On the demo's Walker training it made the planner fall more, not less
+    # (0.1: 30 of 96 tuning trials ended fallen, against 23; 0.3: 24 of 64,
+    # against 14; README "Demo files").
     condition_noise: float = 0.0
     log_every: int = 10  # steps averaged into one point of the loss curve
     eval_every: int = 1000  # steps between two EMA losses on a fixed batch

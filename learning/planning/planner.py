@@ -55,6 +55,10 @@ Beyond the paper:
   area (3 planner seeds, 32 trials: 0.406 against 0.411 unguarded): in about
   40% of the plans every candidate already falls, because the robot is down
   or going down, and a guard can only choose among the plans it is given.
+  ``fall_margin = m`` has the guard count the planned states near a fall
+  (the rule's thresholds moved m of the way towards upright) instead: on the
+  demo planner (tuning seeds 0-3, 32 trials each) m = 0.3 ended fallen in 21
+  of 128 trials against 26 unguarded, for an MAE area 0.03 lower.
 
     planner = AlignDiffPlanner(trained, scorer, PlannerSettings(seed=0))
     planner.reset(n_trials=16)
@@ -120,6 +124,11 @@ class PlannerSettings(StoredConfig):
     noise_scale: float = 1.0
     # Prefer candidates that do not fall (Walker only). See the module docstring.
     fall_guard: bool = False
+    # With the guard: the share of the way the fall rule's thresholds move
+    # towards upright for the guard's count (0: the rule itself; 0.2 on Walker:
+    # torso under 0.72 m or tilted past 53 degrees), so that it turns away
+    # from plans that go near a fall, not only from those that fall.
+    fall_margin: float = 0.0
 
     def steps_for(self, env: str) -> int:
         """S on ``env``: ``steps``, else the paper's (20 DDIM steps on Humanoid,
@@ -143,6 +152,12 @@ class PlannerSettings(StoredConfig):
                 raise ValueError(
                     f"PlannerSettings.{name} must be >= 1, got {getattr(self, name)}"
                 )
+        if not 0.0 <= self.fall_margin < 1.0:
+            raise ValueError(
+                f"PlannerSettings.fall_margin must lie in [0, 1), got {self.fall_margin}"
+            )
+        if self.fall_margin and not self.fall_guard:
+            raise ValueError("PlannerSettings.fall_margin needs fall_guard=True")
         if not (0.0 < self.noise_scale <= 1.0):
             raise ValueError(
                 f"PlannerSettings.noise_scale must lie in (0, 1], got {self.noise_scale}"
@@ -534,7 +549,10 @@ class AlignDiffPlanner:
         # error everywhere) takes its first unconditional sample, or the first
         # of those that fall least.
         if self.settings.fall_guard and fallen is not None:
-            order = np.lexsort((error, fallen), axis=-1)  # (b, N)
+            near = fallen
+            if self.settings.fall_margin:
+                near = self._fallen(plan_obs, margin=self.settings.fall_margin).sum(-1)
+            order = np.lexsort((error, near), axis=-1)  # (b, N)
         else:
             order = np.argsort(error, axis=1, kind="stable")  # (b, N)
         choice = order[:, 0]  # (b,)

@@ -266,6 +266,32 @@ def test_walker_fallen_observations_agree_with_the_physics_test():
         walker_fallen_observations(observations[:, :15])
 
 
+def test_fall_margin_moves_the_thresholds_towards_upright():
+    from learning.data.attributes import (
+        WALKER_OBS_HEIGHT,
+        WALKER_OBS_UPRIGHT,
+        walker_fallen_observations,
+    )
+
+    observations = np.zeros((5, 24), np.float32)
+    # (torso height m, cosine of its tilt): upright, two near a fall, fallen.
+    rows = ((1.0, 1.0), (0.7, 1.0), (1.0, 0.55), (0.5, 1.0), (1.0, 0.4))
+    for row, (height, cosine) in enumerate(rows):
+        observations[row, WALKER_OBS_HEIGHT] = height
+        observations[row, WALKER_OBS_UPRIGHT] = cosine
+    plain = walker_fallen_observations(observations)
+    assert plain.tolist() == [False, False, False, True, True]
+    np.testing.assert_array_equal(
+        walker_fallen_observations(observations, margin=0.0), plain
+    )
+    # 0.2: under 0.72 m or a cosine under 0.6 (tilted past 53 degrees).
+    near = walker_fallen_observations(observations, margin=0.2)
+    assert near.tolist() == [False, True, True, True, True]
+    for margin in (-0.1, 1.0):
+        with pytest.raises(ValueError, match="fall margin must lie in"):
+            walker_fallen_observations(observations, margin=margin)
+
+
 def _set_poses(env_name, poses):
     """(observations, physics values) of ``env_name`` set to each qpos of
     ``poses(qpos)``; the physics values are the torso's height and tilt

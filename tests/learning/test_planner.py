@@ -616,6 +616,39 @@ def test_fall_guard_chooses_the_candidates_that_fall_least(
     assert plain.timings.fallen_plans == int((again_fallen[range(4), picked] > 0).sum())
 
 
+def test_fall_margin_ranks_by_states_near_a_fall(trained, scorer, tiny_planning):
+    """With a margin the guard counts the planned states under the stricter
+    rule; the counters still count falls by the rule itself."""
+    from learning.data.attributes import walker_fallen_observations
+
+    n, margin = 16, 0.3
+    planner = _planner(
+        trained, scorer, n_candidates=n, fall_guard=True, fall_margin=margin
+    )
+    planner.sampler = RecordingSampler(planner.sampler)
+    observations, target, mask = _situation(tiny_planning, n=4, seed=3)
+    planner.act(observations, target, mask)
+    h, obs_dim = trained.horizon, trained.obs_dim
+    states, _ = trained.from_network(planner.sampler.last.numpy().reshape(4, n, h, -1))
+    scores = scorer(states.reshape(4 * n, h, obs_dim)).reshape(4, n, -1)
+    errors = (((target[:, None] - scores) * mask[:, None]) ** 2).sum(-1)  # (4, N)
+    near = walker_fallen_observations(states, margin=margin).sum(-1)  # (4, N)
+    fallen = walker_fallen_observations(states).sum(-1)
+    # The margin sees states the rule does not, so the two rankings can differ.
+    assert (near > fallen).any()
+    plans = planner.last_plans()
+    chosen = []
+    for row in range(4):
+        order = sorted(range(n), key=lambda i: (near[row, i], errors[row, i], i))
+        np.testing.assert_array_equal(plans.observations[row], states[row, order[0]])
+        chosen.append(order[0])
+    assert planner.timings.fallen_plans == int((fallen[range(4), chosen] > 0).sum())
+    with pytest.raises(ValueError, match="fall_margin needs fall_guard"):
+        dataclasses.replace(FAST, fall_margin=0.2)
+    with pytest.raises(ValueError, match=r"fall_margin must lie in \[0, 1\)"):
+        dataclasses.replace(FAST, fall_guard=True, fall_margin=1.0)
+
+
 def test_fall_guard_needs_a_fall_test(trained, scorer, monkeypatch):
     from learning.data.attributes import FALL_TESTS
 
