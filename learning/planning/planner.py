@@ -548,10 +548,11 @@ class AlignDiffPlanner:
         # states and then (6). Both sorts are stable, so an "any" row (zero
         # error everywhere) takes its first unconditional sample, or the first
         # of those that fall least.
-        if self.settings.fall_guard and fallen is not None:
+        test = self._fallen
+        if self.settings.fall_guard and test is not None and fallen is not None:
             near = fallen
             if self.settings.fall_margin:
-                near = self._fallen(plan_obs, margin=self.settings.fall_margin).sum(-1)
+                near = test(plan_obs, margin=self.settings.fall_margin).sum(-1)
             order = np.lexsort((error, near), axis=-1)  # (b, N)
         else:
             order = np.argsort(error, axis=1, kind="stable")  # (b, N)
