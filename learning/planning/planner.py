@@ -58,7 +58,8 @@ Beyond the paper:
   ``fall_margin = m`` has the guard count the planned states near a fall
   (the rule's thresholds moved m of the way towards upright) instead: on the
   demo planner (tuning seeds 0-3, 32 trials each) m = 0.3 ended fallen in 21
-  of 128 trials against 26 unguarded, for an MAE area 0.03 lower.
+  of 128 trials against 26 unguarded, for an MAE area 0.03 lower, and in
+  the playground's 60-s runs it fell from 5 of 7 tuning starts against 2.
 
     planner = AlignDiffPlanner(trained, scorer, PlannerSettings(seed=0))
     planner.reset(n_trials=16)
