@@ -542,14 +542,14 @@ class AlignDiffPlanner:
         plan_obs = trained.denormalise(candidates[..., :obs_dim])  # (b, N, H, obs)
         scores = self._score(plan_obs.reshape(b * n, h, obs_dim)).reshape(b, n, -1)
         error = (((target[rows, None, :] - scores) * mask[rows, None, :]) ** 2).sum(-1)
+        test = self._fallen
         fallen = (
-            None if self._fallen is None else self._fallen(plan_obs).sum(-1)
+            None if test is None else test(plan_obs).sum(-1)
         )  # (b, N) fallen planned states of each candidate
         # Candidates best first: by (6), or with the guard by fewest fallen
         # states and then (6). Both sorts are stable, so an "any" row (zero
         # error everywhere) takes its first unconditional sample, or the first
         # of those that fall least.
-        test = self._fallen
         if self.settings.fall_guard and test is not None and fallen is not None:
             near = fallen
             if self.settings.fall_margin:
