@@ -34,7 +34,13 @@ Two measurements on a finished evaluation run (``--run``, the job folder of
    without training again (about 7 minutes per AlignDiff setting for 32
    trials), with each policy's share of trials ended fallen (the results
    table's) and each AlignDiff setting's shares of plans chosen with a
-   fallen planned state and of plans where every candidate had one.
+   fallen planned state and of plans where every candidate had one. The
+   trials are split too by whether they start in one of the data's low,
+   fast gaits (torso under 0.867 m, the top of the lowest torso-height bin,
+   at over 1 m/s): trials, those ever fallen and those ended fallen in each
+   part, and the step at which each trial first went under the fall rule;
+   beside them the data's own rewound falls per 1,000 steps, its episodes
+   split by their mean torso height and speed the same way.
 
 AlignDiff runs with 32 candidates, 5 DDIM steps and 4 actions a plan
 (``--base`` changes that); each ``--variant`` (planner settings over the
@@ -66,7 +72,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from learning.baselines import baseline_policy, load_baseline  # noqa: E402
 from learning.common.options import read_assignments  # noqa: E402
 from learning.data.attributes import walker_upright  # noqa: E402
-from learning.data.quantities import segment_quantities  # noqa: E402
+from learning.data.quantities import (  # noqa: E402
+    forward_velocity,
+    segment_quantities,
+)
 from learning.evaluation.experiment import (  # noqa: E402
     inverse_dynamics_for,
     load_run_inputs,
@@ -209,6 +218,55 @@ def upright(policies: dict, data, planning, steps: int = 96, n: int = 16) -> dic
     return figures
 
 
+# A start in one of Walker's low, fast gaits: torso under the top of the lowest
+# of the README's 6 torso-height bins (0.8-1.2 m) at over a third of its speed
+# range (0-3 m/s).
+LOW_TORSO = 0.8 + 0.4 / 6  # m
+FAST = 1.0  # m/s
+
+
+def by_start_gait(
+    height: np.ndarray, speed: np.ndarray, fell: np.ndarray, ended: np.ndarray
+) -> dict:
+    """Trials (n,) split by whether they start low and fast: counts of each
+    part's trials, those that were ever fallen and those that ended fallen."""
+    low_fast = (np.asarray(height) < LOW_TORSO) & (np.asarray(speed) > FAST)
+    fell, ended = np.asarray(fell, bool), np.asarray(ended, bool)
+    return {
+        part: {
+            "trials": int(rows.sum()),
+            "fell": int(fell[rows].sum()),
+            "ended_fallen": int(ended[rows].sum()),
+        }
+        for part, rows in (("low_fast", low_fast), ("rest", ~low_fast))
+    }
+
+
+def teacher_falls_by_gait(data, env: str) -> dict:
+    """The data's rewound falls per 1,000 steps, its episodes split by their
+    mean torso height and forward speed as `by_start_gait` splits starts."""
+    parts = {"low_fast": [0, 0, 0], "rest": [0, 0, 0]}  # episodes, steps, rewinds
+    for episode in data.metadata.get("episodes", []):
+        rows = np.flatnonzero(data.episode_ids == episode["index"])
+        if not len(rows):
+            continue
+        height = segment_quantities(env, data.qpos[rows])["torso_z"].mean()
+        speed = forward_velocity(env, data.qvel[rows]).mean()
+        part = parts["low_fast" if height < LOW_TORSO and speed > FAST else "rest"]
+        part[0] += 1
+        part[1] += len(rows)
+        part[2] += int(episode.get("rewinds", 0))
+    return {
+        name: {
+            "episodes": episodes,
+            "steps": steps,
+            "rewinds": rewinds,
+            "per_1000": round(1000 * rewinds / max(steps, 1), 2),
+        }
+        for name, (episodes, steps, rewinds) in parts.items()
+    }
+
+
 SECTIONS = ("generation", "execution", "actions", "upright", "smoothness")
 OPTIONAL_SECTIONS = ("matching",)
 
@@ -219,6 +277,10 @@ def matching(policies: dict, data, planning, scorer, *, trials: int, seed: int):
         ASMJudge(scorer, planning.labelled),
         ScriptJudge(data, planning, seed=0),
     ]
+    # matching_trials draws its starts first from a generator of this seed.
+    qpos0, qvel0 = initial_states(data, np.random.default_rng(seed), trials)
+    height = segment_quantities(planning.env, qpos0)["torso_z"]
+    speed = forward_velocity(planning.env, qvel0)
     figures = {}
     for name, policy in policies.items():
         if isinstance(policy, AlignDiffPlanner):
@@ -232,6 +294,12 @@ def matching(policies: dict, data, planning, scorer, *, trials: int, seed: int):
             "decisions_per_second": round(run.decisions_per_second, 1),
             # Trials whose last state is fallen, as the results table counts.
             "ended_fallen": run.fallen_share,
+            # The same trials by the gait they start in, and the step at
+            # which each that went under the fall rule first did.
+            "by_start_gait": by_start_gait(
+                height, speed, run.fell_at >= 0, run.ended_fallen
+            ),
+            "first_fallen_steps": sorted(int(t) for t in run.fell_at if t >= 0),
         }
         if isinstance(policy, AlignDiffPlanner):
             # Shares of the plans made: chosen with a fallen planned state,
@@ -386,6 +454,7 @@ def main() -> None:
         result["matching"] = matching(
             screened, data, planning, run_scorer, trials=args.trials, seed=args.seed
         )
+        result["teacher_falls_by_gait"] = teacher_falls_by_gait(data, planning.env)
     result["inverse_dynamics"] = idm.metrics
     print(json.dumps(result))
 

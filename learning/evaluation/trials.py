@@ -422,6 +422,10 @@ class MatchingResult:
     seconds: float
     # trials whose last state is fallen (FALL_TESTS); None: no rule for the env
     fallen_share: float | None = None
+    # (n,) the first step at which each trial's state is fallen, -1 where it
+    # never is, and (n,) whether its last state is; empty without a rule
+    fell_at: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    ended_fallen: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     # judge name -> (n, W): the MAE of each judged window of each trial
     segment_maes: dict[str, np.ndarray] = field(default_factory=dict)
     # the authors' count: each trial's best window (AUTHORS_BEST_SEGMENT envs)
@@ -460,7 +464,9 @@ def matching_trials(
     qpos0, qvel0 = initial_states(data, rng, settings.n_trials)
     targets, masks = planning.random_preferences(rng, settings.n_trials)
     windows: dict[str, list[np.ndarray]] = {judge.name: [] for judge in judges}
-    policy_seconds, decisions, diverged, fallen = 0.0, 0, 0, 0
+    policy_seconds, decisions, diverged = 0.0, 0, 0
+    fell_at: list[np.ndarray] = []
+    ended_fallen: list[np.ndarray] = []
     fall_test = FALL_TESTS.get(planning.env)
     total = settings.n_trials * steps
     done_before = 0
@@ -488,7 +494,9 @@ def matching_trials(
         decisions += runs.decisions
         diverged += int(runs.diverged.sum())
         if fall_test is not None:
-            fallen += int(fall_test(runs.observations[:, -1]).sum())
+            down = fall_test(runs.observations)  # (n, T + 1)
+            fell_at.append(np.where(down.any(axis=1), down.argmax(axis=1), -1))
+            ended_fallen.append(down[:, -1])
         for judge in judges:
             windows[judge.name].append(
                 window_strengths(runs, judge, horizon=planning.horizon, settle=settle)
@@ -514,7 +522,15 @@ def matching_trials(
         decisions_per_second=decisions / max(policy_seconds, 1e-9),
         diverged_share=diverged / settings.n_trials,
         seconds=time.perf_counter() - started,
-        fallen_share=None if fall_test is None else fallen / settings.n_trials,
+        fallen_share=(
+            None
+            if fall_test is None
+            else int(np.concatenate(ended_fallen).sum()) / settings.n_trials
+        ),
+        fell_at=np.concatenate(fell_at) if fell_at else np.zeros(0, np.int64),
+        ended_fallen=(
+            np.concatenate(ended_fallen) if ended_fallen else np.zeros(0, bool)
+        ),
     )
 
 

@@ -172,6 +172,11 @@ def test_matching_trials_run_every_judge_and_are_seeded(tiny_behaviour, tiny_pla
     assert calls[-1] == (3 * 70, 3 * 70)
     # With no torque the walker collapses within the 70 steps (1.75 s).
     assert first.fallen_share == 1.0
+    assert first.ended_fallen.tolist() == [True, True, True]
+    # Each trial's first fallen step: not at the start (upright data steps).
+    assert first.fell_at.shape == (3,) and np.all(
+        (first.fell_at > 0) & (first.fell_at <= 70)
+    )
     for name in ("asm", "script"):
         assert 0.0 <= first.areas[name] <= 1.0
         # The authors' area (walker): each trial's best judged window counts.
