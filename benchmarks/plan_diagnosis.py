@@ -72,6 +72,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from learning.baselines import baseline_policy, load_baseline  # noqa: E402
 from learning.common.options import read_assignments  # noqa: E402
 from learning.data.attributes import walker_upright  # noqa: E402
+from learning.data.datasets import episode_bounds  # noqa: E402
 from learning.data.quantities import (  # noqa: E402
     forward_velocity,
     segment_quantities,
@@ -225,12 +226,17 @@ LOW_TORSO = 0.8 + 0.4 / 6  # m
 FAST = 1.0  # m/s
 
 
+def low_fast(height, speed):
+    """Whether torso heights (m) and forward speeds (m/s) are a low, fast gait."""
+    return (np.asarray(height) < LOW_TORSO) & (np.asarray(speed) > FAST)
+
+
 def by_start_gait(
     height: np.ndarray, speed: np.ndarray, fell: np.ndarray, ended: np.ndarray
 ) -> dict:
     """Trials (n,) split by whether they start low and fast: counts of each
     part's trials, those that were ever fallen and those that ended fallen."""
-    low_fast = (np.asarray(height) < LOW_TORSO) & (np.asarray(speed) > FAST)
+    starts_low_fast = low_fast(height, speed)
     fell, ended = np.asarray(fell, bool), np.asarray(ended, bool)
     return {
         part: {
@@ -238,24 +244,24 @@ def by_start_gait(
             "fell": int(fell[rows].sum()),
             "ended_fallen": int(ended[rows].sum()),
         }
-        for part, rows in (("low_fast", low_fast), ("rest", ~low_fast))
+        for part, rows in (("low_fast", starts_low_fast), ("rest", ~starts_low_fast))
     }
 
 
 def teacher_falls_by_gait(data, env: str) -> dict:
     """The data's rewound falls per 1,000 steps, its episodes split by their
     mean torso height and forward speed as `by_start_gait` splits starts."""
+    rewinds_of = {
+        e["index"]: int(e.get("rewinds", 0)) for e in data.metadata.get("episodes", [])
+    }
     parts = {"low_fast": [0, 0, 0], "rest": [0, 0, 0]}  # episodes, steps, rewinds
-    for episode in data.metadata.get("episodes", []):
-        rows = np.flatnonzero(data.episode_ids == episode["index"])
-        if not len(rows):
-            continue
-        height = segment_quantities(env, data.qpos[rows])["torso_z"].mean()
-        speed = forward_velocity(env, data.qvel[rows]).mean()
-        part = parts["low_fast" if height < LOW_TORSO and speed > FAST else "rest"]
+    for start, end in episode_bounds(data):
+        height = segment_quantities(env, data.qpos[start:end])["torso_z"].mean()
+        speed = forward_velocity(env, data.qvel[start:end]).mean()
+        part = parts["low_fast" if low_fast(height, speed) else "rest"]
         part[0] += 1
-        part[1] += len(rows)
-        part[2] += int(episode.get("rewinds", 0))
+        part[1] += end - start
+        part[2] += rewinds_of.get(int(data.episode_ids[start]), 0)
     return {
         name: {
             "episodes": episodes,

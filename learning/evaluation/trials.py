@@ -502,6 +502,8 @@ def matching_trials(
                 window_strengths(runs, judge, horizon=planning.horizon, settle=settle)
             )
     by_window = {name: np.concatenate(parts) for name, parts in windows.items()}
+    first_fallen = np.concatenate(fell_at) if fell_at else np.zeros(0, np.int64)
+    ended = np.concatenate(ended_fallen) if ended_fallen else np.zeros(0, bool)
     exhibited_all = {
         name: _nanmean(values, axis=1) for name, values in by_window.items()
     }
@@ -523,14 +525,10 @@ def matching_trials(
         diverged_share=diverged / settings.n_trials,
         seconds=time.perf_counter() - started,
         fallen_share=(
-            None
-            if fall_test is None
-            else int(np.concatenate(ended_fallen).sum()) / settings.n_trials
+            None if fall_test is None else int(ended.sum()) / settings.n_trials
         ),
-        fell_at=np.concatenate(fell_at) if fell_at else np.zeros(0, np.int64),
-        ended_fallen=(
-            np.concatenate(ended_fallen) if ended_fallen else np.zeros(0, bool)
-        ),
+        fell_at=first_fallen,
+        ended_fallen=ended,
     )
 
 

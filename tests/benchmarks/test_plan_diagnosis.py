@@ -39,6 +39,7 @@ def test_the_teachers_rewinds_are_counted_per_gait():
         qpos=np.concatenate([crouch[0], stand[0]]),
         qvel=np.concatenate([crouch[1], stand[1]]),
         episode_ids=np.repeat([0, 1], [40, 60]),
+        n_steps=100,
         metadata={"episodes": [{"index": 0, "rewinds": 2}, {"index": 1, "rewinds": 3}]},
     )
     split = plan_diagnosis.teacher_falls_by_gait(data, "walker")
