@@ -6,8 +6,9 @@ its controller falls often; and a planner that imitates the data can at best
 be as steady as that controller. This runs the controller (the env's preset
 with ``--planner`` and ``--cost`` changes) without rewinds for ``--trials``
 runs of ``--steps`` control steps from the generator's start (upright, the
-robot at rest), trial i in behaviour mode i of the env's modes, start seed
-``--seed`` + i and controller seed i. Falls by the robot's rule
+robot at rest), trial i in behaviour mode i of the env's modes (with
+``--modes``, the i-th of those listed, in turn), start seed ``--seed`` + i
+and controller seed i. Falls by the robot's rule
 (`learning.data.attributes.FALL_TESTS`) in the first ``--settle`` steps are
 the start's (the robot bends its joints from rest and some starts go down at
 once) and are counted apart. Ends with one JSON line:
@@ -15,6 +16,7 @@ once) and are counted apart. Ends with one JSON line:
     {"env": ..., "planner": {...}, "cost": {...}, "trials": N,
      "fall_share": <share of the trials up at step settle that fall later>,
      "start_fall_share": <share that fall before step settle>,
+     "modes": [the behaviour mode's name per trial],
      "fell_at": [step or null per trial],
      "speed_error": <mean |achieved - asked| forward speed of the trials that
                      stay up, the start's acceleration included>,
@@ -25,6 +27,9 @@ once) and are counted apart. Ends with one JSON line:
     .venv/bin/python benchmarks/controller_falls.py --env walker --trials 32
     .venv/bin/python benchmarks/controller_falls.py --env walker --trials 32 \\
         --planner n_samples=64 temperature=0.05 horizon=40 --cost w_upright=10
+    # a whole episode of each of the walker's crouched modes, four times
+    .venv/bin/python benchmarks/controller_falls.py --env walker --trials 16 \\
+        --steps 500 --modes 2 10 20 26
 
 A screen of settings: each trial starts the way every generated episode
 does, so it says how often an episode would need a rewind.
@@ -59,10 +64,9 @@ from learning.data.quantities import at_joint_limit  # noqa: E402
 
 def trial(args) -> dict:
     """One run without rewinds: when it fell, its speed error and jerk."""
-    env_name, index, config, cost, steps, seed = args
+    env_name, index, mode_index, config, cost, steps, seed = args
     env = make_env(env_name)
-    modes = behaviour_modes(env_name, DEFAULT_MODE_COUNTS[env_name])
-    mode = modes[index % len(modes)]
+    mode = env_modes(env_name)[mode_index]
     fallen = FALL_TESTS[env_name]
     initial_state(env, seed + index)
     controller = MPCController(env, mode, config=config, seed=index, cost=cost)
@@ -82,6 +86,7 @@ def trial(args) -> dict:
     speed = segment_attributes(env_name, qpos, qvel, env.control_timestep)["speed"]
     changes = np.abs(np.diff(np.asarray(actions), axis=0))
     return {
+        "mode": mode.name,
         "fell_at": fell_at,
         "at_limit": {
             name: float(flags.mean())
@@ -90,6 +95,11 @@ def trial(args) -> dict:
         "speed_error": abs(speed - mode.target_speed),
         "jerk": float(changes.mean()) if len(changes) else 0.0,
     }
+
+
+def env_modes(env_name: str) -> list:
+    """The behaviour modes the generator cycles through for ``env_name``."""
+    return behaviour_modes(env_name, DEFAULT_MODE_COUNTS[env_name])
 
 
 def screen(
@@ -102,9 +112,15 @@ def screen(
     settle: int,
     seed: int,
     workers: int,
+    modes: list[int] | None = None,
 ) -> dict:
+    """``trials`` runs; trial i in mode i (or ``modes[i % len(modes)]``)."""
     started = time.perf_counter()
-    jobs = [(env_name, i, config, cost, steps, seed) for i in range(trials)]
+    chosen = modes or list(range(len(env_modes(env_name))))
+    jobs = [
+        (env_name, i, chosen[i % len(chosen)], config, cost, steps, seed)
+        for i in range(trials)
+    ]
     with Pool(workers) as pool:
         results = list(tqdm(pool.imap(trial, jobs), total=trials, desc="trials"))
     fell = [r["fell_at"] for r in results]
@@ -120,6 +136,7 @@ def screen(
         if settled
         else None,
         "start_fall_share": round(1 - len(settled) / trials, 3),
+        "modes": [r["mode"] for r in results],
         "fell_at": fell,
         "speed_error": round(float(np.mean(up)), 3) if up else None,
         "jerk": round(float(np.mean([r["jerk"] for r in results])), 3),
@@ -143,12 +160,27 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--planner", nargs="*", default=[], metavar="NAME=VALUE")
     parser.add_argument("--cost", nargs="*", default=[], metavar="NAME=VALUE")
+    parser.add_argument(
+        "--modes",
+        nargs="*",
+        type=int,
+        default=None,
+        metavar="INDEX",
+        help="behaviour modes to run, by index into the env's modes, in turn",
+    )
     args = parser.parse_args()
     for name in ("trials", "steps", "workers"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
     if not 0 <= args.settle < args.steps:
         parser.error(f"--settle must lie in [0, --steps), got {args.settle}")
+    if args.modes is not None:
+        count = len(env_modes(args.env))
+        outside = [m for m in args.modes if not 0 <= m < count]
+        if not args.modes or outside:
+            parser.error(
+                f"--modes must name modes 0-{count - 1} of {args.env}, got {args.modes}"
+            )
     try:
         options = split_assignments(args.planner, "--planner")
         costs = split_assignments(args.cost, "--cost")
@@ -165,6 +197,7 @@ def main() -> None:
         settle=args.settle,
         seed=args.seed,
         workers=args.workers,
+        modes=args.modes,
     )
     print(json.dumps(figures))
 

@@ -41,6 +41,8 @@ def test_bad_settings_are_named(monkeypatch, capsys):
         (["--cost", "w_up=3"], "unknown WalkerCost option 'w_up'"),
         (["--planner", "samples=3"], "unknown planner option 'samples'"),
         (["--settle", "300"], "--settle must lie in [0, --steps)"),
+        (["--modes", "2", "99"], "--modes must name modes 0-"),
+        (["--modes"], "--modes must name modes 0-"),
     ):
         monkeypatch.setattr("sys.argv", ["controller_falls.py", *arguments])
         with pytest.raises(SystemExit):
@@ -60,3 +62,24 @@ def test_it_prints_one_json_line(monkeypatch, capsys):
     assert len(figures["fell_at"]) == 1
     assert len(figures["at_limit"]) == 6  # the walker's hips, knees and ankles
     assert all(0.0 <= share <= 1.0 for share in figures["at_limit"].values())
+
+
+def test_trials_run_the_modes_asked_for_in_turn():
+    config = PLANNER_PRESETS["walker"].with_options({"n_samples": "4", "horizon": "4"})
+    names = [mode.name for mode in controller_falls.env_modes("walker")]
+    figures = controller_falls.screen(
+        "walker",
+        config,
+        {},
+        trials=3,
+        steps=2,
+        settle=0,
+        seed=0,
+        workers=1,
+        modes=[26, 2],
+    )
+    assert figures["modes"] == [names[26], names[2], names[26]]
+    default = controller_falls.screen(
+        "walker", config, {}, trials=2, steps=2, settle=0, seed=0, workers=1
+    )
+    assert default["modes"] == names[:2]
