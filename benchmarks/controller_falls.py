@@ -27,7 +27,7 @@ once) and are counted apart. Ends with one JSON line:
     .venv/bin/python benchmarks/controller_falls.py --env walker --trials 32
     .venv/bin/python benchmarks/controller_falls.py --env walker --trials 32 \\
         --planner n_samples=64 temperature=0.05 horizon=40 --cost w_upright=10
-    # a whole episode of each of the walker's crouched modes, four times
+    # a whole 500-step episode in each of four modes, four times over
     .venv/bin/python benchmarks/controller_falls.py --env walker --trials 16 \\
         --steps 500 --modes 2 10 20 26
 
