@@ -92,6 +92,16 @@ def dataset_plan() -> dict[str, Any]:
     }
 
 
+def dataset_controller() -> dict[str, Any]:
+    """The controller that generates the demo dataset: its planner settings and
+    cost weights (`learning.data.behaviours`), recorded in the manifest so that
+    files built on another controller's data are refused."""
+    from learning.data.generate import generator_settings
+
+    settings = generator_settings(DEMO_ENV)
+    return {"planner": settings["planner"], "cost_weights": settings["cost_weights"]}
+
+
 def _sha256(path: Path) -> str:
     digest = hashlib.sha256()
     with path.open("rb") as handle:
@@ -141,6 +151,12 @@ def check_demo_files(folder: Path = DEMO_FILES) -> dict[str, Any]:
         raise DemoFilesError(
             f"the demo files were trained on the plan {manifest['dataset']['plan']}, "
             f"the demo generates {dataset_plan()}: run {COMMAND}"
+        )
+    built = manifest["dataset"].get("controller")
+    if built != dataset_controller():
+        raise DemoFilesError(
+            f"the demo files were trained on data of the controller {built}, the "
+            f"demo generates with {dataset_controller()}: run {COMMAND}"
         )
     return manifest
 
@@ -306,6 +322,12 @@ def build_demo_files(
     theirs = data.metadata.get("plan", {})
     mismatch = {k: (theirs.get(k), v) for k, v in plan.items() if theirs.get(k) != v}
     generator = data.metadata.get("generator", {})
+    controller = dataset_controller()
+    mismatch |= {
+        name: (generator.get(name), value)
+        for name, value in controller.items()
+        if generator.get(name) != value
+    }
     if (
         mismatch
         or generator.get("action_noise", 0.0) != plan.get("action_noise", 0.0)
@@ -358,6 +380,7 @@ def build_demo_files(
         "versions": versions(),
         "dataset": {
             "plan": plan,
+            "controller": controller,
             "sha256": dataset_hash(dataset),
             "steps": data.n_steps,
             "start_episodes": start_episodes(plan),

@@ -18,13 +18,14 @@ is always stepped by the robot's unmodified environment.
 Quality, honestly: Walker walks, runs, crouches, stands and limps. A fall
 (torso below 0.6 m or tilted past 60 degrees) is undone by the generator,
 which takes the episode back to an upright step and plans again
-(`learning.data.generate.run_episode`); in the 50,000-step demo no recorded step is
-fallen, for 4.2% more simulated steps (41 rewinds), and the actions change by
-0.068 a step on average; `benchmarks/data_quality.py` measures all of it, and
-`benchmarks/controller_falls.py` how often the controller falls without the
-rewinds (1 of 32 trials). Its price is the fastest gaits: asked for 3-3.5
-m/s the walker runs at about 2.3 m/s. The deepest crouches (torso near
-0.8 m) move in a squatting scoot rather than a clean gait. Hopper
+(`learning.data.generate.run_episode`); in the 50,000-step demo no recorded
+step is fallen, for 0.65% more simulated steps (7 rewinds), and the actions
+change by 0.084 a step on average; `benchmarks/data_quality.py` measures all
+of it, and `benchmarks/controller_falls.py` how often the controller falls
+without the rewinds (3 of 32 trials of 500 steps, one in each behaviour
+mode). Its price is the fastest gaits: asked for 3-3.5 m/s the walker runs
+at 2.2-2.6 m/s. The deepest crouches (torso near 0.8 m) move in a squatting
+scoot rather than a clean gait. Hopper
 (Gymnasium's model) hops in place and forward at up to about 2 m/s with
 apexes of 1.3-1.7 m; 2.3% of 50,000 steps stay fallen after rewinds, nearly
 all in its fastest low hops. Humanoid stands and walks at
@@ -184,16 +185,27 @@ class PlannerConfig:
 PLANNER_PRESETS: dict[str, PlannerConfig] = {
     # dm_control walker: 0.0025 s physics, 10 substeps per 0.025 s control step.
     # An MPPI average of 64 plans 1 s ahead, simulated at 0.0125 s with
-    # implicitfast, with WalkerCost's upright weight 10: the controller run
+    # implicitfast, with WalkerCost's upright weight 10 (and knot noise 0.3,
+    # as these first figures were measured): the controller run
     # without rewinds falls in 1 of 32 trials of 240 steps, against 15 for the
     # best of 32 plans 0.6 s ahead at 0.005 s with upright weight 2
     # (benchmarks/controller_falls.py --env walker --trials 32); on 50,000
     # steps (benchmarks/data_quality.py) 41 falls rewound against 237, jerk
     # 0.068 against 0.158, 32 steps/s against 37 with 2 workers; the demo
     # planner trained on it ends 1 of 16 evaluation trials fallen, against 6.
+    # Knots perturbed by 0.4 (against 0.3): in the 4 modes that held 23 of
+    # those 41 rewinds, 0 of 16 trials of 500 steps fall against 3 (0.2:
+    # 16), speed error 0.10 against 0.22 m/s (controller_falls.py --env
+    # walker --trials 16 --steps 500 --modes 2 10 20 26); over all 32 modes
+    # 3 of 32 against 4 (--trials 32 --steps 500 --seed 2000); on 50,000
+    # steps 7 rewinds against 41, jerk 0.084 against 0.068, the top speed
+    # bin holds 8.2% of the steps against 2.4%; the demo planner trained on
+    # it ends 17 of 128 tuning trials fallen against 26 (plan_diagnosis.py
+    # --sections matching, seeds 0-3).
     "walker": PlannerConfig(
         n_samples=64,
         horizon=40,
+        noise_std=0.4,
         temperature=0.05,
         plan_substeps=2,
         plan_integrator="implicitfast",

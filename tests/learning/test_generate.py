@@ -387,16 +387,18 @@ def test_mode_steps_switch_the_controllers_mode_within_an_episode():
     fast = BehaviourMode(name="test-fast", target_speed=2.5)
     still = BehaviourMode(name="test-still", target_speed=0.0)
     spec = EpisodeSpec(
-        index=0, mode=still, seed=7, steps=80, mode_steps=40, later_modes=(fast,)
+        index=0, mode=still, seed=7, steps=120, mode_steps=40, later_modes=(fast,)
     )
     data = run_episode("walker", spec)
     assert data.metadata["mode_schedule"] == [
         {"start": 0, "mode": "test-still"},
         {"start": 40, "mode": "test-fast"},
     ]
+    # The controller takes up to a second to get going from standing (here
+    # about 0.6 s; 1.8 m/s over the second after it).
     x = data.qpos[:, 1]
     before = (x[39] - x[10]) / (29 * WALKER_DT)
-    after = (x[79] - x[50]) / (29 * WALKER_DT)
+    after = (x[119] - x[80]) / (39 * WALKER_DT)
     assert after > before + 0.4, (before, after)
 
     with pytest.raises(ValueError, match="mode_steps must be >= 0"):
