@@ -11,8 +11,9 @@ declares), runs `learning.evaluation.experiment.run_experiment` with `DEMO_SPEC`
 writes ``annotation/demo_files/``:
 
 ============================  ===============================================
-``manifest.json``             the versions, the dataset's plan and content
-                              hash, the spec, every file's size and sha256
+``manifest.json``             the versions, the dataset's plan, controller
+                              and content hash, the spec, every file's size
+                              and sha256
 ``planner/``                  the published planner folder (diffusion, inverse
                               dynamics and attribute models, strength labels,
                               ``bundle.json``) with ``starts.h5``: the
