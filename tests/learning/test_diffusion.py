@@ -304,22 +304,35 @@ def test_action_weight_weights_the_executed_actions(tiny_planning, trained):
     assert (weights[0, :obs_dim] == 0).all() and (weights[1, :obs_dim] == 1).all()
     assert (weights[2:] == 1).all()
     # An action error on the first step costs ten times one on a later step.
+    # The target is moved by +-d with x_t kept (x0 moved against the noise),
+    # so the network's prediction stays and the mean of the two changes is
+    # the weight times the target's move squared, whatever the network.
     batch = _Trajectories(data, data.action_scale(), config, 0, CPU).batch([0, 0, 3], 8)
+    abar = trained.schedule.alphas_cumprod.to(batch["x0"])[batch["t"]][:, None]
     with torch.no_grad():
         base = diffusion_loss(
             trained.network, trained.schedule, batch, weights, obs_dim
         )
         losses = []
         for step in (0, 3):
-            moved = dict(batch, noise=batch["noise"].clone())
-            moved["noise"][:, step, obs_dim] += 5.0
-            losses.append(
-                diffusion_loss(
-                    trained.network, trained.schedule, moved, weights, obs_dim
+            change = 0.0
+            for sign in (1.0, -1.0):
+                moved = dict(
+                    batch, noise=batch["noise"].clone(), x0=batch["x0"].clone()
                 )
-                - base
-            )
-    assert float(losses[0]) > 5 * float(losses[1]) > 0
+                moved["noise"][:, step, obs_dim:] += sign * 5.0
+                moved["x0"][:, step, obs_dim:] -= (
+                    sign * 5.0 * ((1.0 - abar) / abar).sqrt()
+                )
+                change += float(
+                    diffusion_loss(
+                        trained.network, trained.schedule, moved, weights, obs_dim
+                    )
+                    - base
+                )
+            losses.append(change / 2)
+    assert losses[1] > 0
+    assert losses[0] == pytest.approx(10 * losses[1], rel=0.01)
 
     too_long = dataclasses.replace(config, action_weight_steps=data.horizon + 1)
     with pytest.raises(ValueError, match="action_weight_steps .* horizon"):
