@@ -26,7 +26,8 @@ writes ``annotation/demo_files/``:
 ============================  ===============================================
 
 `check_demo_files` compares the folder with its manifest (and the installed
-versions with the ones it was built with). ``--starts-only`` rewrites the start
+versions, the dataset's plan and its controller with the ones it was built
+with). ``--starts-only`` rewrites the start
 states alone, keeping the shipped models and run (`build_demo_starts`).
 """
 
@@ -153,11 +154,11 @@ def check_demo_files(folder: Path = DEMO_FILES) -> dict[str, Any]:
             f"the demo files were trained on the plan {manifest['dataset']['plan']}, "
             f"the demo generates {dataset_plan()}: run {COMMAND}"
         )
-    built = manifest["dataset"].get("controller")
-    if built != dataset_controller():
+    built, current = manifest["dataset"].get("controller"), dataset_controller()
+    if built != current:
         raise DemoFilesError(
             f"the demo files were trained on data of the controller {built}, the "
-            f"demo generates with {dataset_controller()}: run {COMMAND}"
+            f"demo generates with {current}: run {COMMAND}"
         )
     return manifest
 
