@@ -2,9 +2,10 @@
 
 Runs the playground's planner (the shipped demo planner by default, with the
 playground's own planner settings) from ``--starts`` start states, each for
-``--seconds`` of simulated time at the targets the page starts with (the
-first learnt attribute asked for at 0.5, the others not asked), and reports
-the torso height over each run. Ends with one JSON line:
+``--seconds`` of simulated time at the targets the page starts with
+(`learning.planning.playground.default_preference`: Walker's speed at 0.5
+and stride at 0.8, the others not asked), and reports the torso height over
+each run. Ends with one JSON line:
 
     {"runs": [{"start": ..., "torso_min": ..., "torso_mean": ...,
                "fallen_share": ..., "speed": ..., "diverged": ...}, ...],
@@ -24,9 +25,12 @@ wedged with its hips at their limits stays above the fall rule's 0.6 m):
     .venv/bin/python benchmarks/playground.py --first-start 1 --starts 8 \
         --seconds 2 --switch-to 1.0 --settle 2
 
-``--also torso_height=0.5 ...`` asks for more attributes from the start,
-as ticking their sliders on the page does (``--switch-to`` still moves only
-the first).
+``--also torso_height=0.5 ...`` asks for more attributes from the start (or
+sets a default one's target), as ticking their sliders on the page does
+(``--switch-to`` still moves only the first learnt attribute, speed);
+``--alone`` asks for the first learnt attribute alone, at ``--value``:
+
+    .venv/bin/python benchmarks/playground.py --seconds 60 --starts 7 --alone
 
 Start seeds 101 and up are the reported ones; settings are screened on
 others (``--first-start 1``).
@@ -68,7 +72,12 @@ def add_run_arguments(
         "--value",
         type=float,
         default=0.5,
-        help="the asked attribute's target strength (the page starts at 0.5)",
+        help="the first learnt attribute's target strength (the page starts at 0.5)",
+    )
+    parser.add_argument(
+        "--alone",
+        action="store_true",
+        help="ask for the first learnt attribute alone, not the page's other defaults",
     )
     parser.add_argument(
         "--planner",
@@ -109,12 +118,17 @@ def parse_run_arguments(parser: argparse.ArgumentParser) -> argparse.Namespace:
 
 def start_run(args, options: dict, start: int):
     """(policy, run, asked) from start seed ``start``: the bundle's planner
-    with ``options``, its first learnt attribute (index ``asked``) asked for
-    at ``args.value`` and the attributes of ``args.also`` at theirs."""
+    with ``options`` at the page's default targets (only its first learnt
+    attribute with ``args.alone``), that attribute (index ``asked``) at
+    ``args.value`` and the attributes of ``args.also`` at theirs."""
     import numpy as np
 
     from learning.evaluation.experiment import load_planner_bundle
-    from learning.planning.playground import PlaygroundRun, start_step
+    from learning.planning.playground import (
+        PlaygroundRun,
+        default_preference,
+        start_step,
+    )
 
     policy, data, labels = load_planner_bundle(args.bundle, options)
     names = list(labels.attributes)
@@ -127,8 +141,14 @@ def start_run(args, options: dict, start: int):
     unknown = sorted(set(args.also) - set(names))
     if unknown:
         raise ValueError(f"--also: unknown attributes {unknown}; known: {names}")
-    target = np.array([args.also.get(n, args.value) for n in names], np.float32)
-    mask = np.array([n == asked or n in args.also for n in names], np.float32)
+    defaults, on = default_preference(labels.env, names, labels.labelled)
+    if args.alone:
+        on = [asked]
+    values = {**defaults, asked: args.value, **args.also}
+    target = np.array([values[n] for n in names], np.float32)
+    mask = np.array(
+        [n == asked or n in on or n in args.also for n in names], np.float32
+    )
     run.set_preference(target, mask)
     return policy, run, names.index(asked)
 
@@ -165,11 +185,12 @@ def main() -> None:
 
     torch.set_num_threads(1)  # as the worker runs it
     started = time.perf_counter()
-    runs = []
+    runs, asked_names = [], []
     options = {**PLAYGROUND_PLANNER, **args.planner}
     first = args.first_start
     for start in tqdm(range(first, first + args.starts), desc="playground runs"):
         _, run, asked = start_run(args, options, start)
+        asked_names = [n for n, m in zip(run.attributes, run.mask, strict=True) if m]
         result = steady_run(run, run.target, run.mask, args.seconds)
         switched = {}
         if args.switch_to is not None:
@@ -207,6 +228,7 @@ def main() -> None:
                 "planner": options,
                 "value": args.value,
                 "also": args.also,
+                "asked": asked_names,
                 "runs": runs,
                 "fell": sum(r["fallen_share"] > 0 or r["diverged"] for r in runs),
                 **(

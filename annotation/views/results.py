@@ -99,9 +99,19 @@ def _results_page(request, study, *, form=None, status: int = 200):
         _with_paper_areas(
             results, labels="synthetic" if not chosen.config.get("model") else "human"
         )
-        labelled = dict(zip(results["attributes"], results["labelled"], strict=True))
+        from learning.planning.playground import default_preference
+
+        names, labelled = results["attributes"], results["labelled"]
+        # The playground's sliders start at the page's default targets.
+        target, asked = default_preference(study.env, names, labelled)
         attributes = [
-            {"name": name, "labelled": labelled[name]} for name in results["attributes"]
+            {
+                "name": name,
+                "labelled": known,
+                "default": target[name],
+                "asked": name in asked,
+            }
+            for name, known in zip(names, labelled, strict=True)
         ]
     return render(
         request,

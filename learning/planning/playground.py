@@ -11,6 +11,7 @@ can draw target against actual.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -27,6 +28,36 @@ JPEG_QUALITY = 80
 # in real time: the "fast" setting. The rest (warm start, where the actions
 # come from) stay as evaluated.
 PLAYGROUND_PLANNER = PLANNER_PRESETS["fast"]
+
+
+# The targets the page starts with, per robot (strengths in [0, 1]); the
+# other attributes start at DEFAULT_VALUE, not asked. Walker walks at a
+# middling speed with a long stride: asked for its speed alone the demo
+# planner walks in the data's deep squat (torso under 0.8 m, knees folded
+# past 120 degrees) and fell from 4 of the 7 tuning starts within the
+# minute; with the stride asked at 0.8 too, from none but a dip in the first
+# second of one (0.6: 3, 1.0: 2; benchmarks/playground.py --first-start 1
+# --starts 7 --seconds 60 --also stride=V), and from 1 of the 7 reporting
+# starts against 3 (README "Demo files"). A robot without an entry starts
+# with its first learnt attribute at DEFAULT_VALUE.
+DEFAULT_TARGETS: dict[str, dict[str, float]] = {
+    "walker": {"speed": 0.5, "stride": 0.8},
+}
+DEFAULT_VALUE = 0.5
+
+
+def default_preference(
+    env: str, attributes: Sequence[str], labelled: Sequence[bool]
+) -> tuple[dict[str, float], list[str]]:
+    """(target per attribute, the attributes asked) the page starts with:
+    `DEFAULT_TARGETS` for ``env`` among the learnt attributes, or the first
+    learnt one at `DEFAULT_VALUE`; every other attribute at `DEFAULT_VALUE`."""
+    learnt = [name for name, known in zip(attributes, labelled, strict=True) if known]
+    asked = {n: v for n, v in DEFAULT_TARGETS.get(env, {}).items() if n in learnt}
+    if not asked and learnt:
+        asked = {learnt[0]: DEFAULT_VALUE}
+    target = {name: asked.get(name, DEFAULT_VALUE) for name in attributes}
+    return target, [name for name in attributes if name in asked]
 
 
 # Walker starts where the data itself stayed upright for this many more steps

@@ -127,6 +127,17 @@ def test_results_page_shows_the_table_and_plots(client, evaluated, study_owner):
     assert "0.621 ± 0.023" in row
     assert 'data-authors="asm">–' not in row
     assert 'id="pg-start"' in html  # a planner exists, so the playground shows
+    # Its sliders start at Walker's default targets: speed 0.5 and stride 0.8
+    # asked, the rest at 0.5 and not asked.
+    sliders = {
+        part.split('"', 1)[0]: part.split("</div>", 1)[0]
+        for part in html.split('class="pg-attribute" data-attribute="')[1:]
+    }
+    assert {"speed", "stride", "torso_height"} <= set(sliders)
+    for name, row in sliders.items():
+        asked = {"speed": "0.50", "stride": "0.80"}.get(name)
+        assert ("checked" in row) == (asked is not None), name
+        assert f'value="{asked or "0.50"}"' in row, row
     # The plot files are served to the study's admin.
     src = html.split('data-plot="mae_curves.png"')[0].rsplit('src="', 1)[1]
     image = client.get(src.split('"')[0].replace("&amp;", "&"))

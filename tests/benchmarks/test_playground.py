@@ -26,7 +26,7 @@ def test_more_attributes_are_asked_from_the_start(monkeypatch):
     names = list(run.attributes)
     assert names[asked] == "speed"
     shown = {n for n, m in zip(names, run.mask, strict=True) if m > 0}
-    assert shown == {"speed", "torso_height"}
+    assert shown == {"speed", "stride", "torso_height"}  # the page's two and one
     assert run.target[asked] == pytest.approx(0.6)
     assert run.target[names.index("torso_height")] == pytest.approx(0.2)
     unknown = _args(monkeypatch, "--also", "height=0.5")
@@ -69,3 +69,36 @@ def test_bad_extra_targets_are_named(monkeypatch, capsys, also, says):
     with pytest.raises(SystemExit):
         _args(monkeypatch, "--also", also)
     assert says in capsys.readouterr().err
+
+
+def test_the_page_starts_with_walkers_speed_and_stride():
+    names = ("speed", "torso_height", "stride", "leg_preference", "humanness")
+    target, asked = live.default_preference("walker", names, [True] * 4 + [False])
+    assert asked == ["speed", "stride"]
+    assert target == {
+        "speed": 0.5,
+        "torso_height": 0.5,
+        "stride": 0.8,
+        "leg_preference": 0.5,
+        "humanness": 0.5,
+    }
+    # Without stride's labels speed is asked alone; another robot asks its first.
+    assert live.default_preference("walker", names, [True, True, False, True, False])[
+        1
+    ] == ["speed"]
+    assert live.default_preference(
+        "hopper", ("speed", "jump_height"), [False, True]
+    ) == (
+        {"speed": 0.5, "jump_height": 0.5},
+        ["jump_height"],
+    )
+
+
+def test_the_benchmark_starts_at_the_pages_defaults(monkeypatch):
+    _, run, asked = playground.start_run(_args(monkeypatch), {}, 1)
+    names = list(run.attributes)
+    on = [n for n, m in zip(names, run.mask, strict=True) if m > 0]
+    assert on == ["speed", "stride"] and names[asked] == "speed"
+    assert run.target[names.index("stride")] == pytest.approx(0.8)
+    _, alone, _ = playground.start_run(_args(monkeypatch, "--alone"), {}, 1)
+    assert [n for n, m in zip(names, alone.mask, strict=True) if m > 0] == ["speed"]
