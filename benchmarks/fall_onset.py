@@ -22,8 +22,10 @@ every trial that goes under the fall rule (``FALL_TESTS``) it looks at the
 
 Beside them: the share of all trial steps in the squat, and of the dataset's
 steps (``squat_share``, ``data_squat_share``), and ``falls_from_squat``, the
-falls with at least half their ``--before`` steps in it. Ends with one JSON
-line.
+falls with at least half their ``--before`` steps in it; ``by_target``: per
+learnt attribute, the trials that ask for it with a target under 1/3, from
+1/3 to 2/3 and over 2/3, and how many of each ended fallen (as the
+results table counts a fall). Ends with one JSON line.
 
     .venv/bin/python benchmarks/fall_onset.py --run DIR --dataset FILE --seed 2
     .venv/bin/python benchmarks/fall_onset.py --trials 4 --seed 1  # the demo planner
@@ -151,6 +153,28 @@ def onsets(
     }
 
 
+def by_target(
+    names, labelled, targets: np.ndarray, masks: np.ndarray, ended: np.ndarray
+) -> dict:
+    """Per learnt attribute and target third: {"trials": n, "ended_fallen": m}
+    over the trials that ask for it (``targets``, ``masks`` (B, k), ``ended``
+    (B,) bool)."""
+    thirds = {"low": (0.0, 1 / 3), "mid": (1 / 3, 2 / 3), "high": (2 / 3, 1.01)}
+    split = {}
+    for column, (name, known) in enumerate(zip(names, labelled, strict=True)):
+        if not known:
+            continue
+        asked = masks[:, column] > 0
+        split[name] = {}
+        for third, (low, high) in thirds.items():
+            rows = asked & (targets[:, column] >= low) & (targets[:, column] < high)
+            split[name][third] = {
+                "trials": int(rows.sum()),
+                "ended_fallen": int(ended[rows].sum()),
+            }
+    return split
+
+
 def load(args):
     """(planner, dataset, planning data) of ``--run`` or the shipped bundle."""
     from learning.models.policy import PlanningData
@@ -234,15 +258,19 @@ def main() -> None:
     )
     heights = runs.observations[..., WALKER_OBS_HEIGHT]  # (B, T+1)
     squat = squat_mask(runs.qpos, heights)
+    fallen = FALL_TESTS["walker"](runs.observations)  # (B, T+1)
     result = onsets(
         heights,
         squat,
-        FALL_TESTS["walker"](runs.observations),
+        fallen,
         np.stack(recorder.next_height, axis=1),
         np.stack(recorder.end_height, axis=1),
         args.before,
     )
     data_heights = data.observations[:, WALKER_OBS_HEIGHT]
+    result["by_target"] = by_target(
+        planning.attributes, planning.labelled, targets, masks, fallen[:, -1]
+    )
     result.update(
         seed=args.seed,
         trials=args.trials,

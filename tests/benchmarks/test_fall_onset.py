@@ -45,6 +45,27 @@ def test_the_steps_before_a_fall_are_summarised():
     assert out["next_gap_upright"] == pytest.approx(0.02)
 
 
+def test_falls_are_split_by_the_target_asked():
+    targets = np.array([[0.1, 0.9], [0.2, 0.5], [0.9, 0.1], [0.5, 0.5]])
+    masks = np.array([[1, 1], [1, 0], [1, 1], [0, 1]])
+    ended = np.array([True, False, True, False])
+    split = fall_onset.by_target(
+        ("speed", "stride"), (True, True), targets, masks, ended
+    )
+    assert split["speed"] == {
+        "low": {"trials": 2, "ended_fallen": 1},
+        "mid": {"trials": 0, "ended_fallen": 0},
+        "high": {"trials": 1, "ended_fallen": 1},
+    }
+    assert split["stride"]["high"] == {"trials": 1, "ended_fallen": 1}
+    assert split["stride"]["mid"] == {"trials": 1, "ended_fallen": 0}
+    assert split["stride"]["low"] == {"trials": 1, "ended_fallen": 1}
+    unlearnt = fall_onset.by_target(
+        ("speed", "stride"), (True, False), targets, masks, ended
+    )
+    assert set(unlearnt) == {"speed"}
+
+
 def test_a_short_run_of_the_demo_planner(monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", ["fall_onset.py", "--trials", "1", "--seed", "3"])
     fall_onset.main()
@@ -52,6 +73,10 @@ def test_a_short_run_of_the_demo_planner(monkeypatch, capsys):
     assert out["trials"] == 1 and out["fell"] == len(out["falls"]) <= 1
     assert 0.0 <= out["squat_share"] <= 1.0 and 0.0 < out["data_squat_share"] < 1.0
     assert out["fell"] == 1 or out["next_gap_upright"] >= 0.0
+    asked = sum(
+        t["trials"] for third in out["by_target"].values() for t in third.values()
+    )
+    assert asked >= 1  # the one trial asks for at least one attribute
 
 
 def test_a_reporting_seed_is_refused_without_final(monkeypatch, capsys):
