@@ -76,3 +76,13 @@ def test_migrations_match_the_models():
         env={"DJANGO_SETTINGS_MODULE": "config.settings.test", "PATH": "/usr/bin:/bin"},
     )
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_the_suite_runs_on_its_own_settings_and_var_directory():
+    """Whatever DJANGO_SETTINGS_MODULE the shell exports, the tests never
+    touch the project's own var/ (its database, media and datasets)."""
+    from django.conf import settings
+
+    assert settings.SETTINGS_MODULE == "config.settings.test"
+    assert Path(settings.VAR_DIR).name.startswith("aligndiff-test-")
+    assert Path(settings.VAR_DIR) != ROOT / "var"
