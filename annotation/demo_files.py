@@ -325,19 +325,21 @@ def build_demo_files(
     mismatch = {k: (theirs.get(k), v) for k, v in plan.items() if theirs.get(k) != v}
     generator = data.metadata.get("generator", {})
     controller = dataset_controller()
+    # The generator's recorded settings against the controller and the plan's
+    # action noise, one comparison naming whatever differs.
+    expected = {**controller, "action_noise": plan.get("action_noise", 0.0)}
+    recorded = {"action_noise": 0.0, **generator}  # no entry: generated without
     mismatch |= {
-        name: (generator.get(name), value)
-        for name, value in controller.items()
-        if generator.get(name) != value
+        name: (recorded.get(name), value)
+        for name, value in expected.items()
+        if recorded.get(name) != value
     }
-    if (
-        mismatch
-        or generator.get("action_noise", 0.0) != plan.get("action_noise", 0.0)
-        or data.metadata.get("mode_steps")
-    ):
+    if data.metadata.get("mode_steps"):
+        mismatch["mode_steps"] = (data.metadata["mode_steps"], None)
+    if mismatch:
         raise ValueError(
             f"{dataset} is not the demo's dataset (plan {plan}); differences: "
-            f"{mismatch or 'generator settings'}"
+            f"{mismatch}"
         )
     spec = ExperimentSpec.from_dict(DEMO_SPEC)
     run = work / "run"
