@@ -471,6 +471,11 @@ class EvaluateForm(forms.Form):
                 "fast, actions by inverse dynamics from the 4 best plans, "
                 "guidance 1 (the README's measured runs)",
             ),
+            (
+                "physics",
+                "as above, each plan first tried 32 steps in the simulator "
+                "(beyond the paper: the planner uses the true physics)",
+            ),
             ("paper", "paper: 256 plans, 10 DDIM steps, a plan every step"),
         ],
         # The best setting measured (README, "Measured runs").

@@ -15,7 +15,9 @@ those seconds on this machine, with one torch thread as the workers run:
 2. the same run's models evaluated again under a second planner setting
    (64 candidates, 4 trials), which separates AlignDiff's per-step
    cost into a fixed part and a part per candidate and sampler step;
-3. one questionnaire video set rendered (3 levels of ``--clip-seconds``).
+3. and once more with the physics check (``physics_check=32``, 4 trials):
+   the seconds per candidate and simulated step it adds;
+4. one questionnaire video set rendered (3 levels of ``--clip-seconds``).
 
 Ends with one JSON line: {"unit_seconds": {...}, "seconds": ...}, the
 values `learning.evaluation.durations.UNIT_SECONDS` holds.
@@ -160,29 +162,44 @@ def main() -> None:
                 )
         idm_step = stages["trials AlignDiff"] / (TRIALS * steps)
 
+        def trial_step(planner: dict, name: str) -> float:
+            """AlignDiff's seconds per trial step of the first run's models
+            under ``planner``, OTHER_TRIALS trials."""
+            clock = StageClock()
+            run_experiment(
+                dataset,
+                tmp / name,
+                dataclasses.replace(
+                    spec,
+                    algorithms=("AlignDiff",),
+                    planner=PlannerSettings.from_dict(planner),
+                    n_trials=OTHER_TRIALS,
+                ),
+                models_from=tmp / "run",
+                progress=False,
+                on_progress=clock,
+            )
+            return clock.durations()["trials AlignDiff"] / (OTHER_TRIALS * steps)
+
         # The same models under a second planner setting.
         other = {**idm_planner, "n_candidates": 64}
-        clock = StageClock()
-        run_experiment(
-            dataset,
-            tmp / "again",
-            dataclasses.replace(
-                spec,
-                algorithms=("AlignDiff",),
-                planner=PlannerSettings.from_dict(other),
-                n_trials=OTHER_TRIALS,
-            ),
-            models_from=tmp / "run",
-            progress=False,
-            on_progress=clock,
-        )
-        other_step = clock.durations()["trials AlignDiff"] / (OTHER_TRIALS * steps)
+        other_step = trial_step(other, "again")
         # step seconds = fixed + per_unit * candidates * sampler steps / actions a plan
         work_a = idm_planner["n_candidates"] * idm_planner["steps"] / 4
         work_b = other["n_candidates"] * other["steps"] / 4
         per_unit = max((other_step - idm_step) / (work_b - work_a), 0.0)
         units["AlignDiff_trial_step_fixed"] = max(idm_step - per_unit * work_a, 0.0)
         units["AlignDiff_trial_step_per_denoise"] = per_unit
+
+        # Once more with the physics check: what each simulated step adds.
+        checked = {**idm_planner, "physics_check": 32}
+        checked_step = trial_step(checked, "checked")
+        # The same trials at the first run's planner cost.
+        plain_step = units["AlignDiff_trial_step_fixed"] + per_unit * work_a
+        simulated = checked["n_candidates"] * checked["physics_check"] / 4
+        units["AlignDiff_physics_check_step"] = max(
+            (checked_step - plain_step) / simulated, 0.0
+        )
 
         # One video set of the questionnaire.
         from learning.evaluation.experiment import load_planner_bundle  # noqa: F401
@@ -220,7 +237,8 @@ def main() -> None:
     print(
         json.dumps(
             {
-                "unit_seconds": {k: round(v, 6) for k, v in units.items()},
+                # 4 significant figures: the physics check's unit is ~1e-05
+                "unit_seconds": {k: float(f"{v:.4g}") for k, v in units.items()},
                 "stages": {k: round(v, 2) for k, v in stages.items()},
                 "seconds": round(time.perf_counter() - started, 1),
             }

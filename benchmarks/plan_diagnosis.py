@@ -314,6 +314,10 @@ def matching(policies: dict, data, planning, scorer, *, trials: int, seed: int):
             for key in ("fallen_plans", "all_fallen"):
                 share = getattr(timings, key) / max(timings.plans, 1)
                 figures[name][key] = round(share, 4)
+            if timings.simulated:
+                # With the physics check: candidates that fell in the simulator.
+                share = timings.simulated_falls / timings.simulated
+                figures[name]["simulated_falls"] = round(share, 4)
         print(name, figures[name], flush=True)
     return figures
 

@@ -8,7 +8,8 @@ and stride at 0.8, the others not asked), and reports the torso height over
 each run. Ends with one JSON line:
 
     {"runs": [{"start": ..., "torso_min": ..., "torso_mean": ...,
-               "fallen_share": ..., "speed": ..., "diverged": ...}, ...],
+               "fallen_share": ..., "speed": ..., "diverged": ...,
+               "decisions_per_second": ...}, ...],
      "fell": <runs with any fallen step>, "seconds": ...}
 
     .venv/bin/python benchmarks/playground.py --seconds 60 --starts 5
@@ -31,6 +32,10 @@ sets a default one's target), as ticking their sliders on the page does
 ``--alone`` asks for the first learnt attribute alone, at ``--value``:
 
     .venv/bin/python benchmarks/playground.py --seconds 60 --starts 7 --alone
+
+The playground's settings include the physics check
+(`learning.planning.playground.playground_planner`); ``--planner
+physics_check=0`` runs the planner without it.
 
 Start seeds 101 and up are the reported ones; settings are screened on
 others (``--first-start 1``).
@@ -178,15 +183,16 @@ def main() -> None:
     from tqdm import tqdm
 
     from learning.planning.playground import (
-        PLAYGROUND_PLANNER,
         SteadyRun,
+        playground_planner,
         steady_run,
     )
 
     torch.set_num_threads(1)  # as the worker runs it
     started = time.perf_counter()
     runs, asked_names = [], []
-    options = {**PLAYGROUND_PLANNER, **args.planner}
+    bundle = json.loads((Path(args.bundle) / "bundle.json").read_text())
+    options = {**playground_planner(bundle["planner"], bundle["env"]), **args.planner}
     first = args.first_start
     for start in tqdm(range(first, first + args.starts), desc="playground runs"):
         _, run, asked = start_run(args, options, start)
@@ -219,6 +225,7 @@ def main() -> None:
                 ),
                 "speed": round(result.speed, 3),
                 "diverged": result.diverged,
+                "decisions_per_second": round(run.decisions_per_second, 1),
                 **switched,
             }
         )

@@ -29,6 +29,19 @@ SEEN_EVERY_S = 2.0  # write last_seen_at at most this often
 MAX_INSTRUCTION_CHARS = 300
 
 
+def _evaluated_settings(artifact: ModelArtifact) -> dict:
+    """The planner settings ``artifact`` was evaluated with (its bundle.json;
+    none when the file cannot be read, and loading the bundle will say why)."""
+    try:
+        meta = json.loads(
+            (Path(settings.MEDIA_ROOT) / artifact.path / "bundle.json").read_text()
+        )
+    except (OSError, ValueError):
+        return {}
+    planner = meta.get("planner") if isinstance(meta, dict) else None
+    return planner if isinstance(planner, dict) else {}
+
+
 def _planner_attributes(artifact: ModelArtifact) -> list[str]:
     spec_attrs = artifact.metrics.get("attributes") or artifact.config.get("attributes")
     if spec_attrs:
@@ -59,11 +72,11 @@ def playground_start(
         raise ServiceError(
             f"planner {artifact} is for {artifact.env}, the study is {study.env}"
         )
-    from learning.planning.playground import PLAYGROUND_PLANNER
+    from learning.planning.playground import playground_planner
 
-    merged = dict(PLAYGROUND_PLANNER)
+    merged = playground_planner(_evaluated_settings(artifact), artifact.env)
     for key, value in (options or {}).items():
-        if key not in PLAYGROUND_PLANNER:
+        if key not in merged:
             raise ServiceError(f"unknown playground option {key!r}")
         merged[key] = value
     first = {}  # none asked: the row's defaults, nothing asked yet

@@ -13,21 +13,22 @@ import math
 import os
 from typing import Any
 
-# benchmarks/durations.py's "unit_seconds" on a 2-core machine (562.7 s run).
+# benchmarks/durations.py's "unit_seconds" on a 2-core machine (495.1 s run).
 UNIT_SECONDS: dict[str, float] = {
-    "asm_step": 0.115489,
-    "relabel_step": 8.1e-05,
-    "idm_training": 102.2,
-    "AlignDiff_train_step": 0.212,
-    "GC_train_step": 0.0075,
-    "GC_trial_step": 0.000675,
-    "SM_train_step": 0.032,
-    "SM_trial_step": 0.000908,
-    "TDL_train_step": 0.02725,
-    "TDL_trial_step": 0.000282,
-    "AlignDiff_trial_step_fixed": 0.055636,
-    "AlignDiff_trial_step_per_denoise": 0.001014,
-    "video_set_second": 8.049654,
+    "asm_step": 0.100967,
+    "relabel_step": 8.9e-05,
+    "idm_training": 76.2,
+    "AlignDiff_train_step": 0.1925,
+    "GC_train_step": 0.007,
+    "GC_trial_step": 0.000444,
+    "SM_train_step": 0.0405,
+    "SM_trial_step": 0.000768,
+    "TDL_train_step": 0.029,
+    "TDL_trial_step": 0.000182,
+    "AlignDiff_trial_step_fixed": 0.030441,
+    "AlignDiff_trial_step_per_denoise": 0.001145,
+    "AlignDiff_physics_check_step": 1e-05,
+    "video_set_second": 6.561238,
 }
 # Seconds per generated step and worker: the "seconds" of
 # ``benchmarks/data_quality.py --env E --steps 50000 --workers 2`` (Hopper
@@ -79,6 +80,11 @@ def experiment_seconds(
             step = _unit("AlignDiff_trial_step_fixed") + denoise * _unit(
                 "AlignDiff_trial_step_per_denoise"
             )
+            if planner.physics_check:  # N candidates simulated L steps a plan
+                checked = planner.n_candidates * planner.physics_check
+                step += (checked / planner.actions_per_plan) * _unit(
+                    "AlignDiff_physics_check_step"
+                )
         else:
             step = _unit(f"{name}_trial_step")
         stages[f"evaluating {name}"] = per_policy * step

@@ -60,6 +60,19 @@ Beyond the paper:
   demo planner (tuning seeds 0-3, 32 trials each) m = 0.3 ended fallen in 21
   of 128 trials against 26 unguarded, for an MAE area 0.03 lower, and in
   the playground's 60-s runs it fell from 5 of 7 tuning starts against 2.
+* ``physics_check = L`` tries every candidate in the simulator before the
+  choice (`learning.planning.physics_check`, Walker): from the state the
+  robot is in, each candidate is tracked L control steps by the inverse
+  dynamics model, as the planner would act on it, and the candidates are
+  ranked first on how many of the simulated states are fallen
+  (``physics_margin``: near a fall, as ``fall_margin``), then as above;
+  with ``physics_survivors`` the executed mean leaves out the elites that
+  fall in the simulator more than the chosen plan (the next candidates in
+  order are taken whatever they do otherwise).
+  A plan can look steady and still not be followable: in the data's deep
+  squat the walker sinks out of plans that hold it
+  (`benchmarks/fall_onset.py`). The check uses the true simulator, which
+  the paper's planner and the baselines do not; results name it.
 
     planner = AlignDiffPlanner(trained, scorer, PlannerSettings(seed=0))
     planner.reset(n_trials=16)
@@ -130,6 +143,17 @@ class PlannerSettings(StoredConfig):
     # torso under 0.72 m or tilted past 53 degrees), so that it turns away
     # from plans that go near a fall, not only from those that fall.
     fall_margin: float = 0.0
+    # Candidates tried in the simulator this many control steps ahead, tracked
+    # by the inverse dynamics model, and ranked first on their simulated
+    # fallen states (0: not tried; Walker only). See the module docstring.
+    physics_check: int = 0
+    # With the check: the share of the way the fall rule's thresholds move
+    # towards upright for its count, as ``fall_margin`` does for the plans.
+    physics_margin: float = 0.0
+    # With the check: the elites' actions averaged only over those that fall
+    # in the simulator as little as the chosen one (fewer than ``elites``
+    # where fewer do), not over the next candidates in order whatever they do.
+    physics_survivors: bool = False
 
     def steps_for(self, env: str) -> int:
         """S on ``env``: ``steps``, else the paper's (20 DDIM steps on Humanoid,
@@ -157,6 +181,26 @@ class PlannerSettings(StoredConfig):
             raise ValueError(
                 f"PlannerSettings.fall_margin must lie in [0, 1), got {self.fall_margin}"
             )
+        if self.physics_check < 0:
+            raise ValueError(
+                f"PlannerSettings.physics_check must be >= 0, got {self.physics_check}"
+            )
+        if self.physics_check and self.action_source != "inverse_dynamics":
+            raise ValueError(
+                "PlannerSettings.physics_check tracks plans with the inverse dynamics "
+                'model: it needs action_source="inverse_dynamics"'
+            )
+        if not 0.0 <= self.physics_margin < 1.0:
+            raise ValueError(
+                "PlannerSettings.physics_margin must lie in [0, 1), got "
+                f"{self.physics_margin}"
+            )
+        if self.physics_survivors and not self.physics_check:
+            raise ValueError(
+                "PlannerSettings.physics_survivors needs physics_check > 0"
+            )
+        if self.physics_margin and not self.physics_check:
+            raise ValueError("PlannerSettings.physics_margin needs physics_check > 0")
         if self.fall_margin and not self.fall_guard:
             raise ValueError("PlannerSettings.fall_margin needs fall_guard=True")
         if not (0.0 < self.noise_scale <= 1.0):
@@ -211,15 +255,23 @@ _FAST = {
     "spacing": "logsnr",
     "actions_per_plan": 4,
 }
+_IDM = {
+    **_FAST,
+    "warm_start": False,
+    "action_source": "inverse_dynamics",
+    "elites": 4,
+    "guidance": 1.0,
+}
 PLANNER_PRESETS: dict[str, dict[str, Any]] = {
     "fast": _FAST,
-    "idm": {
-        **_FAST,
-        "warm_start": False,
-        "action_source": "inverse_dynamics",
-        "elites": 4,
-        "guidance": 1.0,
-    },
+    "idm": _IDM,
+    # "idm" with every candidate tried 32 steps in the simulator before the
+    # choice (`physics_check`): on the demo planner's tuning trials (seeds
+    # 0-3, 32 each) it ended fallen in 10 of 128 against 21, for MAE areas of
+    # 0.439 / 0.435 (attribute model / scripts) against 0.434 / 0.427, at 19
+    # decisions a second of 32 trials against 28. It plans with the true
+    # simulator, which the paper's planner and the baselines do not have.
+    "physics": {**_IDM, "physics_check": 32},
     "paper": {},
 }
 
@@ -261,6 +313,9 @@ class PlannerTimings:
     # candidate had one (envs with a fall test only; see the docstring).
     fallen_plans: int = 0
     all_fallen: int = 0
+    # With the physics check: candidates simulated, and those that fell there.
+    simulated: int = 0
+    simulated_falls: int = 0
     history: list[float] = field(default_factory=list)  # seconds of each act call
 
 
@@ -302,6 +357,16 @@ class AlignDiffPlanner:
             raise ValueError(
                 f"fall_guard needs a fall test for the env; {trained.env!r} has "
                 f"none (there is one for: {', '.join(sorted(FALL_TESTS))})"
+            )
+        self.physics = None
+        if settings.physics_check:
+            from learning.planning.physics_check import PhysicsCheck
+
+            self.physics = PhysicsCheck(
+                trained.env,
+                inverse_dynamics,
+                settings.physics_check,
+                threads=torch.get_num_threads(),
             )
         self.trained, self.scorer, self.settings = trained, scorer, settings
         self.env = trained.env
@@ -356,6 +421,11 @@ class AlignDiffPlanner:
         self._elite_states = np.zeros(
             (n_trials, self._n_elites, h, self.trained.obs_dim), np.float32
         )
+        # Each elite's weight in the executed mean (1 / e unless
+        # ``physics_survivors`` leaves some out).
+        self._elite_weights = np.full(
+            (n_trials, self._n_elites), 1.0 / self._n_elites, np.float32
+        )
 
     def act(
         self, observations: np.ndarray, target: np.ndarray, mask: np.ndarray
@@ -398,7 +468,8 @@ class AlignDiffPlanner:
             actions = self.inverse_dynamics.predict(
                 np.repeat(observations, e, axis=0), next_states
             )
-            actions = actions.reshape(self.n_trials, e, -1).mean(axis=1)
+            actions = actions.reshape(self.n_trials, e, -1)
+            actions = (actions * self._elite_weights[:, :, None]).sum(axis=1)
         else:
             actions = self._plans[rows, steps, obs_dim:]  # (B, act_dim)
             actions = np.clip(
@@ -550,11 +621,25 @@ class AlignDiffPlanner:
         # states and then (6). Both sorts are stable, so an "any" row (zero
         # error everywhere) takes its first unconditional sample, or the first
         # of those that fall least.
+        keys = [error]
         if self.settings.fall_guard and test is not None and fallen is not None:
             near = fallen
             if self.settings.fall_margin:
                 near = test(plan_obs, margin=self.settings.fall_margin).sum(-1)
-            order = np.lexsort((error, near), axis=-1)  # (b, N)
+            keys.append(near)
+        if self.physics is not None and test is not None:
+            simulated = self.physics.track(observations[rows], plan_obs)
+            down = test(simulated).sum(-1)  # (b, N) simulated fallen states
+            if self.settings.physics_margin:
+                keys.append(
+                    test(simulated, margin=self.settings.physics_margin).sum(-1)
+                )
+            else:
+                keys.append(down)
+            self.timings.simulated_falls += int((down > 0).sum())
+            self.timings.simulated += down.size
+        if len(keys) > 1:
+            order = np.lexsort(tuple(keys), axis=-1)  # (b, N), the last key first
         else:
             order = np.argsort(error, axis=1, kind="stable")  # (b, N)
         choice = order[:, 0]  # (b,)
@@ -567,6 +652,14 @@ class AlignDiffPlanner:
             )
         if self.settings.action_source == "inverse_dynamics":
             self._elite_states[rows] = candidates[picked[:, None], best, :, :obs_dim]
+            weights = np.ones(best.shape, np.float32)
+            if self.settings.physics_survivors and self.physics is not None:
+                checked = keys[-1]  # (b, N) the physics check's count
+                weights = (
+                    np.take_along_axis(checked, best, axis=1)
+                    == checked[picked, choice][:, None]
+                ).astype(np.float32)
+            self._elite_weights[rows] = weights / weights.sum(axis=1, keepdims=True)
         self._plans[rows] = plans
         self._strengths[rows] = scores[picked, choice]
         self._error[rows] = error[picked, choice]

@@ -28,6 +28,32 @@ JPEG_QUALITY = 80
 # in real time: the "fast" setting. The rest (warm start, where the actions
 # come from) stay as evaluated.
 PLAYGROUND_PLANNER = PLANNER_PRESETS["fast"]
+# Candidates tried this many steps in the simulator before the choice
+# (`PlannerSettings.physics_check`), where the planner acts by inverse
+# dynamics on a robot the check simulates: at the page's default targets the
+# demo planner then walked the minute from every tuning start 1-7 (without:
+# a dip under the fall rule from start 2), and from 13 of the 14 reporting
+# starts 101-114 (README "Demo files"), at 18-23 decisions a second against
+# 37-38 without, where real time is 40 (benchmarks/playground.py
+# --first-start 1 --starts 7 --seconds 60; --planner physics_check=0).
+PLAYGROUND_PHYSICS_CHECK = 32
+
+
+def playground_planner(evaluated: dict, env: str) -> dict:
+    """The settings a live run puts over the evaluated ones (``evaluated``,
+    a planner's stored settings): `PLAYGROUND_PLANNER`, with the physics check
+    where it can run (the actions read off an inverse dynamics model, a robot
+    in `learning.planning.physics_check.CHECKED_ENVS`) and was not set."""
+    from learning.planning.physics_check import CHECKED_ENVS
+
+    options = dict(PLAYGROUND_PLANNER)
+    if (
+        evaluated.get("action_source") == "inverse_dynamics"
+        and env in CHECKED_ENVS
+        and not evaluated.get("physics_check")
+    ):
+        options["physics_check"] = PLAYGROUND_PHYSICS_CHECK
+    return options
 
 
 # The targets the page starts with, per robot (strengths in [0, 1]); the
@@ -160,6 +186,12 @@ class PlaygroundRun:
             self._qvel = self._qvel[-self.horizon - 1 :]
             self.step += 1
 
+    @property
+    def decisions_per_second(self) -> float:
+        """Policy calls per second of the policy's own time so far (the page
+        plays in real time at 1 / control timestep: 40 on Walker)."""
+        return self._decisions / max(self._policy_seconds, 1e-9)
+
     def physical(self) -> dict[str, float]:
         """Script values of the last H steps (fewer at the start)."""
         if len(self._qpos) < 2:
@@ -186,7 +218,7 @@ class PlaygroundRun:
             step=self.step,
             jpeg=encoded.tobytes(),
             physical={k: float(v) for k, v in self.physical().items()},
-            decisions_per_second=self._decisions / max(self._policy_seconds, 1e-9),
+            decisions_per_second=self.decisions_per_second,
         )
 
 

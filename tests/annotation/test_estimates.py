@@ -28,6 +28,7 @@ def test_every_unit_has_a_measured_figure():
         "idm_training",
         "AlignDiff_trial_step_fixed",
         "AlignDiff_trial_step_per_denoise",
+        "AlignDiff_physics_check_step",
         "video_set_second",
     }
     for name in ("AlignDiff", "GC", "SM", "TDL"):
@@ -47,7 +48,13 @@ def test_the_estimate_follows_the_settings():
     heavier = dataclasses.replace(
         base, planner=PlannerSettings.from_dict({**fast, "n_candidates": 256})
     )
-    for spec in (longer, more, heavier):
+    checked = dataclasses.replace(
+        base,
+        planner=PlannerSettings.from_dict(
+            {**fast, "action_source": "inverse_dynamics", "physics_check": 32}
+        ),
+    )
+    for spec in (longer, more, heavier, checked):
         assert experiment_seconds(spec, "walker", dataset_steps=50_000)["total"] > total
     reused = experiment_seconds(base, "walker", dataset_steps=50_000, trains=False)
     assert reused["total"] < total and "training AlignDiff" not in reused

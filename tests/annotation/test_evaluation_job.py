@@ -229,7 +229,7 @@ def test_the_playground_runs_the_planner_as_it_was_evaluated(evaluated, study_ow
 
     from learning.evaluation.experiment import load_planner_bundle
     from learning.planning.planner import PlannerSettings
-    from learning.planning.playground import PLAYGROUND_PLANNER
+    from learning.planning.playground import playground_planner
 
     study, _ = evaluated
     planner = ModelArtifact.objects.get(kind=ModelArtifact.Kind.PLANNER)
@@ -237,7 +237,9 @@ def test_the_playground_runs_the_planner_as_it_was_evaluated(evaluated, study_ow
     folder = settings.MEDIA_ROOT / planner.path
     evaluated_with = json.loads((folder / "bundle.json").read_text())["planner"]
     live = load_planner_bundle(folder, session.options)[0].settings
-    want = PlannerSettings.from_dict({**evaluated_with, **PLAYGROUND_PLANNER})
+    options = playground_planner(evaluated_with, planner.env)
+    assert session.options == options
+    want = PlannerSettings.from_dict({**evaluated_with, **options})
     assert live == want
     assert live.warm_start == evaluated_with["warm_start"] is False
     assert (live.n_candidates, live.steps) == (32, 3)  # the playground's, not 4, 2
@@ -303,7 +305,7 @@ def _evaluate_form(owner, **fields):
 
 
 @pytest.mark.django_db
-@pytest.mark.parametrize("choice", ["fast", "idm", "paper", ""])
+@pytest.mark.parametrize("choice", ["fast", "idm", "physics", "paper", ""])
 def test_the_evaluate_forms_planner_choice_gives_real_planner_settings(owner, choice):
     from learning.evaluation.experiment import ExperimentSpec
     from learning.planning.planner import PlannerSettings
@@ -318,11 +320,13 @@ def test_the_evaluate_forms_planner_choice_gives_real_planner_settings(owner, ch
     else:  # blank means fast: what a CPU runs in minutes, not hours
         assert (chosen.n_candidates, chosen.sampler, chosen.steps) == (32, "dpm", 3)
         assert chosen.actions_per_plan == 4 and chosen.spacing == "logsnr"
-    if choice == "idm":  # the README's measured runs read actions off an IDM
+    if choice in ("idm", "physics"):  # the README's runs read actions off an IDM
         assert chosen.action_source == "inverse_dynamics" and chosen.elites == 4
         assert not chosen.warm_start
     else:
         assert chosen.action_source == "plan" and chosen.elites == 1
+    # Only "physics" tries its plans in the simulator first.
+    assert chosen.physics_check == (32 if choice == "physics" else 0)
 
 
 @pytest.mark.django_db

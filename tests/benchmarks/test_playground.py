@@ -102,3 +102,38 @@ def test_the_benchmark_starts_at_the_pages_defaults(monkeypatch):
     assert run.target[names.index("stride")] == pytest.approx(0.8)
     _, alone, _ = playground.start_run(_args(monkeypatch, "--alone"), {}, 1)
     assert [n for n, m in zip(names, alone.mask, strict=True) if m > 0] == ["speed"]
+
+
+def test_the_playground_tries_plans_in_the_simulator_where_it_can():
+    """The physics check goes over the evaluated settings only where the
+    planner acts by inverse dynamics on a robot the check simulates."""
+    from learning.planning.planner import PlannerSettings
+
+    idm = {"action_source": "inverse_dynamics", "elites": 4}
+    options = live.playground_planner(idm, "walker")
+    assert options == {
+        **live.PLAYGROUND_PLANNER,
+        "physics_check": live.PLAYGROUND_PHYSICS_CHECK,
+    }
+    PlannerSettings.from_dict({**idm, **options})  # a valid setting
+    assert live.playground_planner({"action_source": "plan"}, "walker") == dict(
+        live.PLAYGROUND_PLANNER
+    )
+    assert "physics_check" not in live.playground_planner(idm, "hopper")
+    assert "physics_check" not in live.playground_planner({}, "walker")
+    # A planner evaluated with its own check keeps it.
+    assert "physics_check" not in live.playground_planner(
+        {**idm, "physics_check": 8}, "walker"
+    )
+
+
+def test_the_benchmark_runs_the_playgrounds_settings(monkeypatch, capsys):
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        ["playground.py", "--first-start", "1", "--starts", "1", "--seconds", "0.1"],
+    )
+    playground.main()
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["planner"]["physics_check"] == live.PLAYGROUND_PHYSICS_CHECK
+    assert out["runs"][0]["decisions_per_second"] > 0

@@ -57,3 +57,14 @@ def tiny_planning(tiny_behaviour):
         env="walker",
     )
     return PlanningData.from_labels(tiny_behaviour, labels)
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """torch on one thread for a module's tests (as the workers run), restored after."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
