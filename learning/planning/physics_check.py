@@ -27,6 +27,8 @@ decision.
 
 from __future__ import annotations
 
+import weakref
+
 import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
@@ -101,11 +103,13 @@ class PhysicsCheck:
         self.state_size = mujoco.mj_stateSize(self.model, self.spec)
         self.datas = [mujoco.MjData(self.model) for _ in range(max(threads, 1))]
         self.pool = mj_rollout.Rollout(nthread=threads if threads > 1 else 0)
+        # The pool's threads end with the check, closed or not.
+        self._finalizer = weakref.finalize(self, self.pool.close)
         self.inverse_dynamics = inverse_dynamics
         self.steps = steps
 
     def close(self) -> None:
-        self.pool.close()
+        self._finalizer()
 
     def track(self, observations: np.ndarray, plans: np.ndarray) -> np.ndarray:
         """Simulated observations (b, N, steps + 1, obs_dim) of tracking plans

@@ -421,8 +421,8 @@ class AlignDiffPlanner:
         self._elite_states = np.zeros(
             (n_trials, self._n_elites, h, self.trained.obs_dim), np.float32
         )
-        # Each elite's weight in the executed mean (1 / e unless
-        # ``physics_survivors`` leaves some out).
+        # Each elite's weight in the executed mean with ``physics_survivors``
+        # (0 for those it leaves out); without, the plain mean is taken.
         self._elite_weights = np.full(
             (n_trials, self._n_elites), 1.0 / self._n_elites, np.float32
         )
@@ -469,7 +469,10 @@ class AlignDiffPlanner:
                 np.repeat(observations, e, axis=0), next_states
             )
             actions = actions.reshape(self.n_trials, e, -1)
-            actions = (actions * self._elite_weights[:, :, None]).sum(axis=1)
+            if self.settings.physics_survivors:
+                actions = (actions * self._elite_weights[:, :, None]).sum(axis=1)
+            else:
+                actions = actions.mean(axis=1)
         else:
             actions = self._plans[rows, steps, obs_dim:]  # (B, act_dim)
             actions = np.clip(
