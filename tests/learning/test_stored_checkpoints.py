@@ -38,7 +38,11 @@ def test_an_attribute_model_checkpoint_loads_and_predicts_the_same():
     assert asm.step == EXPECTED["asm"]["step"]
     probe = np.random.default_rng(0).normal(size=(2, 12, asm.config.obs_dim))
     strength, _ = asm.predict(probe.astype(np.float32))
-    np.testing.assert_allclose(strength, EXPECTED["asm"]["predict"], rtol=1e-5)
+    # atol for the entry near zero (-2e-06), where another CPU's arithmetic
+    # moves the last digits (2.6e-09 on an AMD EPYC with AVX-512).
+    np.testing.assert_allclose(
+        strength, EXPECTED["asm"]["predict"], rtol=1e-5, atol=1e-7
+    )
 
 
 def test_a_diffuser_checkpoint_loads():
