@@ -59,15 +59,16 @@ def test_the_shipped_files_are_small():
 # different trajectory: on an AMD EPYC with AVX-512, against the machine that
 # built the files, the first start episode's actions agree exactly for 4 steps,
 # to 5e-7 at the 5th, and part by 8e-3 at the 6th (numpy's and MuJoCo's
-# vectorised arithmetic differ by CPU). A changed plan, controller or physics
-# changes the very first action.
+# vectorised arithmetic differ by CPU). A changed controller changes the very
+# first action (by 0.06 with knot noise 0.3 for 0.4, 0.02 with a speed weight
+# of 5 for 6).
 AGREEING_STEPS = 4
 
 
 def test_the_start_states_are_the_dataset_the_demo_generates():
     """The demo's generator, run again for the first start episode, gives the
     shipped start states: the planner was trained on the data the demo
-    generates (same plan, same controller, same physics). Exactly over the
+    generates (same plan, same controller, same physics). To 1e-5 over the
     first `AGREEING_STEPS`; the whole episode bit for bit where this machine's
     arithmetic is the building machine's, and otherwise a trajectory of the
     same length that parts from it only after them."""
@@ -86,7 +87,10 @@ def test_the_start_states_are_the_dataset_the_demo_generates():
     first = slice(0, AGREEING_STEPS)
     for name in ("qpos", "qvel", "actions", "observations"):
         ours, theirs = getattr(again, name), getattr(shipped, name)[rows]
-        assert np.array_equal(ours[first], theirs[first]), name
+        # to float32 rounding: another CPU may part in the last bits earlier
+        np.testing.assert_allclose(
+            ours[first], theirs[first], rtol=0, atol=1e-5, err_msg=name
+        )
     same = all(
         np.array_equal(getattr(again, name), getattr(shipped, name)[rows])
         for name in ("qpos", "qvel", "actions", "observations")
