@@ -101,6 +101,26 @@ def test_register_refuses_a_file_name_that_is_no_slug(tmp_path):
 
 
 @pytest.mark.django_db
+def test_register_on_a_database_not_set_up_says_what_to_run(tmp_path, monkeypatch):
+    """A fresh clone's database has no tables until ``migrate``: the name check
+    says so before anything is generated (the fault injected: the query fails
+    as SQLite's does there)."""
+    from django.db import OperationalError
+
+    from annotation.models import BehaviourDataset
+
+    def missing(*args, **kwargs):
+        raise OperationalError("no such table: annotation_behaviourdataset")
+
+    monkeypatch.setattr(BehaviourDataset.objects, "filter", missing)
+    out = tmp_path / "walker-fresh.h5"
+    with pytest.raises(CommandError, match="run manage.py migrate"):
+        _generate(out, "--register")
+    assert not out.exists()
+    assert not (tmp_path / "walker-fresh.h5.parts").exists()
+
+
+@pytest.mark.django_db
 def test_celery_episodes_are_generated_with_the_asked_action_noise(tmp_path):
     """The dataset row carries the noise, so every worker's episode is pushed
     as asked; queueing the same dataset with other noise is refused."""

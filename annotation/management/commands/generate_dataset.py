@@ -147,6 +147,7 @@ class Command(BaseCommand):
 
     def _check_name(self, out):
         """Refuse, before anything runs, a name that is no slug or is taken."""
+        from django.db import DatabaseError
         from django.utils.text import slugify
 
         from annotation.models import BehaviourDataset
@@ -157,7 +158,14 @@ class Command(BaseCommand):
                 f"--register names the dataset after --out; {name!r} is not a slug "
                 "(letters, digits, -, _)"
             )
-        if BehaviourDataset.objects.filter(name=name).exists():
+        try:
+            taken = BehaviourDataset.objects.filter(name=name).exists()
+        except DatabaseError as error:  # no tables yet: nothing generated either
+            raise CommandError(
+                f"--register needs the site's database, which is not set up ({error}): "
+                "run manage.py migrate (or make demo) first"
+            ) from error
+        if taken:
             raise CommandError(f"--register: a dataset named {name!r} exists already")
 
     def _register(self, env, out, seed):
