@@ -318,6 +318,8 @@ def matching(policies: dict, data, planning, scorer, *, trials: int, seed: int):
                 # With the physics check: candidates that fell in the simulator.
                 share = timings.simulated_falls / timings.simulated
                 figures[name]["simulated_falls"] = round(share, 4)
+                # ... and the plans ranked on near falls (``physics_alarm``).
+                figures[name]["alarms"] = round(timings.alarms / timings.plans, 4)
         print(name, figures[name], flush=True)
     return figures
 

@@ -65,7 +65,9 @@ Beyond the paper:
   robot is in, each candidate is tracked L control steps by the inverse
   dynamics model, as the planner would act on it, and the candidates are
   ranked first on how many of the simulated states are fallen
-  (``physics_margin``: near a fall, as ``fall_margin``), then as above;
+  (``physics_margin``: near a fall, as ``fall_margin``; with
+  ``physics_alarm`` the near falls count second, and only in decisions where
+  that share of the candidates fall in the simulator), then as above;
   with ``physics_survivors`` the executed mean leaves out the elites that
   fall in the simulator more than the chosen plan (the next candidates in
   order are taken whatever they do otherwise).
@@ -150,6 +152,12 @@ class PlannerSettings(StoredConfig):
     # With the check: the share of the way the fall rule's thresholds move
     # towards upright for its count, as ``fall_margin`` does for the plans.
     physics_margin: float = 0.0
+    # With the margin: the near-fall count ranks a trial's candidates (after
+    # their simulated falls, before the attribute error) only in decisions
+    # where at least this share of them fall in the simulator, the walker in
+    # danger (0: the near-fall count ranks every decision, in place of the
+    # fall count).
+    physics_alarm: float = 0.0
     # With the check: the elites' actions averaged only over those that fall
     # in the simulator as little as the chosen one (fewer than ``elites``
     # where fewer do), not over the next candidates in order whatever they do.
@@ -201,6 +209,13 @@ class PlannerSettings(StoredConfig):
             )
         if self.physics_margin and not self.physics_check:
             raise ValueError("PlannerSettings.physics_margin needs physics_check > 0")
+        if not 0.0 <= self.physics_alarm <= 1.0:
+            raise ValueError(
+                "PlannerSettings.physics_alarm must lie in [0, 1], got "
+                f"{self.physics_alarm}"
+            )
+        if self.physics_alarm and not self.physics_margin:
+            raise ValueError("PlannerSettings.physics_alarm needs physics_margin > 0")
         if self.fall_margin and not self.fall_guard:
             raise ValueError("PlannerSettings.fall_margin needs fall_guard=True")
         if not (0.0 < self.noise_scale <= 1.0):
@@ -316,6 +331,8 @@ class PlannerTimings:
     # With the physics check: candidates simulated, and those that fell there.
     simulated: int = 0
     simulated_falls: int = 0
+    # ... and the decisions that ranked by near falls (``physics_alarm``).
+    alarms: int = 0
     history: list[float] = field(default_factory=list)  # seconds of each act call
 
 
@@ -633,10 +650,15 @@ class AlignDiffPlanner:
         if self.physics is not None and test is not None:
             simulated = self.physics.track(observations[rows], plan_obs)
             down = test(simulated).sum(-1)  # (b, N) simulated fallen states
+            alarm = self.settings.physics_alarm
             if self.settings.physics_margin:
-                keys.append(
-                    test(simulated, margin=self.settings.physics_margin).sum(-1)
-                )
+                near = test(simulated, margin=self.settings.physics_margin).sum(-1)
+                if alarm:  # near falls count where enough candidates fall
+                    danger = (down > 0).mean(axis=1) >= alarm  # (b,)
+                    keys += [np.where(danger[:, None], near, 0), down]
+                    self.timings.alarms += int(danger.sum())
+                else:
+                    keys.append(near)
             else:
                 keys.append(down)
             self.timings.simulated_falls += int((down > 0).sum())

@@ -176,3 +176,74 @@ def test_survivors_and_margin_change_what_is_counted_and_averaged(
         PlannerSettings(physics_margin=0.2)
     with pytest.raises(ValueError, match=r"physics_margin must lie in \[0, 1\)"):
         PlannerSettings(physics_margin=1.0)
+
+
+def test_the_alarm_counts_near_falls_only_where_enough_candidates_fall(
+    tiny_planning, tiny_behaviour, idm
+):
+    """With ``physics_alarm`` a trial's candidates rank on their simulated
+    falls, then on their near falls where at least that share of them fall
+    in the simulator, then on the attribute error."""
+    from learning.models.train_diffuser import train_diffuser
+
+    trained = train_diffuser(tiny_planning, TINY, seed=0, progress=False)
+    scorer = ColumnScorer(trained.attributes)
+    n, h, obs_dim, b = 12, trained.horizon, trained.obs_dim, 6
+    rng = np.random.default_rng(4)
+    observations = tiny_behaviour.observations[rng.choice(tiny_behaviour.n_steps, b)]
+    target, mask = tiny_planning.random_preferences(rng, b)
+    base = PlannerSettings(
+        n_candidates=n,
+        steps=3,
+        seed=0,
+        action_source="inverse_dynamics",
+        physics_check=h,
+    )
+
+    def planned(settings):
+        planner = AlignDiffPlanner(trained, scorer, settings, inverse_dynamics=idm)
+        planner.sampler = RecordingSampler(planner.sampler)
+        planner.act(observations, target, mask)
+        return planner
+
+    plain = planned(base)
+    states, _ = trained.from_network(plain.sampler.last.numpy().reshape(b, n, h, -1))
+    simulated = PhysicsCheck("walker", idm, h).track(observations, states)
+    down = walker_fallen_observations(simulated).sum(-1)  # (b, N)
+    near = walker_fallen_observations(simulated, margin=0.3).sum(-1)
+    share = (down > 0).mean(axis=1)  # (b,)
+    # An alarm between the trials' shares: some rank on near falls, some not.
+    alarm = float(np.sort(np.unique(share))[-1])
+    assert share.min() < alarm
+    danger = share >= alarm
+    alarmed = planned(
+        dataclasses.replace(base, physics_margin=0.3, physics_alarm=alarm)
+    )
+    np.testing.assert_array_equal(alarmed.sampler.last, plain.sampler.last)
+    scores = scorer(states.reshape(b * n, h, obs_dim)).reshape(b, n, -1)
+    errors = (((target[:, None] - scores) * mask[:, None]) ** 2).sum(-1)
+    changed = 0
+    for row in range(b):
+        second = near[row] if danger[row] else np.zeros(n, int)
+        order = sorted(
+            range(n), key=lambda i: (down[row, i], second[i], errors[row, i], i)
+        )
+        np.testing.assert_array_equal(
+            alarmed.last_plans().observations[row], states[row, order[0]]
+        )
+        changed += not np.array_equal(
+            plain.last_plans().observations[row], states[row, order[0]]
+        )
+    assert changed > 0  # the near falls chose another plan somewhere
+    assert alarmed.timings.alarms == int(danger.sum())
+    with pytest.raises(ValueError, match="physics_alarm needs physics_margin"):
+        PlannerSettings(
+            action_source="inverse_dynamics", physics_check=4, physics_alarm=0.5
+        )
+    with pytest.raises(ValueError, match=r"physics_alarm must lie in \[0, 1\]"):
+        PlannerSettings(
+            action_source="inverse_dynamics",
+            physics_check=4,
+            physics_margin=0.3,
+            physics_alarm=1.5,
+        )
