@@ -30,6 +30,25 @@ def idm(tiny_planning, tmp_path_factory):
     )
 
 
+@pytest.fixture(scope="module")
+def trained(tiny_planning):
+    from learning.models.train_diffuser import train_diffuser
+
+    return train_diffuser(tiny_planning, TINY, seed=0, progress=False)
+
+
+def _checked(n: int, horizon: int, **extra) -> PlannerSettings:
+    """Settings of ``n`` candidates checked ``horizon`` steps in the simulator."""
+    return PlannerSettings(
+        n_candidates=n,
+        steps=3,
+        seed=0,
+        action_source="inverse_dynamics",
+        physics_check=horizon,
+        **extra,
+    )
+
+
 def test_the_walkers_state_is_read_off_its_observation_and_back():
     env = make_env("walker")
     rng = np.random.default_rng(0)
@@ -76,19 +95,12 @@ def test_tracking_is_the_simulation_the_planner_would_run(tiny_behaviour, idm):
     check.close()
 
 
-def test_the_planner_ranks_on_simulated_falls_first(tiny_planning, tiny_behaviour, idm):
-    from learning.models.train_diffuser import train_diffuser
-
-    trained = train_diffuser(tiny_planning, TINY, seed=0, progress=False)
+def test_the_planner_ranks_on_simulated_falls_first(
+    trained, tiny_planning, tiny_behaviour, idm
+):
     scorer = ColumnScorer(trained.attributes)
     n = 12
-    settings = PlannerSettings(
-        n_candidates=n,
-        steps=3,
-        seed=0,
-        action_source="inverse_dynamics",
-        physics_check=trained.horizon,
-    )
+    settings = _checked(n, trained.horizon)
     planner = AlignDiffPlanner(trained, scorer, settings, inverse_dynamics=idm)
     planner.sampler = RecordingSampler(planner.sampler)
     rng = np.random.default_rng(4)
@@ -124,26 +136,14 @@ def test_the_physics_check_is_refused_where_it_cannot_run(tiny_planning, idm):
 
 
 def test_survivors_and_margin_change_what_is_counted_and_averaged(
-    tiny_planning, tiny_behaviour, idm
+    trained, tiny_planning, tiny_behaviour, idm
 ):
     """``physics_margin`` counts the simulated states near a fall;
     ``physics_survivors`` averages the actions of the elites that fall no
     more than the chosen one in the simulator, and of no others."""
-    from learning.models.train_diffuser import train_diffuser
-
-    trained = train_diffuser(tiny_planning, TINY, seed=0, progress=False)
     scorer = ColumnScorer(trained.attributes)
     n, e, h = 12, 4, trained.horizon
-    settings = PlannerSettings(
-        n_candidates=n,
-        steps=3,
-        seed=0,
-        action_source="inverse_dynamics",
-        elites=e,
-        physics_check=h,
-        physics_margin=0.3,
-        physics_survivors=True,
-    )
+    settings = _checked(n, h, elites=e, physics_margin=0.3, physics_survivors=True)
     planner = AlignDiffPlanner(trained, scorer, settings, inverse_dynamics=idm)
     planner.sampler = RecordingSampler(planner.sampler)
     rng = np.random.default_rng(4)
@@ -179,26 +179,17 @@ def test_survivors_and_margin_change_what_is_counted_and_averaged(
 
 
 def test_the_alarm_counts_near_falls_only_where_enough_candidates_fall(
-    tiny_planning, tiny_behaviour, idm
+    trained, tiny_planning, tiny_behaviour, idm
 ):
     """With ``physics_alarm`` a trial's candidates rank on their simulated
     falls, then on their near falls where at least that share of them fall
     in the simulator, then on the attribute error."""
-    from learning.models.train_diffuser import train_diffuser
-
-    trained = train_diffuser(tiny_planning, TINY, seed=0, progress=False)
     scorer = ColumnScorer(trained.attributes)
     n, h, obs_dim, b = 12, trained.horizon, trained.obs_dim, 6
     rng = np.random.default_rng(4)
     observations = tiny_behaviour.observations[rng.choice(tiny_behaviour.n_steps, b)]
     target, mask = tiny_planning.random_preferences(rng, b)
-    base = PlannerSettings(
-        n_candidates=n,
-        steps=3,
-        seed=0,
-        action_source="inverse_dynamics",
-        physics_check=h,
-    )
+    base = _checked(n, h)
 
     def planned(settings):
         planner = AlignDiffPlanner(trained, scorer, settings, inverse_dynamics=idm)
