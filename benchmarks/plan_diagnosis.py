@@ -320,6 +320,8 @@ def matching(policies: dict, data, planning, scorer, *, trials: int, seed: int):
                 figures[name]["simulated_falls"] = round(share, 4)
                 # ... and the plans ranked on near falls (``physics_alarm``).
                 figures[name]["alarms"] = round(timings.alarms / timings.plans, 4)
+                # ... and those that drew more candidates (``physics_retries``).
+                figures[name]["retries"] = round(timings.retries / timings.plans, 4)
         print(name, figures[name], flush=True)
     return figures
 

@@ -68,6 +68,8 @@ Beyond the paper:
   (``physics_margin``: near a fall, as ``fall_margin``; with
   ``physics_alarm`` the near falls count second, and only in decisions where
   that share of the candidates fall in the simulator), then as above;
+  with ``physics_retries`` a trial whose every candidate falls there draws
+  up to that many more batches without the targets, ranked with the first;
   with ``physics_survivors`` the executed mean leaves out the elites that
   fall in the simulator more than the chosen plan (the next candidates in
   order are taken whatever they do otherwise).
@@ -162,6 +164,11 @@ class PlannerSettings(StoredConfig):
     # in the simulator as little as the chosen one (fewer than ``elites``
     # where fewer do), not over the next candidates in order whatever they do.
     physics_survivors: bool = False
+    # With the check: where every candidate falls in the simulator, this many
+    # more batches of N candidates at most, drawn without the targets (the
+    # data's own behaviour), each checked and ranked with the first; the
+    # retries stop once one candidate stands.
+    physics_retries: int = 0
 
     def steps_for(self, env: str) -> int:
         """S on ``env``: ``steps``, else the paper's (20 DDIM steps on Humanoid,
@@ -209,6 +216,13 @@ class PlannerSettings(StoredConfig):
             )
         if self.physics_margin and not self.physics_check:
             raise ValueError("PlannerSettings.physics_margin needs physics_check > 0")
+        if self.physics_retries < 0:
+            raise ValueError(
+                "PlannerSettings.physics_retries must be >= 0, got "
+                f"{self.physics_retries}"
+            )
+        if self.physics_retries and not self.physics_check:
+            raise ValueError("PlannerSettings.physics_retries needs physics_check > 0")
         if not 0.0 <= self.physics_alarm <= 1.0:
             raise ValueError(
                 "PlannerSettings.physics_alarm must lie in [0, 1], got "
@@ -291,6 +305,18 @@ PLANNER_PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+def _pooled(old: np.ndarray, new: np.ndarray, lost: np.ndarray) -> np.ndarray:
+    """``old`` (b, N, ...) with ``new`` (l, M, ...) as M more candidates of its
+    rows ``lost``; the other rows get copies of their first candidate, which
+    rank last where the array is a sort key (the largest value)."""
+    fill = np.repeat(old[:, :1], new.shape[1], axis=1)
+    if old.ndim == 2:  # a key (b, N): an error or a count
+        last = np.inf if old.dtype.kind == "f" else np.iinfo(old.dtype).max
+        fill = np.full_like(fill, last)
+    fill[lost] = new
+    return np.concatenate([old, fill], axis=1)
+
+
 def planner_preset(name: str) -> PlannerSettings:
     """The `PLANNER_PRESETS` entry ``name`` as settings; ValueError naming the
     presets when there is none."""
@@ -333,6 +359,8 @@ class PlannerTimings:
     simulated_falls: int = 0
     # ... and the decisions that ranked by near falls (``physics_alarm``).
     alarms: int = 0
+    # ... and the trials' plans that drew more candidates (``physics_retries``).
+    retries: int = 0
     history: list[float] = field(default_factory=list)  # seconds of each act call
 
 
@@ -577,7 +605,7 @@ class AlignDiffPlanner:
         return observations, target, mask
 
     @torch.inference_mode()
-    def _plan(
+    def _sample(
         self,
         rows: np.ndarray,
         observations: np.ndarray,
@@ -585,11 +613,13 @@ class AlignDiffPlanner:
         mask: np.ndarray,
         *,
         warm: bool,
-    ) -> None:
-        """New plans for trials ``rows``: N candidates each, one sampler call."""
+        free: bool = False,
+    ) -> np.ndarray:
+        """N candidates (b, N, H, D), network units, for trials ``rows``: one
+        sampler call; ``free``: not conditioned on the targets (mask cleared)."""
         trained, device = self.trained, self.device
         n, b = self.settings.n_candidates, len(rows)
-        h, d, obs_dim = trained.horizon, trained.config.transition_dim, trained.obs_dim
+        h, d = trained.horizon, trained.config.transition_dim
         state = (observations[rows] - trained.obs_mean) / trained.obs_std  # (b, obs)
         state_t = torch.as_tensor(state, device=device).repeat_interleave(
             n, 0
@@ -600,6 +630,8 @@ class AlignDiffPlanner:
         m = torch.as_tensor(mask[rows], device=device).repeat_interleave(
             n, 0
         )  # (bN, k)
+        if free:
+            m = torch.zeros_like(m)
         noise = torch.randn(
             (b * n, h, d), generator=self.generator, device=device
         )  # (bN, H, D)
@@ -627,10 +659,29 @@ class AlignDiffPlanner:
             x0_bounds=self.x0_bounds,
             generator=self.generator,
         )  # (bN, H, D)
-        candidates = x.float().cpu().numpy().reshape(b, n, h, d)
-        sampled = time.perf_counter()
+        timings = self.timings
+        timings.sampler_calls += 1
+        timings.network_forwards += guided.forwards
+        timings.sequences += guided.sequences
+        timings.sampler_seconds += time.perf_counter() - clock
+        return x.float().cpu().numpy().reshape(b, n, h, d)
 
-        plan_obs = trained.denormalise(candidates[..., :obs_dim])  # (b, N, H, obs)
+    def _judge(
+        self,
+        rows: np.ndarray,
+        observations: np.ndarray,
+        target: np.ndarray,
+        mask: np.ndarray,
+        candidates: np.ndarray,
+    ) -> dict[str, Any]:
+        """What the choice among candidates (b, N, H, D) of trials ``rows``
+        reads: their planned states ``plan_obs`` (raw units), ``scores``, the
+        attribute ``error`` (6), their ``fallen`` planned states (None without
+        a fall test), the sort ``keys`` (the last the first sorted on) and
+        ``down``, their simulated fallen states (None without the check)."""
+        b, n, h = candidates.shape[:3]
+        obs_dim = self.trained.obs_dim
+        plan_obs = self.trained.denormalise(candidates[..., :obs_dim])  # (b, N, H, obs)
         scores = self._score(plan_obs.reshape(b * n, h, obs_dim)).reshape(b, n, -1)
         error = (((target[rows, None, :] - scores) * mask[rows, None, :]) ** 2).sum(-1)
         test = self._fallen
@@ -647,6 +698,7 @@ class AlignDiffPlanner:
             if self.settings.fall_margin:
                 near = test(plan_obs, margin=self.settings.fall_margin).sum(-1)
             keys.append(near)
+        down = None
         if self.physics is not None and test is not None:
             simulated = self.physics.track(observations[rows], plan_obs)
             down = test(simulated).sum(-1)  # (b, N) simulated fallen states
@@ -663,6 +715,74 @@ class AlignDiffPlanner:
                 keys.append(down)
             self.timings.simulated_falls += int((down > 0).sum())
             self.timings.simulated += down.size
+        return {
+            "candidates": candidates,
+            "plan_obs": plan_obs,
+            "scores": scores,
+            "error": error,
+            "fallen": fallen,
+            "keys": keys,
+            "down": down,
+        }
+
+    def _retry(
+        self,
+        rows: np.ndarray,
+        observations: np.ndarray,
+        target: np.ndarray,
+        mask: np.ndarray,
+        judged: dict[str, Any],
+    ) -> dict[str, Any]:
+        """``judged`` with ``physics_retries`` more batches of N candidates,
+        drawn without the targets, for the trials whose every candidate falls
+        in the simulator; the other trials' added places are filled with
+        copies that rank last."""
+        for _ in range(self.settings.physics_retries):
+            down = judged["down"]
+            lost = np.flatnonzero((down > 0).all(axis=1))  # (l,) rows of rows
+            if not len(lost):
+                break
+            self.timings.retries += len(lost)
+            extra = self._sample(
+                rows[lost], observations, target, mask, warm=False, free=True
+            )
+            more = self._judge(rows[lost], observations, target, mask, extra)
+            keys = [
+                _pooled(old, new, lost)
+                for old, new in zip(judged["keys"], more["keys"], strict=True)
+            ]
+            judged = {
+                name: None if value is None else _pooled(value, more[name], lost)
+                for name, value in judged.items()
+                if name != "keys"
+            }
+            judged["keys"] = keys
+        return judged
+
+    def _plan(
+        self,
+        rows: np.ndarray,
+        observations: np.ndarray,
+        target: np.ndarray,
+        mask: np.ndarray,
+        *,
+        warm: bool,
+    ) -> None:
+        """New plans for trials ``rows``: N candidates each, one sampler call
+        (and one per retry)."""
+        b, obs_dim = len(rows), self.trained.obs_dim
+        candidates = self._sample(rows, observations, target, mask, warm=warm)
+        sampled = time.perf_counter()
+        judged = self._judge(rows, observations, target, mask, candidates)
+        if self.settings.physics_retries and judged["down"] is not None:
+            judged = self._retry(rows, observations, target, mask, judged)
+            candidates = judged["candidates"]
+        scores, error, fallen, keys = (
+            judged["scores"],
+            judged["error"],
+            judged["fallen"],
+            judged["keys"],
+        )
         if len(keys) > 1:
             order = np.lexsort(tuple(keys), axis=-1)  # (b, N), the last key first
         else:
@@ -694,14 +814,10 @@ class AlignDiffPlanner:
         self._mask[rows] = mask[rows]
 
         timings = self.timings
-        timings.sampler_calls += 1
         if fallen is not None:
             timings.fallen_plans += int((fallen[picked, choice] > 0).sum())
             timings.all_fallen += int((fallen > 0).all(axis=1).sum())
         timings.plans += b
-        timings.network_forwards += guided.forwards
-        timings.sequences += guided.sequences
-        timings.sampler_seconds += sampled - clock
         timings.scorer_seconds += time.perf_counter() - sampled
 
     def _shifted_plans(self, rows: np.ndarray) -> np.ndarray:

@@ -238,3 +238,65 @@ def test_the_alarm_counts_near_falls_only_where_enough_candidates_fall(
             physics_margin=0.3,
             physics_alarm=1.5,
         )
+
+
+class EverySampler(RecordingSampler):
+    """Keeps every call's candidates and its guided model's mask."""
+
+    def __init__(self, sampler):
+        super().__init__(sampler)
+        self.calls = []
+
+    def sample(self, *args, **kwargs):
+        out = super().sample(*args, **kwargs)
+        self.calls.append((out.numpy().copy(), args[0].mask.numpy().copy()))
+        return out
+
+
+def test_retries_draw_untargeted_candidates_where_every_candidate_falls(
+    trained, tiny_planning, tiny_behaviour, idm
+):
+    """With ``physics_retries`` the trials whose every candidate falls in the
+    simulator draw one more batch without the targets, and the choice ranks
+    the pooled candidates; the other trials choose as without."""
+    scorer = ColumnScorer(trained.attributes)
+    n, h, b = 3, trained.horizon, 8
+    rng = np.random.default_rng(4)
+    observations = tiny_behaviour.observations[rng.choice(tiny_behaviour.n_steps, b)]
+    target, mask = tiny_planning.random_preferences(rng, b)
+    planner = AlignDiffPlanner(
+        trained, scorer, _checked(n, h, physics_retries=1), inverse_dynamics=idm
+    )
+    planner.sampler = EverySampler(planner.sampler)
+    planner.act(observations, target, mask)
+    first, first_mask = planner.sampler.calls[0]
+    states, _ = trained.from_network(first.reshape(b, n, h, -1))
+    check = PhysicsCheck("walker", idm, h)
+    down = walker_fallen_observations(check.track(observations, states)).sum(-1)
+    lost = np.flatnonzero((down > 0).all(axis=1))
+    # Some trials lose every candidate, some keep one standing.
+    assert 0 < len(lost) < b
+    assert len(planner.sampler.calls) == 2
+    extra, extra_mask = planner.sampler.calls[1]
+    assert not extra_mask.any() and first_mask.any()
+    more, _ = trained.from_network(extra.reshape(len(lost), n, h, -1))
+    more_down = walker_fallen_observations(check.track(observations[lost], more))
+    more_down = more_down.sum(-1)
+    for row in range(b):
+        pool, falls = states[row], down[row]
+        if row in lost:
+            at = int(np.flatnonzero(lost == row)[0])
+            pool = np.concatenate([pool, more[at]])
+            falls = np.concatenate([falls, more_down[at]])
+        scores = scorer(pool)
+        errors = (((target[row] - scores) * mask[row]) ** 2).sum(-1)
+        best = min(range(len(pool)), key=lambda i: (falls[i], errors[i], i))
+        np.testing.assert_array_equal(
+            planner.last_plans().observations[row], pool[best]
+        )
+    assert planner.timings.retries == len(lost)
+    assert planner.timings.simulated == b * n + len(lost) * n
+    with pytest.raises(ValueError, match="physics_retries needs physics_check"):
+        PlannerSettings(physics_retries=1)
+    with pytest.raises(ValueError, match="physics_retries must be >= 0"):
+        _checked(n, h, physics_retries=-1)
