@@ -158,7 +158,8 @@ class PlannerSettings(StoredConfig):
     # their simulated falls, before the attribute error) only in decisions
     # where at least this share of them fall in the simulator, the walker in
     # danger (0: the near-fall count ranks every decision, in place of the
-    # fall count).
+    # fall count). At 0.25 with a margin of 0.3 the demo planner fell as
+    # often as without on its tuning trials (10 of 128; README "Demo files").
     physics_alarm: float = 0.0
     # With the check: the elites' actions averaged only over those that fall
     # in the simulator as little as the chosen one (fewer than ``elites``
@@ -167,7 +168,8 @@ class PlannerSettings(StoredConfig):
     # With the check: where every candidate falls in the simulator, this many
     # more batches of N candidates at most, drawn without the targets (the
     # data's own behaviour), each checked and ranked with the first; the
-    # retries stop once one candidate stands.
+    # retries stop once one candidate stands. Two retries: the demo planner
+    # fell in 12 of its 128 tuning trials against 10 (README "Demo files").
     physics_retries: int = 0
 
     def steps_for(self, env: str) -> int:
