@@ -32,8 +32,8 @@ PLAYGROUND_PLANNER = PLANNER_PRESETS["fast"]
 # (`PlannerSettings.physics_check`), where the planner acts by inverse
 # dynamics on a robot the check simulates: at the page's default targets the
 # demo planner then walked the minute from every tuning start 1-7 (without:
-# a dip under the fall rule from start 2), and from 13 of the 14 reporting
-# starts 101-114 (README "Demo files"), at 18-23 decisions a second against
+# a dip under the fall rule from start 2), and from 20 of the 21 reporting
+# starts 101-121 (README "Demo files"), at 18-23 decisions a second against
 # 37-38 without, where real time is 40 (benchmarks/playground.py
 # --first-start 1 --starts 7 --seconds 60; --planner physics_check=0).
 PLAYGROUND_PHYSICS_CHECK = 32
