@@ -704,9 +704,9 @@ class AlignDiffPlanner:
         if self.physics is not None and test is not None:
             simulated = self.physics.track(observations[rows], plan_obs)
             down = test(simulated).sum(-1)  # (b, N) simulated fallen states
-            alarm = self.settings.physics_alarm
             if self.settings.physics_margin:
                 near = test(simulated, margin=self.settings.physics_margin).sum(-1)
+                alarm = self.settings.physics_alarm
                 if alarm:  # near falls count where enough candidates fall
                     danger = (down > 0).mean(axis=1) >= alarm  # (b,)
                     keys += [np.where(danger[:, None], near, 0), down]
@@ -774,7 +774,7 @@ class AlignDiffPlanner:
         (and one per retry)."""
         b, obs_dim = len(rows), self.trained.obs_dim
         candidates = self._sample(rows, observations, target, mask, warm=warm)
-        sampled = time.perf_counter()
+        sampled, retry_sampling = time.perf_counter(), self.timings.sampler_seconds
         judged = self._judge(rows, observations, target, mask, candidates)
         if self.settings.physics_retries and judged["down"] is not None:
             judged = self._retry(rows, observations, target, mask, judged)
@@ -820,7 +820,9 @@ class AlignDiffPlanner:
             timings.fallen_plans += int((fallen[picked, choice] > 0).sum())
             timings.all_fallen += int((fallen > 0).all(axis=1).sum())
         timings.plans += b
-        timings.scorer_seconds += time.perf_counter() - sampled
+        # The retries' sampling is the sampler's time, not the scorer's.
+        retry_sampling = timings.sampler_seconds - retry_sampling
+        timings.scorer_seconds += time.perf_counter() - sampled - retry_sampling
 
     def _shifted_plans(self, rows: np.ndarray) -> np.ndarray:
         """Previous plans (b, H, D) advanced by their executed steps, the last
